@@ -1,0 +1,8 @@
+//! checkup: a self-diagnosis for mobile robots from their own sensor logs.
+//!
+//! The method is a GRU variational autoencoder that reconstructs each time step of a run from a
+//! per-step latent, a KNN over the latents of known-normal runs that predicts the *expected*
+//! per-channel reconstruction error, and a score that averages the ratio of actual to expected
+//! error over the worst time steps and the worst channels (Meyer et al., IFAC 2026).
+//!
+//! One module per concept of the method; the binary `checkup` is a thin CLI over this library.
