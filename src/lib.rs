@@ -6,3 +6,6 @@
 //! error over the worst time steps and the worst channels (Meyer et al., IFAC 2026).
 //!
 //! One module per concept of the method; the binary `checkup` is a thin CLI over this library.
+
+pub mod fsutil;
+pub mod metrics;
