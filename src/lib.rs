@@ -7,5 +7,9 @@
 //!
 //! One module per concept of the method; the binary `checkup` is a thin CLI over this library.
 
+pub mod data;
+pub mod dataset;
 pub mod fsutil;
 pub mod metrics;
+pub mod scaler;
+pub mod windows;

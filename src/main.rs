@@ -1,3 +1,7 @@
-fn main() {
-    println!("checkup");
+//! The `checkup` command line: a thin layer over the `checkup` library.
+
+mod cli;
+
+fn main() -> std::process::ExitCode {
+    cli::main()
 }

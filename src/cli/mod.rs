@@ -1,0 +1,98 @@
+//! Argument parsing and dispatch. Each subcommand lives in its own file and only translates
+//! between the command line and the library.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+mod inspect;
+
+/// Exit code for errors (bad input, I/O). `score` uses 1 for "anomalous", so errors are 2.
+pub const EXIT_ERROR: u8 = 2;
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "checkup",
+    version,
+    about = "Self-diagnosis for mobile robots from their own sensor logs (GRU-VAE + KNN anomaly detection)",
+    long_about = None
+)]
+struct Cli {
+    /// More log output (repeat for more); logs go to stderr. `RUST_LOG` overrides.
+    #[arg(short, long, global = true, action = clap::ArgAction::Count)]
+    verbose: u8,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Show what a dataset folder or a run file holds, or why it is invalid.
+    Inspect(inspect::Args),
+    /// Write a simulated dataset of the robot's checkup run (paper or small preset).
+    Simulate,
+    /// Fit scaler, GRU-VAE, KNN reference set and threshold; write a model bundle.
+    Train,
+    /// Score runs with a model bundle: anomaly score, verdict and the channels that caused it.
+    Score,
+    /// Metrics of a model on a dataset's val and test splits.
+    Evaluate,
+    /// Hyper-parameter search (TPE) on validation AUROC, persisted in a study file.
+    Tune,
+    /// The paper's protocol: tune, train and compare the eight configurations.
+    Experiment,
+    /// Simulate a small dataset, train, evaluate and print the metrics: the quickest tour.
+    Demo,
+    /// Time the numeric core on the paper's shapes (compare with the PyTorch reference).
+    Bench,
+}
+
+pub fn main() -> ExitCode {
+    let cli = Cli::parse();
+    init_logging(cli.verbose);
+    let result = match cli.command {
+        Command::Inspect(a) => inspect::run(a),
+        other => Err(anyhow::anyhow!(
+            "`{}` is not available in this build yet",
+            command_name(&other)
+        )),
+    };
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(EXIT_ERROR)
+        }
+    }
+}
+
+fn command_name(c: &Command) -> String {
+    format!("{c:?}").to_lowercase()
+}
+
+fn init_logging(verbose: u8) {
+    let default = match verbose {
+        0 => "warn",
+        1 => "info",
+        2 => "debug",
+        _ => "trace",
+    };
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(format!("checkup={default}")));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .try_init();
+}
+
+/// A path argument that must exist.
+#[allow(dead_code)]
+pub fn existing(p: &str) -> Result<PathBuf, String> {
+    let p = PathBuf::from(p);
+    if p.exists() {
+        Ok(p)
+    } else {
+        Err(format!("{}: no such file or folder", p.display()))
+    }
+}

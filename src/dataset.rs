@@ -1,0 +1,468 @@
+//! Dataset layout: a folder with `manifest.csv` (`path,split,label` plus any extra columns such
+//! as `group`, `instance`, `defect`, kept as metadata) and the run files it names, with paths
+//! relative to the folder.
+//!
+//! [`Dataset::load`] validates every run and reports *all* bad files at once: a user fixing a
+//! folder of logs should not have to rerun once per broken file.
+
+use std::collections::BTreeMap;
+use std::fmt;
+use std::path::{Path, PathBuf};
+use std::str::FromStr;
+
+use serde::{Deserialize, Serialize};
+
+use crate::data::{self, DataError, ReadOptions, Run};
+
+/// File name of the manifest inside a dataset folder.
+pub const MANIFEST: &str = "manifest.csv";
+
+/// Which part of the paper's protocol a run belongs to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Split {
+    /// Unlabeled runs of any trajectory, for pre-training and the `ps` scaler.
+    Pretrain,
+    /// Known-normal runs for standard training and fine-tuning.
+    Train,
+    /// Known-normal runs of other robot instances: the KNN reference set.
+    Knn,
+    /// Labeled runs for hyper-parameter search and threshold selection.
+    Val,
+    /// Labeled runs for the final metrics.
+    Test,
+}
+
+impl Split {
+    pub const ALL: [Split; 5] = [
+        Split::Pretrain,
+        Split::Train,
+        Split::Knn,
+        Split::Val,
+        Split::Test,
+    ];
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Split::Pretrain => "pretrain",
+            Split::Train => "train",
+            Split::Knn => "knn",
+            Split::Val => "val",
+            Split::Test => "test",
+        }
+    }
+}
+
+impl fmt::Display for Split {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl FromStr for Split {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Split::ALL
+            .into_iter()
+            .find(|x| x.as_str() == s)
+            .ok_or_else(|| {
+                format!("unknown split `{s}` (expected pretrain, train, knn, val or test)")
+            })
+    }
+}
+
+/// Ground truth of a run, where known.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Label {
+    Normal,
+    Anomalous,
+    Unknown,
+}
+
+impl Label {
+    pub const ALL: [Label; 3] = [Label::Normal, Label::Anomalous, Label::Unknown];
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Label::Normal => "normal",
+            Label::Anomalous => "anomalous",
+            Label::Unknown => "unknown",
+        }
+    }
+    /// `Some(true)` for anomalous, `Some(false)` for normal, `None` when unknown.
+    pub fn is_anomalous(self) -> Option<bool> {
+        match self {
+            Label::Normal => Some(false),
+            Label::Anomalous => Some(true),
+            Label::Unknown => None,
+        }
+    }
+}
+
+impl fmt::Display for Label {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl FromStr for Label {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Label::ALL
+            .into_iter()
+            .find(|x| x.as_str() == s)
+            .ok_or_else(|| format!("unknown label `{s}` (expected normal, anomalous or unknown)"))
+    }
+}
+
+/// One row of the manifest.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ManifestEntry {
+    /// Path of the run file as written in the manifest (relative to the dataset folder).
+    pub path: String,
+    pub split: Split,
+    pub label: Label,
+    /// Every extra column, by header name (e.g. `group`, `instance`, `defect`).
+    pub meta: BTreeMap<String, String>,
+    /// 1-based line in the manifest (for messages).
+    pub line: u64,
+}
+
+impl ManifestEntry {
+    /// An extra column's value, `None` when the column is absent or the cell empty.
+    pub fn meta(&self, key: &str) -> Option<&str> {
+        self.meta
+            .get(key)
+            .map(String::as_str)
+            .filter(|v| !v.is_empty())
+    }
+    /// The group a report puts this run in: the `group` column, else `defect`, else none.
+    pub fn group(&self) -> Option<&str> {
+        self.meta("group").or_else(|| self.meta("defect"))
+    }
+    /// The run's name: its file name without extension.
+    pub fn name(&self) -> String {
+        Path::new(&self.path)
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default()
+    }
+}
+
+/// Problems with a dataset as a whole.
+#[derive(Debug, thiserror::Error)]
+pub enum DatasetError {
+    #[error("{dir}: not a dataset folder (no {MANIFEST})")]
+    NoManifest { dir: PathBuf },
+    #[error("{path}: cannot read: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{path}, line {line}: {message}")]
+    Manifest {
+        path: PathBuf,
+        line: u64,
+        message: String,
+    },
+    #[error("{path}: the manifest lists no runs{}", .filter.as_deref().map(|f| format!(" in {f}")).unwrap_or_default())]
+    NoRuns {
+        path: PathBuf,
+        filter: Option<String>,
+    },
+    #[error("{dir}: {} bad run file(s):\n{}", .errors.len(), list(.errors))]
+    BadRuns {
+        dir: PathBuf,
+        errors: Vec<DataError>,
+    },
+}
+
+fn list(errors: &[DataError]) -> String {
+    errors
+        .iter()
+        .map(|e| format!("  - {e}"))
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+/// The manifest of a dataset folder.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Manifest {
+    pub dir: PathBuf,
+    pub entries: Vec<ManifestEntry>,
+    /// Names of the extra columns, in file order.
+    pub extra_columns: Vec<String>,
+    /// The manifest file's bytes, for provenance hashes.
+    pub raw: Vec<u8>,
+}
+
+impl Manifest {
+    /// Reads and validates `DIR/manifest.csv`.
+    pub fn read(dir: &Path) -> Result<Manifest, DatasetError> {
+        let path = dir.join(MANIFEST);
+        if !path.is_file() {
+            return Err(DatasetError::NoManifest {
+                dir: dir.to_path_buf(),
+            });
+        }
+        let raw = std::fs::read(&path).map_err(|source| DatasetError::Io {
+            path: path.clone(),
+            source,
+        })?;
+        let bad = |line: u64, message: String| DatasetError::Manifest {
+            path: path.clone(),
+            line,
+            message,
+        };
+        let mut rdr = csv::ReaderBuilder::new()
+            .trim(csv::Trim::All)
+            .from_reader(raw.as_slice());
+        let header: Vec<String> = rdr
+            .headers()
+            .map_err(|e| bad(1, e.to_string()))?
+            .iter()
+            .map(|h| h.trim_start_matches('\u{feff}').to_string())
+            .collect();
+        let col = |name: &str| {
+            header.iter().position(|h| h == name).ok_or_else(|| {
+                bad(
+                    1,
+                    format!("missing column `{name}` (the header must have path, split, label)"),
+                )
+            })
+        };
+        let (pc, sc, lc) = (col("path")?, col("split")?, col("label")?);
+        let extra: Vec<(usize, String)> = header
+            .iter()
+            .enumerate()
+            .filter(|(i, _)| ![pc, sc, lc].contains(i))
+            .map(|(i, h)| (i, h.clone()))
+            .collect();
+        let mut entries = Vec::new();
+        let mut seen = BTreeMap::new();
+        for rec in rdr.records() {
+            let rec = rec.map_err(|e| {
+                let line = e.position().map(|p| p.line()).unwrap_or(0);
+                bad(line, e.to_string())
+            })?;
+            let line = rec.position().map(|p| p.line()).unwrap_or(0);
+            let field = |i: usize| rec.get(i).unwrap_or("");
+            let p = field(pc).to_string();
+            if p.is_empty() {
+                return Err(bad(line, "column `path` is empty".into()));
+            }
+            if let Some(prev) = seen.insert(p.clone(), line) {
+                return Err(bad(
+                    line,
+                    format!("run `{p}` is listed twice (also on line {prev})"),
+                ));
+            }
+            let split = field(sc)
+                .parse()
+                .map_err(|m| bad(line, format!("column `split`: {m}")))?;
+            let label = field(lc)
+                .parse()
+                .map_err(|m| bad(line, format!("column `label`: {m}")))?;
+            let meta = extra
+                .iter()
+                .map(|(i, h)| (h.clone(), field(*i).to_string()))
+                .collect();
+            entries.push(ManifestEntry {
+                path: p,
+                split,
+                label,
+                meta,
+                line,
+            });
+        }
+        if entries.is_empty() {
+            return Err(DatasetError::NoRuns { path, filter: None });
+        }
+        Ok(Manifest {
+            dir: dir.to_path_buf(),
+            entries,
+            extra_columns: extra.into_iter().map(|(_, h)| h).collect(),
+            raw,
+        })
+    }
+
+    /// Absolute path of an entry's run file.
+    pub fn run_path(&self, e: &ManifestEntry) -> PathBuf {
+        self.dir.join(&e.path)
+    }
+
+    /// Number of runs per (split, label).
+    pub fn counts(&self) -> BTreeMap<(Split, Label), usize> {
+        let mut m = BTreeMap::new();
+        for e in &self.entries {
+            *m.entry((e.split, e.label)).or_insert(0) += 1;
+        }
+        m
+    }
+
+    pub fn has_split(&self, s: Split) -> bool {
+        self.entries.iter().any(|e| e.split == s)
+    }
+}
+
+/// What [`Dataset::load`] checks every run against.
+#[derive(Debug, Clone, Default)]
+pub struct LoadOptions {
+    /// Channels and their order; `None`: those of the first run loaded, in file order.
+    pub channels: Option<Vec<String>>,
+    /// Expected sample rate; `None`: the rate of the first run loaded (training runs first).
+    pub sample_rate_hz: Option<f64>,
+    /// Minimum run length (the window).
+    pub min_len: Option<usize>,
+    /// Load only these splits; `None`: all.
+    pub splits: Option<Vec<Split>>,
+}
+
+/// A loaded, validated dataset: the manifest entries and their runs, in the same order.
+#[derive(Debug, Clone)]
+pub struct Dataset {
+    pub manifest: Manifest,
+    /// The loaded entries (the manifest's, filtered by split).
+    pub entries: Vec<ManifestEntry>,
+    /// `runs[i]` belongs to `entries[i]`.
+    pub runs: Vec<Run>,
+    pub channels: Vec<String>,
+    pub sample_rate_hz: f64,
+}
+
+impl Dataset {
+    /// Reads the manifest and every run it lists (of the chosen splits), in parallel, and checks
+    /// each against `opts`. All bad files are reported together in [`DatasetError::BadRuns`].
+    pub fn load(dir: &Path, opts: &LoadOptions) -> Result<Dataset, DatasetError> {
+        let manifest = Manifest::read(dir)?;
+        let entries: Vec<ManifestEntry> = manifest
+            .entries
+            .iter()
+            .filter(|e| opts.splits.as_ref().is_none_or(|s| s.contains(&e.split)))
+            .cloned()
+            .collect();
+        if entries.is_empty() {
+            let filter = opts
+                .splits
+                .as_ref()
+                .map(|s| s.iter().map(|x| x.as_str()).collect::<Vec<_>>().join("/"));
+            return Err(DatasetError::NoRuns {
+                path: dir.join(MANIFEST),
+                filter,
+            });
+        }
+        // The first run fixes channels and rate unless the caller did: prefer a training run,
+        // since that is what a model is fitted on.
+        let first = (0..entries.len())
+            .min_by_key(|&i| match entries[i].split {
+                Split::Train => 0,
+                Split::Pretrain => 1,
+                _ => 2,
+            })
+            .unwrap_or(0);
+        let mut base = ReadOptions {
+            channels: opts.channels.clone(),
+            sample_rate_hz: opts.sample_rate_hz,
+            min_len: opts.min_len,
+        };
+        let first_run = match data::read_run(&manifest.run_path(&entries[first]), &base) {
+            Ok(r) => r,
+            Err(_) => {
+                // Without a readable reference run, report every run's own problems.
+                let errors = load_parallel(&manifest, &entries, &base)
+                    .into_iter()
+                    .filter_map(Result::err)
+                    .collect();
+                return Err(DatasetError::BadRuns {
+                    dir: dir.to_path_buf(),
+                    errors,
+                });
+            }
+        };
+        let channels = first_run.channels.clone();
+        let rate = opts
+            .sample_rate_hz
+            .or_else(|| first_run.sample_rate_hz())
+            .unwrap_or(f64::NAN);
+        base.channels = Some(channels.clone());
+        base.sample_rate_hz = rate.is_finite().then_some(rate);
+        let results = load_parallel(&manifest, &entries, &base);
+        let mut runs = Vec::with_capacity(entries.len());
+        let mut errors = Vec::new();
+        for r in results {
+            match r {
+                Ok(run) => runs.push(run),
+                Err(e) => errors.push(e),
+            }
+        }
+        if !errors.is_empty() {
+            return Err(DatasetError::BadRuns {
+                dir: dir.to_path_buf(),
+                errors,
+            });
+        }
+        Ok(Dataset {
+            manifest,
+            entries,
+            runs,
+            channels,
+            sample_rate_hz: rate,
+        })
+    }
+
+    /// Indices (into `entries`/`runs`) of one split, in manifest order.
+    pub fn indices(&self, split: Split) -> Vec<usize> {
+        (0..self.entries.len())
+            .filter(|&i| self.entries[i].split == split)
+            .collect()
+    }
+
+    /// The runs of one split, in manifest order.
+    pub fn runs_of(&self, split: Split) -> Vec<&Run> {
+        self.indices(split)
+            .into_iter()
+            .map(|i| &self.runs[i])
+            .collect()
+    }
+
+    pub fn has_split(&self, split: Split) -> bool {
+        self.entries.iter().any(|e| e.split == split)
+    }
+}
+
+/// Reads every entry's run with up to `available_parallelism` threads; results in entry order.
+fn load_parallel(
+    manifest: &Manifest,
+    entries: &[ManifestEntry],
+    opts: &ReadOptions,
+) -> Vec<Result<Run, DataError>> {
+    let n = entries.len();
+    let threads = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1)
+        .min(n)
+        .max(1);
+    let mut slots: Vec<Option<Result<Run, DataError>>> = (0..n).map(|_| None).collect();
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let done = std::sync::Mutex::new(Vec::with_capacity(n));
+    std::thread::scope(|s| {
+        for _ in 0..threads {
+            s.spawn(|| {
+                loop {
+                    let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    if i >= n {
+                        break;
+                    }
+                    let r = data::read_run(&manifest.run_path(&entries[i]), opts);
+                    done.lock().unwrap_or_else(|p| p.into_inner()).push((i, r));
+                }
+            });
+        }
+    });
+    for (i, r) in done.into_inner().unwrap_or_else(|p| p.into_inner()) {
+        slots[i] = Some(r);
+    }
+    slots
+        .into_iter()
+        .map(|s| s.expect("every index is loaded exactly once"))
+        .collect()
+}
