@@ -1,0 +1,322 @@
+//! Reports for people: self-contained HTML pages with inline SVG charts that show *where* a run
+//! went wrong (after `checkup score`), how the scores of normal and anomalous runs are spread
+//! (after `evaluate` / `experiment`), and how training went (after `train`).
+//!
+//! The module takes its own plain input types ([`RunReport`], [`EvalReport`],
+//! [`TrainingCurve`]) so that it depends on no model code; the CLI fills them. Every file is
+//! written atomically, and the same input gives the same bytes (no timestamps, no randomness).
+//!
+//! The charts follow the paper: Fig. 3 (signal against reconstruction, `s_f` in the legend)
+//! and Fig. 4 (score distribution grouped by recording condition, with the threshold).
+
+mod axis;
+pub mod html;
+mod losses;
+mod plots;
+mod types;
+
+use std::fmt::Write as _;
+use std::fs;
+use std::path::{Path, PathBuf};
+
+use crate::fsutil::write_bytes_atomic;
+
+use html::{Cell, escape, figure, page, table};
+pub use losses::{LOSSES_HEADER, read_losses_csv, write_losses_csv};
+pub use types::{
+    ChannelScore, ChannelTrace, EpochRecord, EvalReport, MetricRow, RunReport, ScoredRun,
+    TrainingCurve,
+};
+
+/// File name of the run report inside its folder.
+pub const RUN_REPORT_FILE: &str = "report.html";
+/// File name of the evaluation report inside its folder.
+pub const EVAL_REPORT_FILE: &str = "eval_report.html";
+/// File name of the training report inside its folder.
+pub const TRAINING_REPORT_FILE: &str = "training_report.html";
+
+/// Why a report could not be written.
+#[derive(Debug, thiserror::Error)]
+pub enum ReportError {
+    #[error("{}: {source}", .path.display())]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("drawing the {plot} plot: {message}")]
+    Plot { plot: String, message: String },
+    #[error("trace of channel {channel:?}: {what}")]
+    Trace { channel: String, what: String },
+    #[error("run {run:?}: top channel index {index} is out of range ({n} channels)")]
+    TopIndex { run: String, index: usize, n: usize },
+    #[error("{}: line {line}: {message}", .path.display())]
+    Csv {
+        path: PathBuf,
+        line: u64,
+        message: String,
+    },
+}
+
+fn num(v: f64) -> String {
+    if v.is_finite() && (v == 0.0 || (1e-3..1e5).contains(&v.abs())) {
+        format!("{v:.4}")
+    } else if v.is_finite() {
+        format!("{v:.3e}")
+    } else {
+        format!("{v}")
+    }
+}
+
+/// Writes `html` as `dir/name`, creating `dir` first.
+fn write_page(dir: &Path, name: &str, html: &str) -> Result<PathBuf, ReportError> {
+    fs::create_dir_all(dir).map_err(|source| ReportError::Io {
+        path: dir.to_path_buf(),
+        source,
+    })?;
+    let path = dir.join(name);
+    write_bytes_atomic(&path, html.as_bytes()).map_err(|source| ReportError::Io {
+        path: path.clone(),
+        source,
+    })?;
+    Ok(path)
+}
+
+/// The run report as HTML text (what [`write_run_report`] writes).
+pub fn render_run_report(r: &RunReport) -> Result<String, ReportError> {
+    let n = r.channels.len();
+    if let Some(&index) = r.top.iter().find(|&&i| i >= n) {
+        return Err(ReportError::TopIndex {
+            run: r.run.clone(),
+            index,
+            n,
+        });
+    }
+    let mut b = String::new();
+    let _ = writeln!(b, "<h1>Run {}</h1>", escape(&r.run));
+    let _ = writeln!(
+        b,
+        "<p class=\"meta\">model {} · {} channels · {} shown over time</p>",
+        escape(&r.model),
+        n,
+        r.traces.len()
+    );
+    let (class, word) = if r.anomalous {
+        ("anomalous", "ANOMALOUS")
+    } else {
+        ("normal", "normal")
+    };
+    let cmp = if r.s_sample > r.threshold {
+        "&gt;"
+    } else if r.s_sample <= r.threshold {
+        "≤"
+    } else {
+        "vs"
+    };
+    let times = if r.threshold > 0.0 && r.s_sample.is_finite() {
+        format!(" ({:.2} × τ)", r.s_sample / r.threshold)
+    } else {
+        String::new()
+    };
+    let _ = writeln!(
+        b,
+        "<p><span class=\"verdict {class}\">{word}</span><span class=\"score\">s_sample = {} {cmp} threshold τ = {}{times}</span></p>",
+        num(r.s_sample),
+        num(r.threshold)
+    );
+    b.push_str(
+        "<p class=\"note\">Each channel's score s_f is its mean error ratio r = e_rec / e_exp \
+         (actual reconstruction error over the error expected from similar normal runs) over its \
+         50 % worst time steps; s_sample is the mean of the top 3 s_f. r ≈ 1 is normal.</p>\n",
+    );
+    b.push_str("<h2>Top channels</h2>\n");
+    let rows: Vec<(bool, Vec<Cell>)> = r
+        .top
+        .iter()
+        .enumerate()
+        .map(|(rank, &i)| {
+            let c = &r.channels[i];
+            (
+                false,
+                vec![
+                    Cell::Num((rank + 1).to_string()),
+                    Cell::Text(c.name.clone()),
+                    Cell::Text(c.subsystem.clone()),
+                    Cell::Num(num(c.score)),
+                ],
+            )
+        })
+        .collect();
+    b.push_str(&table(&["rank", "channel", "subsystem", "s_f"], &rows));
+    b.push_str("<h2>All channels</h2>\n");
+    b.push_str(&figure(
+        &plots::channel_scores_svg(r)?,
+        "Feature scores s_f of all channels, highest first; red bars are the channels that make up s_sample.",
+    ));
+    if !r.traces.is_empty() {
+        b.push_str("<h2>Channels over time</h2>\n");
+    }
+    for t in &r.traces {
+        b.push_str(&figure(
+            &plots::trace_svg(t)?,
+            &format!(
+                "{}: measured signal and its reconstruction (top), per-step error ratio (bottom; gaps are steps without a score). s_f = {}.",
+                t.name,
+                num(t.s_f)
+            ),
+        ));
+    }
+    Ok(page(&format!("checkup: run {} ({word})", r.run), &b))
+}
+
+/// Writes the report of one scored run to `dir/report.html` and returns its path.
+pub fn write_run_report(dir: &Path, r: &RunReport) -> Result<PathBuf, ReportError> {
+    let html = render_run_report(r)?;
+    write_page(dir, RUN_REPORT_FILE, &html)
+}
+
+/// The evaluation report as HTML text (what [`write_eval_report`] writes).
+pub fn render_eval_report(r: &EvalReport) -> Result<String, ReportError> {
+    let count = |l: Option<bool>| r.runs.iter().filter(|s| s.anomalous == l).count();
+    let non_finite = r.runs.iter().filter(|s| !s.score.is_finite()).count();
+    let mut b = String::new();
+    let _ = writeln!(b, "<h1>{}</h1>", escape(&r.title));
+    let _ = writeln!(
+        b,
+        "<p class=\"meta\">split {} · {} runs: {} anomalous, {} normal, {} unlabelled · threshold τ = {}</p>",
+        escape(&r.split),
+        r.runs.len(),
+        count(Some(true)),
+        count(Some(false)),
+        count(None),
+        num(r.threshold)
+    );
+    b.push_str("<h2>Metrics</h2>\n");
+    let rows: Vec<(bool, Vec<Cell>)> = r
+        .metrics
+        .iter()
+        .map(|m| (false, vec![Cell::Text(m.name.clone()), Cell::Num(m.value.clone())]))
+        .collect();
+    b.push_str(&table(&["metric", "value"], &rows));
+    b.push_str("<h2>Score distribution</h2>\n");
+    let mut cap = String::from(
+        "Anomaly score of every run, one row per group of runs recorded under similar conditions; \
+         a run is flagged anomalous when its score is above the dashed threshold.",
+    );
+    if non_finite > 0 {
+        let _ = write!(cap, " {non_finite} run(s) with a non-finite score are not drawn.");
+    }
+    b.push_str(&figure(&plots::score_distribution_svg(r)?, &cap));
+    b.push_str("<h2>ROC</h2>\n");
+    let auroc = r.auroc.map_or_else(|| "n/a".to_string(), |a| format!("{a:.3}"));
+    b.push_str(&figure(
+        &plots::roc_svg(r)?,
+        &format!("ROC of the labelled runs, AUROC = {auroc}; the dot is the operating point of the threshold."),
+    ));
+    b.push_str("<h2>Runs</h2>\n<p class=\"note\">Highest score first; misclassified runs highlighted.</p>\n");
+    let mut order: Vec<usize> = (0..r.runs.len()).collect();
+    let key = |i: usize| {
+        let s = r.runs[i].score;
+        if s.is_nan() { f64::NEG_INFINITY } else { s }
+    };
+    order.sort_by(|&a, &b| key(b).total_cmp(&key(a)).then(a.cmp(&b)));
+    let rows: Vec<(bool, Vec<Cell>)> = order
+        .iter()
+        .map(|&i| {
+            let s = &r.runs[i];
+            let predicted = s.score > r.threshold;
+            let label = match s.anomalous {
+                Some(true) => "anomalous",
+                Some(false) => "normal",
+                None => "",
+            };
+            let wrong = s.anomalous.is_some_and(|l| l != predicted) && s.score.is_finite();
+            (
+                wrong,
+                vec![
+                    Cell::Text(s.name.clone()),
+                    Cell::Text(s.group.clone().unwrap_or_default()),
+                    Cell::Text(label.to_string()),
+                    Cell::Num(num(s.score)),
+                    Cell::Text(if predicted { "anomalous" } else { "normal" }.to_string()),
+                ],
+            )
+        })
+        .collect();
+    b.push_str(&table(&["run", "group", "label", "score", "predicted"], &rows));
+    Ok(page(&r.title, &b))
+}
+
+/// Writes the evaluation report to `dir/eval_report.html` and returns its path.
+pub fn write_eval_report(dir: &Path, r: &EvalReport) -> Result<PathBuf, ReportError> {
+    let html = render_eval_report(r)?;
+    write_page(dir, EVAL_REPORT_FILE, &html)
+}
+
+/// The training report as HTML text (what [`write_training_report`] writes).
+pub fn render_training_report(c: &TrainingCurve) -> Result<String, ReportError> {
+    let mut b = String::from("<h1>Training</h1>\n");
+    let total: f64 = c.epochs.iter().map(|e| e.seconds).filter(|s| s.is_finite()).sum();
+    let best = c.best_epoch.and_then(|k| c.epochs.iter().find(|e| e.epoch == k));
+    let _ = write!(
+        b,
+        "<p class=\"meta\">{} epochs · {:.1} s in all",
+        c.epochs.len(),
+        total
+    );
+    match (c.best_epoch, best) {
+        (Some(k), Some(e)) => {
+            let _ = write!(b, " · best epoch {k}: train loss {}", num(e.train_loss));
+            if let Some(h) = e.holdout_loss {
+                let _ = write!(b, ", hold-out loss {}", num(h));
+            }
+            if let Some(a) = e.val_auroc {
+                let _ = write!(b, ", validation AUROC {a:.3}");
+            }
+        }
+        (Some(k), None) => {
+            let _ = write!(b, " · best epoch {k} (not in the record)");
+        }
+        _ => {}
+    }
+    b.push_str("</p>\n<h2>Losses</h2>\n");
+    b.push_str(&figure(
+        &plots::training_loss_svg(c)?,
+        "Loss per epoch: the optimised loss (reconstruction + weighted KL), its two terms, and the hold-out loss when there is one; the dashed line marks the epoch whose weights were kept.",
+    ));
+    if let Some(svg) = plots::training_auroc_svg(c) {
+        b.push_str("<h2>Validation AUROC</h2>\n");
+        b.push_str(&figure(&svg?, "AUROC on the validation split per epoch; 0.5 is chance."));
+    }
+    b.push_str("<h2>Epochs</h2>\n");
+    let opt = |v: Option<f64>| v.map(num).unwrap_or_default();
+    let rows: Vec<(bool, Vec<Cell>)> = c
+        .epochs
+        .iter()
+        .map(|e| {
+            (
+                Some(e.epoch) == c.best_epoch,
+                vec![
+                    Cell::Num(e.epoch.to_string()),
+                    Cell::Num(num(e.train_loss)),
+                    Cell::Num(num(e.train_recon)),
+                    Cell::Num(num(e.train_kl)),
+                    Cell::Num(opt(e.holdout_loss)),
+                    Cell::Num(opt(e.val_auroc)),
+                    Cell::Num(format!("{:.2}", e.seconds)),
+                ],
+            )
+        })
+        .collect();
+    b.push_str(&table(
+        &["epoch", "train loss", "recon", "KL", "hold-out", "val AUROC", "seconds"],
+        &rows,
+    ));
+    Ok(page("checkup: training", &b))
+}
+
+/// Writes the training report to `dir/training_report.html` and returns its path.
+pub fn write_training_report(dir: &Path, c: &TrainingCurve) -> Result<PathBuf, ReportError> {
+    let html = render_training_report(c)?;
+    write_page(dir, TRAINING_REPORT_FILE, &html)
+}

@@ -1,0 +1,218 @@
+//! Input types of the reports. They are plain data, filled by the detector and the trainer (or
+//! read back from JSON), so that the report module depends on no model code and can be tested
+//! on synthetic inputs alone.
+
+use serde::{Deserialize, Serialize};
+
+use crate::metrics::{BinaryMetrics, Confusion, RocPoint, auroc, roc_curve};
+
+/// The feature-specific anomaly score `s_f` of one channel of a run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ChannelScore {
+    /// Channel (feature) name as in the run's data, e.g. `steering_angle`.
+    pub name: String,
+    /// The part of the robot the channel belongs to (e.g. `steering`, `battery`), so that an
+    /// engineer sees at a glance which subsystem to inspect.
+    pub subsystem: String,
+    /// Mean error ratio over the channel's top-50 % time steps.
+    pub score: f64,
+}
+
+/// One channel of a run over time, as the detector saw it.
+///
+/// All four vectors are per time step and have the same length `[T]`; `ratio` may instead be
+/// empty when no per-step ratio is available.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ChannelTrace {
+    pub name: String,
+    /// Physical unit of `signal` and `recon`, e.g. `deg`; `None` for unitless channels.
+    pub unit: Option<String>,
+    /// The channel's feature score `s_f`, shown in the legend (as in the paper's Fig. 3).
+    pub s_f: f64,
+    /// `[T]` time of each step in seconds from the start of the run.
+    pub time_s: Vec<f64>,
+    /// `[T]` the measured signal, in physical units (already un-scaled).
+    pub signal: Vec<f32>,
+    /// `[T]` the GRU-VAE reconstruction, in the same physical units.
+    pub recon: Vec<f32>,
+    /// `[T]` error ratio `r_t = e_rec / e_exp`; NaN where a step has no score (e.g. the first
+    /// `W-1` steps in stateless mode). Empty when not available.
+    pub ratio: Vec<f32>,
+}
+
+/// Everything `checkup score` shows about one run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunReport {
+    /// Run name (file stem or manifest name).
+    pub run: String,
+    /// Model name or path the run was scored with.
+    pub model: String,
+    /// The verdict, `s_sample > threshold`, as the detector decided it.
+    pub anomalous: bool,
+    /// Sample score: mean of the top-3 `s_f`.
+    pub s_sample: f64,
+    pub threshold: f64,
+    /// All channels' scores, in data order.
+    pub channels: Vec<ChannelScore>,
+    /// Indices into `channels` of the channels that enter `s_sample`, highest first.
+    pub top: Vec<usize>,
+    /// Channels drawn over time, in the order they are shown (normally the `top` channels).
+    pub traces: Vec<ChannelTrace>,
+}
+
+/// One run's score in an evaluation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ScoredRun {
+    pub name: String,
+    /// Manifest group (runs recorded under similar conditions); one row of the distribution
+    /// plot per group, `None` runs share a row.
+    pub group: Option<String>,
+    /// Label: `Some(true)` anomalous, `Some(false)` normal, `None` unlabelled.
+    pub anomalous: Option<bool>,
+    /// `s_sample` of the run.
+    pub score: f64,
+}
+
+/// One row of a report's metrics table, already formatted so that counts and rates each read
+/// naturally.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MetricRow {
+    pub name: String,
+    pub value: String,
+}
+
+impl MetricRow {
+    pub fn new(name: impl Into<String>, value: impl Into<String>) -> Self {
+        MetricRow {
+            name: name.into(),
+            value: value.into(),
+        }
+    }
+
+    /// The rows of the paper's Table 3 (AUROC, F1, TPR, FPR) plus precision, the threshold and
+    /// the confusion counts.
+    pub fn from_binary_metrics(m: &BinaryMetrics) -> Vec<MetricRow> {
+        let rate = |v: f64| format!("{v:.3}");
+        vec![
+            MetricRow::new("AUROC", m.auroc.map_or_else(|| "n/a".into(), rate)),
+            MetricRow::new("F1", rate(m.f1)),
+            MetricRow::new("TPR", rate(m.tpr)),
+            MetricRow::new("FPR", rate(m.fpr)),
+            MetricRow::new("precision", rate(m.precision)),
+            MetricRow::new("threshold", format!("{:.4}", m.threshold)),
+            MetricRow::new("runs", m.n.to_string()),
+            MetricRow::new(
+                "TP / FP / TN / FN",
+                format!(
+                    "{} / {} / {} / {}",
+                    m.confusion.tp, m.confusion.fp, m.confusion.tn, m.confusion.fn_
+                ),
+            ),
+        ]
+    }
+}
+
+/// Everything `checkup evaluate` / `experiment` shows about one split.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EvalReport {
+    pub title: String,
+    /// Split name, e.g. `test`.
+    pub split: String,
+    /// Runs in manifest order (the order of the groups in the plot follows it).
+    pub runs: Vec<ScoredRun>,
+    pub threshold: f64,
+    /// ROC of the labelled runs, as [`crate::metrics::roc_curve`] gives it; empty when undefined.
+    pub roc: Vec<RocPoint>,
+    pub auroc: Option<f64>,
+    pub metrics: Vec<MetricRow>,
+}
+
+impl EvalReport {
+    /// Builds the report from scored runs alone: ROC, AUROC and the metrics table are computed
+    /// from the labelled runs with finite scores (unlabelled runs are drawn but not counted),
+    /// so callers need not repeat that bookkeeping.
+    pub fn from_runs(
+        title: impl Into<String>,
+        split: impl Into<String>,
+        runs: Vec<ScoredRun>,
+        threshold: f64,
+    ) -> Self {
+        let (scores, labels): (Vec<f64>, Vec<bool>) = runs
+            .iter()
+            .filter(|r| r.score.is_finite())
+            .filter_map(|r| r.anomalous.map(|l| (r.score, l)))
+            .unzip();
+        let m = BinaryMetrics::compute(&scores, &labels, threshold);
+        EvalReport {
+            title: title.into(),
+            split: split.into(),
+            roc: roc_curve(&scores, &labels),
+            auroc: auroc(&scores, &labels),
+            metrics: MetricRow::from_binary_metrics(&m),
+            runs,
+            threshold,
+        }
+    }
+
+    /// The operating point (FPR, TPR) of `threshold` on the labelled runs with finite scores;
+    /// `None` when a class is missing.
+    pub fn operating_point(&self) -> Option<(f64, f64)> {
+        let (scores, labels): (Vec<f64>, Vec<bool>) = self
+            .runs
+            .iter()
+            .filter(|r| r.score.is_finite())
+            .filter_map(|r| r.anomalous.map(|l| (r.score, l)))
+            .unzip();
+        let c = Confusion::at_threshold(&scores, &labels, self.threshold);
+        (c.tp + c.fn_ > 0 && c.fp + c.tn > 0).then(|| (c.fpr(), c.tpr()))
+    }
+}
+
+/// Losses and timing of one training epoch.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpochRecord {
+    /// 1-based epoch number.
+    pub epoch: usize,
+    /// Mean reconstruction (MSE) term over the training windows.
+    pub train_recon: f64,
+    /// Mean KL term (unweighted) over the training windows.
+    pub train_kl: f64,
+    /// The optimised loss, `recon + beta * kl`.
+    pub train_loss: f64,
+    /// Loss on held-out normal runs, when the trainer keeps some back for early stopping.
+    pub holdout_loss: Option<f64>,
+    /// AUROC on the validation split, when the trainer evaluates it per epoch.
+    pub val_auroc: Option<f64>,
+    /// Wall-clock seconds of the epoch.
+    pub seconds: f64,
+}
+
+/// The loss curves of one training.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainingCurve {
+    pub epochs: Vec<EpochRecord>,
+    /// Epoch number (as in [`EpochRecord::epoch`]) whose weights were kept.
+    pub best_epoch: Option<usize>,
+}
+
+impl TrainingCurve {
+    /// A curve whose best epoch is guessed as the lowest hold-out loss (or the lowest training
+    /// loss without hold-out losses), for curves read back from `losses.csv`, which does not
+    /// record the trainer's choice. NaN losses never win.
+    pub fn from_epochs(epochs: Vec<EpochRecord>) -> Self {
+        let has_holdout = epochs.iter().any(|e| e.holdout_loss.is_some());
+        let key = |e: &EpochRecord| {
+            if has_holdout {
+                e.holdout_loss.unwrap_or(f64::NAN)
+            } else {
+                e.train_loss
+            }
+        };
+        let best_epoch = epochs
+            .iter()
+            .filter(|e| !key(e).is_nan())
+            .min_by(|a, b| key(a).total_cmp(&key(b)))
+            .map(|e| e.epoch);
+        TrainingCurve { epochs, best_epoch }
+    }
+}
