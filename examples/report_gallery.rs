@@ -76,7 +76,7 @@ fn channel_scores(rng: &mut ChaCha8Rng, boosts: &[(usize, f64)]) -> Vec<ChannelS
 }
 
 fn top3(ch: &[ChannelScore]) -> Vec<usize> {
-    let mut idx: Vec<usize> = (0..ch.len()).collect();
+    let mut idx: Vec<usize> = (0..ch.len()).filter(|&i| ch[i].score.is_finite()).collect();
     idx.sort_by(|&a, &b| ch[b].score.total_cmp(&ch[a].score));
     idx.truncate(3);
     idx
@@ -105,7 +105,11 @@ fn trace(rng: &mut ChaCha8Rng, name: &str, unit: &str, s_f: f64, defect_from: f6
         time_s.push(t);
         signal.push(sig as f32);
         recon.push(rec as f32);
-        ratio.push(if i < 99 { f32::NAN } else { (e_rec / e_exp) as f32 });
+        ratio.push(if i < 99 {
+            f32::NAN
+        } else {
+            (e_rec / e_exp) as f32
+        });
     }
     ChannelTrace {
         name: name.to_string(),
@@ -118,7 +122,10 @@ fn trace(rng: &mut ChaCha8Rng, name: &str, unit: &str, s_f: f64, defect_from: f6
     }
 }
 
-fn run_reports(out: &std::path::Path, rng: &mut ChaCha8Rng) -> Result<(), Box<dyn std::error::Error>> {
+fn run_reports(
+    out: &std::path::Path,
+    rng: &mut ChaCha8Rng,
+) -> Result<(), Box<dyn std::error::Error>> {
     // A steering defect (play in steering): the steering channels and a slip lead.
     let channels = channel_scores(rng, &[(24, 1.6), (25, 1.2), (6, 0.7)]);
     let top = top3(&channels);
@@ -140,7 +147,10 @@ fn run_reports(out: &std::path::Path, rng: &mut ChaCha8Rng) -> Result<(), Box<dy
         top,
         traces,
     };
-    println!("{}", write_run_report(&out.join("run_anomalous"), &r)?.display());
+    println!(
+        "{}",
+        write_run_report(&out.join("run_anomalous"), &r)?.display()
+    );
 
     // A normal run with awkward inputs: markup in names, a NaN score, a constant trace, a
     // single-step trace and one without ratios.
@@ -173,11 +183,17 @@ fn run_reports(out: &std::path::Path, rng: &mut ChaCha8Rng) -> Result<(), Box<dy
         top,
         traces: vec![constant, single, no_ratio],
     };
-    println!("{}", write_run_report(&out.join("run_normal"), &r)?.display());
+    println!(
+        "{}",
+        write_run_report(&out.join("run_normal"), &r)?.display()
+    );
     Ok(())
 }
 
-fn eval_report(out: &std::path::Path, rng: &mut ChaCha8Rng) -> Result<(), Box<dyn std::error::Error>> {
+fn eval_report(
+    out: &std::path::Path,
+    rng: &mut ChaCha8Rng,
+) -> Result<(), Box<dyn std::error::Error>> {
     // The paper's test set layout: batches of five runs recorded under similar conditions.
     let defects = [
         ("steering", 1.5),
@@ -198,7 +214,8 @@ fn eval_report(out: &std::path::Path, rng: &mut ChaCha8Rng) -> Result<(), Box<dy
             (format!("UFO {instance}, {d}"), true, level)
         };
         for k in 0..5 {
-            let score = level * (1.0f64 + noise.sample(rng)).max(0.3) + if label { 0.0 } else { 0.05 * k as f64 };
+            let score = level * (1.0f64 + noise.sample(rng)).max(0.3)
+                + if label { 0.0 } else { 0.05 * k as f64 };
             runs.push(ScoredRun {
                 name: format!("run_{g:02}_{k}"),
                 group: Some(group.clone()),
@@ -232,7 +249,10 @@ fn eval_report(out: &std::path::Path, rng: &mut ChaCha8Rng) -> Result<(), Box<dy
             1.35,
         )
     };
-    println!("{}", write_eval_report(&out.join("eval_one_class"), &one_class)?.display());
+    println!(
+        "{}",
+        write_eval_report(&out.join("eval_one_class"), &one_class)?.display()
+    );
     Ok(())
 }
 

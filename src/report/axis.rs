@@ -56,23 +56,24 @@ impl Axis {
         }
     }
 
-    /// A log axis from the decade at or below `lo` to the decade at or above `hi` (both
-    /// positive; anything else falls back to `[0.1, 10]`).
+    /// A log axis from the largest 1, 2 or 5 × 10^k at or below `lo` to the smallest at or
+    /// above `hi` (both positive; anything else falls back to `[0.1, 10]`): round bounds
+    /// without wasting most of a decade on either side.
     pub(crate) fn log(lo: f64, hi: f64) -> Self {
         let (lo, hi) = if lo > 0.0 && hi > 0.0 && lo.is_finite() && hi.is_finite() {
-            (lo.min(hi), lo.max(hi))
+            (lo.min(hi).max(1e-300), lo.max(hi).min(1e300))
         } else {
             (0.1, 10.0)
         };
-        let mut a = (lo.log10().floor() as i32).max(-300);
-        let mut b = (hi.log10().ceil() as i32).min(300);
-        if b <= a {
-            a -= 1;
-            b += 1;
+        let mut a = nice_at_or_below(lo);
+        let mut b = nice_at_or_above(hi);
+        if b <= a * (1.0 + 1e-9) {
+            a = nice_at_or_below(a * 0.99);
+            b = nice_at_or_above(b * 1.01);
         }
         Axis {
-            lo: 10f64.powi(a),
-            hi: 10f64.powi(b),
+            lo: a,
+            hi: b,
             log: true,
             reversed: false,
             ticks: None,
@@ -83,7 +84,11 @@ impl Axis {
     /// The axis for `values` (non-finite ones ignored): log when the positive values span at
     /// least `log_span` (pass `f64::INFINITY` to never use log), else linear with 5 % padding,
     /// from zero when `from_zero` and all values are non-negative (bar charts, areas).
-    pub(crate) fn auto(values: impl IntoIterator<Item = f64>, log_span: f64, from_zero: bool) -> Self {
+    pub(crate) fn auto(
+        values: impl IntoIterator<Item = f64>,
+        log_span: f64,
+        from_zero: bool,
+    ) -> Self {
         let (mut min, mut max, mut min_pos) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY);
         for v in values.into_iter().filter(|v| v.is_finite()) {
             min = min.min(v);
@@ -100,7 +105,11 @@ impl Axis {
         }
         let lo = if from_zero && min >= 0.0 { 0.0 } else { min };
         let pad = (max - lo) * 0.05;
-        let lo = if from_zero && min >= 0.0 { 0.0 } else { lo - pad };
+        let lo = if from_zero && min >= 0.0 {
+            0.0
+        } else {
+            lo - pad
+        };
         Axis::linear(lo, max + pad)
     }
 
@@ -175,40 +184,83 @@ impl Axis {
                 step = sub;
             }
         }
-        let (k0, k1) = ((self.lo / step).ceil() as i64, (self.hi / step).floor() as i64);
+        let (k0, k1) = (
+            (self.lo / step).ceil() as i64,
+            (self.hi / step).floor() as i64,
+        );
         (k0..=k1).map(|k| k as f64 * step).collect()
     }
 
     fn log_ticks(&self, max_points: usize, light: bool) -> Vec<f64> {
-        let (a, b) = (self.lo.log10().round() as i32, self.hi.log10().round() as i32);
-        let decades = (b - a) as usize;
-        let multiples: &[f64] = if light && 9 * decades < max_points {
-            &[1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0]
-        } else if decades <= 2 && 3 * decades < max_points {
-            &[1.0, 2.0, 5.0]
-        } else {
-            &[1.0]
-        };
-        let every = decades.div_ceil(max_points.max(2) - 1).max(1);
-        let mut out = Vec::new();
-        for (i, e) in (a..=b).enumerate() {
-            if i % every != 0 {
-                continue;
-            }
-            for &m in multiples {
-                let v = m * 10f64.powi(e);
-                if v <= self.hi * (1.0 + 1e-9) {
-                    out.push(v);
+        let (a, b) = (
+            self.lo.log10().floor() as i32,
+            self.hi.log10().ceil() as i32,
+        );
+        let decades = (self.hi / self.lo).log10();
+        let inside = |v: f64| v >= self.lo * (1.0 - 1e-9) && v <= self.hi * (1.0 + 1e-9);
+        let pick = |multiples: &[f64], every: usize| -> Vec<f64> {
+            let mut out = Vec::new();
+            for (i, e) in (a..=b).enumerate() {
+                if i % every != 0 {
+                    continue;
                 }
+                out.extend(
+                    multiples
+                        .iter()
+                        .map(|m| m * 10f64.powi(e))
+                        .filter(|&v| inside(v)),
+                );
             }
+            out
+        };
+        let all: &[f64] = &[1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0];
+        let candidates: Vec<Vec<f64>> = if light {
+            vec![pick(all, 1), pick(&[1.0], 1)]
+        } else if decades <= 2.5 {
+            vec![pick(&[1.0, 2.0, 5.0], 1), pick(&[1.0], 1)]
+        } else {
+            vec![pick(&[1.0], 1)]
+        };
+        if let Some(t) = candidates
+            .into_iter()
+            .find(|t| t.len() <= max_points && !t.is_empty())
+        {
+            return t;
         }
-        out
+        let n_dec = (b - a).max(1) as usize;
+        let every = n_dec.div_ceil(max_points.max(2) - 1).max(1);
+        let t = pick(&[1.0], every);
+        if t.is_empty() {
+            vec![self.lo, self.hi]
+        } else {
+            t
+        }
     }
+}
+
+/// The largest of 1, 2, 5 × 10^k at or below `v > 0`.
+fn nice_at_or_below(v: f64) -> f64 {
+    let mag = 10f64.powi(v.log10().floor() as i32);
+    [5.0, 2.0, 1.0]
+        .into_iter()
+        .map(|m| m * mag)
+        .find(|&c| c <= v * (1.0 + 1e-12))
+        .unwrap_or(mag / 2.0)
+}
+
+/// The smallest of 1, 2, 5 × 10^k at or above `v > 0`.
+fn nice_at_or_above(v: f64) -> f64 {
+    let mag = 10f64.powi(v.log10().floor() as i32);
+    [1.0, 2.0, 5.0, 10.0]
+        .into_iter()
+        .map(|m| m * mag)
+        .find(|&c| c >= v * (1.0 - 1e-12))
+        .unwrap_or(10.0 * mag)
 }
 
 /// The smallest of 1, 2, 5 × 10^k that is at least `raw`.
 fn nice_step(raw: f64) -> f64 {
-    if !(raw > 0.0) || !raw.is_finite() {
+    if raw.is_nan() || raw <= 0.0 || raw.is_infinite() {
         return 1.0;
     }
     let mag = 10f64.powf(raw.log10().floor());
@@ -246,7 +298,11 @@ impl Ranged for Axis {
 
     fn map(&self, v: &f64, limit: (i32, i32)) -> i32 {
         let f = self.frac(*v);
-        let f = if f.is_finite() { f.clamp(-1.0, 2.0) } else { 0.0 };
+        let f = if f.is_finite() {
+            f.clamp(-1.0, 2.0)
+        } else {
+            0.0
+        };
         (limit.0 as f64 + (limit.1 - limit.0) as f64 * f).round() as i32
     }
 
@@ -282,7 +338,7 @@ mod tests {
         assert!(a.lo() < 0.8 && a.hi() > 2.0);
         let b = Axis::auto([0.5, 1.0, 400.0], LOG_SPAN, false);
         assert!(b.is_log());
-        assert_eq!((b.lo(), b.hi()), (0.1, 1000.0));
+        assert_eq!((b.lo(), b.hi()), (0.5, 500.0));
         // A non-positive value rules log out: it could not be drawn.
         assert!(!Axis::auto([0.0, 1.0, 400.0], LOG_SPAN, false).is_log());
         // Bars start at zero.
@@ -314,8 +370,14 @@ mod tests {
             t.iter().map(|&v| fmt_tick(v)).collect::<Vec<_>>(),
             ["0", "0.2", "0.4", "0.6", "0.8"]
         );
-        let l = Axis::log(0.5, 400.0).key_points(BoldPoints(10));
-        assert_eq!(l, vec![0.1, 1.0, 10.0, 100.0, 1000.0]);
+        let l = Axis::log(0.05, 400.0).key_points(BoldPoints(10));
+        assert_eq!(l, vec![0.1, 1.0, 10.0, 100.0]);
+        // Within two decades the 2 and 5 multiples are labelled too.
+        let l = Axis::log(0.6, 40.0).key_points(BoldPoints(10));
+        assert_eq!(l, vec![0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0]);
+        // Many decades, few labels: every k-th decade.
+        let l = Axis::log(1e-10, 1e10).key_points(BoldPoints(5));
+        assert!(l.len() <= 5 && l.len() >= 3, "{l:?}");
         let e = Axis::linear(1.0, 3.0).with_min_step(1.0);
         assert_eq!(e.key_points(BoldPoints(10)), vec![1.0, 2.0, 3.0]);
     }
@@ -328,6 +390,7 @@ mod tests {
         assert_eq!(c.map(&0.0, (bottom, top)), 50);
         assert_eq!(c.map(&2.0, (bottom, top)), 250);
         let l = Axis::log(1.0, 100.0);
+        assert_eq!((l.lo(), l.hi()), (1.0, 100.0));
         assert_eq!(l.map(&10.0, (0, 200)), 100);
         assert_eq!(l.map(&0.0, (0, 200)), 0);
         assert_eq!(l.map(&f64::NAN, (0, 200)), 0);

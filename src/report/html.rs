@@ -44,12 +44,14 @@ table { border-collapse: collapse; margin: .4em 0 1em 0; }
 th, td { border-bottom: 1px solid #ddd; padding: .2em .8em; text-align: left; }
 th { background: #f4f4f4; }
 td.num { text-align: right; font-variant-numeric: tabular-nums; }
-tr.wrong td { background: #fff3e0; }
+tr.hl td { background: #fff3e0; }
+.narrow { max-width: 520px; }
+.row { display: flex; flex-wrap: wrap; gap: 0 40px; align-items: flex-start; }
 .note { color: #555; font-size: .9em; }
 footer { color: #777; font-size: .85em; margin-top: 2em; border-top: 1px solid #ddd; padding-top: .4em; }
 @media print {
   body { max-width: none; margin: 0; }
-  .verdict, th, tr.wrong td { -webkit-print-color-adjust: exact; print-color-adjust: exact; }
+  .verdict, th, tr.hl td { -webkit-print-color-adjust: exact; print-color-adjust: exact; }
   h2 { break-after: avoid; page-break-after: avoid; }
 }
 ";
@@ -86,7 +88,7 @@ pub(crate) enum Cell {
 }
 
 /// A table with `head` columns and `rows`; a row whose flag is set is highlighted (class
-/// `wrong`: a misclassified run).
+/// `hl`: a misclassified run, the best epoch).
 pub(crate) fn table(head: &[&str], rows: &[(bool, Vec<Cell>)]) -> String {
     let mut s = String::from("<table>\n<thead><tr>");
     for h in head {
@@ -94,7 +96,7 @@ pub(crate) fn table(head: &[&str], rows: &[(bool, Vec<Cell>)]) -> String {
     }
     s.push_str("</tr></thead>\n<tbody>\n");
     for (flag, cells) in rows {
-        s.push_str(if *flag { "<tr class=\"wrong\">" } else { "<tr>" });
+        s.push_str(if *flag { "<tr class=\"hl\">" } else { "<tr>" });
         for c in cells {
             match c {
                 Cell::Text(t) => {
@@ -129,8 +131,11 @@ mod tests {
     fn table_escapes_cells_and_marks_rows() {
         let t = table(
             &["run", "score"],
-            &[(true, vec![Cell::Text("<r>".into()), Cell::Num("1.5".into())])],
+            &[(
+                true,
+                vec![Cell::Text("<r>".into()), Cell::Num("1.5".into())],
+            )],
         );
-        assert!(t.contains("<tr class=\"wrong\"><td>&lt;r&gt;</td><td class=\"num\">1.5</td></tr>"));
+        assert!(t.contains("<tr class=\"hl\"><td>&lt;r&gt;</td><td class=\"num\">1.5</td></tr>"));
     }
 }

@@ -91,14 +91,20 @@ pub fn read_losses_csv(path: &Path) -> Result<Vec<EpochRecord>, ReportError> {
                 return Ok(None);
             }
             s.parse::<f64>().map(Some).map_err(|_| {
-                csv_err(line, format!("column {}: {s:?} is not a number", LOSSES_HEADER[k]))
+                csv_err(
+                    line,
+                    format!("column {}: {s:?} is not a number", LOSSES_HEADER[k]),
+                )
             })
         };
         let req = |k: usize| -> Result<f64, ReportError> {
             num(k)?.ok_or_else(|| csv_err(line, format!("column {} is empty", LOSSES_HEADER[k])))
         };
         let epoch = field(0).parse::<usize>().map_err(|_| {
-            csv_err(line, format!("column epoch: {:?} is not an epoch number", field(0)))
+            csv_err(
+                line,
+                format!("column epoch: {:?} is not an epoch number", field(0)),
+            )
         })?;
         out.push(EpochRecord {
             epoch,
@@ -135,7 +141,14 @@ mod tests {
         let p = dir.path().join("losses.csv");
         let mut epochs = vec![rec(1, Some(0.7)), rec(2, None), rec(3, Some(f64::NAN))];
         epochs[1].val_auroc = Some(0.875);
-        write_losses_csv(&p, &TrainingCurve { epochs: epochs.clone(), best_epoch: Some(1) }).unwrap();
+        write_losses_csv(
+            &p,
+            &TrainingCurve {
+                epochs: epochs.clone(),
+                best_epoch: Some(1),
+            },
+        )
+        .unwrap();
         let text = std::fs::read_to_string(&p).unwrap();
         assert_eq!(
             text.lines().next(),
@@ -146,7 +159,10 @@ mod tests {
         assert_eq!(back[0], epochs[0]);
         assert_eq!(back[1], epochs[1]);
         assert!(back[2].holdout_loss.unwrap().is_nan());
-        assert_eq!(back[0].train_recon.to_bits(), epochs[0].train_recon.to_bits());
+        assert_eq!(
+            back[0].train_recon.to_bits(),
+            epochs[0].train_recon.to_bits()
+        );
     }
 
     #[test]
@@ -163,13 +179,18 @@ mod tests {
 
         std::fs::write(&p, "epoch,train_loss,train_recon,train_kl,holdout_loss,val_auroc,seconds\n1,0.5,0.4,0.1,,,1\n2,abc,0.4,0.1,,,1\n").unwrap();
         let e = read_losses_csv(&p).unwrap_err().to_string();
-        assert!(e.contains("l.csv") && e.contains("line 3") && e.contains("train_loss"), "{e}");
+        assert!(
+            e.contains("l.csv") && e.contains("line 3") && e.contains("train_loss"),
+            "{e}"
+        );
 
         std::fs::write(&p, "epoch,train_loss\n1,0.5\n").unwrap();
         let e = read_losses_csv(&p).unwrap_err().to_string();
         assert!(e.contains("missing column train_recon"), "{e}");
 
-        let e = read_losses_csv(&dir.path().join("none.csv")).unwrap_err().to_string();
+        let e = read_losses_csv(&dir.path().join("none.csv"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("none.csv"), "{e}");
     }
 }

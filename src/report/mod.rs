@@ -191,28 +191,39 @@ pub fn render_eval_report(r: &EvalReport) -> Result<String, ReportError> {
         count(None),
         num(r.threshold)
     );
-    b.push_str("<h2>Metrics</h2>\n");
+    // Metrics and ROC side by side: the table is narrow, the ROC square.
+    b.push_str("<div class=\"row\">\n<div>\n<h2>Metrics</h2>\n");
     let rows: Vec<(bool, Vec<Cell>)> = r
         .metrics
         .iter()
-        .map(|m| (false, vec![Cell::Text(m.name.clone()), Cell::Num(m.value.clone())]))
+        .map(|m| {
+            (
+                false,
+                vec![Cell::Text(m.name.clone()), Cell::Num(m.value.clone())],
+            )
+        })
         .collect();
     b.push_str(&table(&["metric", "value"], &rows));
-    b.push_str("<h2>Score distribution</h2>\n");
+    b.push_str("</div>\n<div class=\"narrow\">\n<h2>ROC</h2>\n");
+    let auroc = r
+        .auroc
+        .map_or_else(|| "n/a".to_string(), |a| format!("{a:.3}"));
+    b.push_str(&figure(
+        &plots::roc_svg(r)?,
+        &format!("ROC of the labelled runs, AUROC = {auroc}; the dot is the operating point of the threshold."),
+    ));
+    b.push_str("</div>\n</div>\n<h2>Score distribution</h2>\n");
     let mut cap = String::from(
         "Anomaly score of every run, one row per group of runs recorded under similar conditions; \
          a run is flagged anomalous when its score is above the dashed threshold.",
     );
     if non_finite > 0 {
-        let _ = write!(cap, " {non_finite} run(s) with a non-finite score are not drawn.");
+        let _ = write!(
+            cap,
+            " {non_finite} run(s) with a non-finite score are not drawn."
+        );
     }
     b.push_str(&figure(&plots::score_distribution_svg(r)?, &cap));
-    b.push_str("<h2>ROC</h2>\n");
-    let auroc = r.auroc.map_or_else(|| "n/a".to_string(), |a| format!("{a:.3}"));
-    b.push_str(&figure(
-        &plots::roc_svg(r)?,
-        &format!("ROC of the labelled runs, AUROC = {auroc}; the dot is the operating point of the threshold."),
-    ));
     b.push_str("<h2>Runs</h2>\n<p class=\"note\">Highest score first; misclassified runs highlighted.</p>\n");
     let mut order: Vec<usize> = (0..r.runs.len()).collect();
     let key = |i: usize| {
@@ -243,7 +254,10 @@ pub fn render_eval_report(r: &EvalReport) -> Result<String, ReportError> {
             )
         })
         .collect();
-    b.push_str(&table(&["run", "group", "label", "score", "predicted"], &rows));
+    b.push_str(&table(
+        &["run", "group", "label", "score", "predicted"],
+        &rows,
+    ));
     Ok(page(&r.title, &b))
 }
 
@@ -256,8 +270,15 @@ pub fn write_eval_report(dir: &Path, r: &EvalReport) -> Result<PathBuf, ReportEr
 /// The training report as HTML text (what [`write_training_report`] writes).
 pub fn render_training_report(c: &TrainingCurve) -> Result<String, ReportError> {
     let mut b = String::from("<h1>Training</h1>\n");
-    let total: f64 = c.epochs.iter().map(|e| e.seconds).filter(|s| s.is_finite()).sum();
-    let best = c.best_epoch.and_then(|k| c.epochs.iter().find(|e| e.epoch == k));
+    let total: f64 = c
+        .epochs
+        .iter()
+        .map(|e| e.seconds)
+        .filter(|s| s.is_finite())
+        .sum();
+    let best = c
+        .best_epoch
+        .and_then(|k| c.epochs.iter().find(|e| e.epoch == k));
     let _ = write!(
         b,
         "<p class=\"meta\">{} epochs · {:.1} s in all",
@@ -286,7 +307,10 @@ pub fn render_training_report(c: &TrainingCurve) -> Result<String, ReportError> 
     ));
     if let Some(svg) = plots::training_auroc_svg(c) {
         b.push_str("<h2>Validation AUROC</h2>\n");
-        b.push_str(&figure(&svg?, "AUROC on the validation split per epoch; 0.5 is chance."));
+        b.push_str(&figure(
+            &svg?,
+            "AUROC on the validation split per epoch; 0.5 is chance.",
+        ));
     }
     b.push_str("<h2>Epochs</h2>\n");
     let opt = |v: Option<f64>| v.map(num).unwrap_or_default();
@@ -309,7 +333,15 @@ pub fn render_training_report(c: &TrainingCurve) -> Result<String, ReportError> 
         })
         .collect();
     b.push_str(&table(
-        &["epoch", "train loss", "recon", "KL", "hold-out", "val AUROC", "seconds"],
+        &[
+            "epoch",
+            "train loss",
+            "recon",
+            "KL",
+            "hold-out",
+            "val AUROC",
+            "seconds",
+        ],
         &rows,
     ));
     Ok(page("checkup: training", &b))
