@@ -426,6 +426,8 @@ pub(crate) fn channel_scores_svg(r: &RunReport) -> Result<String, ReportError> {
         if n == 0 {
             return draw_note(&body, "no channel scores");
         }
+        // Bars grow from zero, or from the axis floor on a log axis.
+        let base = if x.is_log() { x.lo() } else { x.clamp(0.0) };
         for (rank, &i) in order.iter().enumerate() {
             let c = &r.channels[i];
             let color = if r.top.contains(&i) { TOP } else { OTHER };
@@ -433,7 +435,7 @@ pub(crate) fn channel_scores_svg(r: &RunReport) -> Result<String, ReportError> {
             if c.score.is_finite() {
                 let end = x.clamp(c.score);
                 chart.draw_series(std::iter::once(Rectangle::new(
-                    [(x.lo(), yc - 0.36), (end, yc + 0.36)],
+                    [(base, yc - 0.36), (end, yc + 0.36)],
                     color.filled(),
                 )))?;
             }
