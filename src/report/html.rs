@@ -9,7 +9,7 @@ use std::fmt::Write as _;
 
 /// Escapes text for HTML element content and attribute values: every run, channel, group and
 /// model name goes through here, since names come from files we did not write.
-pub fn escape(s: &str) -> String {
+pub(crate) fn escape(s: &str) -> String {
     let mut out = String::with_capacity(s.len());
     for c in s.chars() {
         match c {

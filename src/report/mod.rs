@@ -10,7 +10,7 @@
 //! and Fig. 4 (score distribution grouped by recording condition, with the threshold).
 
 mod axis;
-pub mod html;
+mod html;
 mod losses;
 mod plots;
 mod types;
