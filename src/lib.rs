@@ -13,3 +13,4 @@ pub mod fsutil;
 pub mod metrics;
 pub mod scaler;
 pub mod windows;
+pub mod report;
