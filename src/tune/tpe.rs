@@ -490,6 +490,26 @@ pub(crate) mod tests {
         -((x2 - b * x1 * x1 + c * x1 - 6.0).powi(2) + 10.0 * (1.0 - t) * x1.cos() + 10.0)
     }
 
+    /// A shifted, rotated quadratic with a narrow valley: optimum 0 at (1.3, -2.1), the valley
+    /// 20 times narrower across than along, at 30 degrees to the axes. Maximised (negated).
+    pub(crate) fn neg_narrow_quadratic(p: &Params) -> f64 {
+        let (dx, dy) = (
+            p.get_f64("x1").unwrap() - 1.3,
+            p.get_f64("x2").unwrap() + 2.1,
+        );
+        let (s, c) = 30f64.to_radians().sin_cos();
+        let (u, v) = (c * dx + s * dy, -s * dx + c * dy);
+        -(u * u + 400.0 * v * v)
+    }
+
+    fn square_space() -> SearchSpace {
+        SearchSpace::new()
+            .float("x1", -5.0, 5.0, false)
+            .unwrap()
+            .float("x2", -5.0, 5.0, false)
+            .unwrap()
+    }
+
     fn branin_space() -> SearchSpace {
         SearchSpace::new()
             .float("x1", -5.0, 10.0, false)
@@ -498,39 +518,53 @@ pub(crate) mod tests {
             .unwrap()
     }
 
+    /// Mean best value of TPE and of random search over `seeds` seeds (40 trials each), and on
+    /// how many seeds TPE found the better optimum.
+    fn compare(
+        space: &SearchSpace,
+        dir: Direction,
+        f: fn(&Params) -> f64,
+        seeds: u64,
+    ) -> (f64, f64, usize) {
+        let (mut t, mut r, mut wins) = (0.0, 0.0, 0);
+        for seed in 0..seeds {
+            let a = best(&run(space, TpeSettings::with_seed(seed), dir, 40, f), dir);
+            let b = best(&run(space, TpeSettings::random(seed), dir, 40, f), dir);
+            t += a;
+            r += b;
+            wins += usize::from(dir.better(a, b));
+        }
+        let out = (t / seeds as f64, r / seeds as f64, wins);
+        println!(
+            "TPE mean best {:.4}, random {:.4}, TPE better in {}/{seeds}",
+            out.0, out.1, out.2
+        );
+        out
+    }
+
+    // Over 100 seeds (see `tpe_vs_random_over_100_seeds`) TPE wins about 70 % of the seeds on
+    // both 2-d functions, as Optuna's univariate TPE does; 20 seeds and a 60 % bar keep the
+    // test meaningful without resting on a lucky draw.
     #[test]
     fn tpe_beats_random_search_on_branin() {
-        let space = branin_space();
-        let (mut tpe_sum, mut rnd_sum, mut wins) = (0.0, 0.0, 0);
-        for seed in 0..10 {
-            let tpe = best(
-                &run(
-                    &space,
-                    TpeSettings::with_seed(seed),
-                    Direction::Maximize,
-                    40,
-                    neg_branin,
-                ),
-                Direction::Maximize,
-            );
-            let rnd = best(
-                &run(
-                    &space,
-                    TpeSettings::random(seed),
-                    Direction::Maximize,
-                    40,
-                    neg_branin,
-                ),
-                Direction::Maximize,
-            );
-            tpe_sum += tpe;
-            rnd_sum += rnd;
-            wins += usize::from(tpe > rnd);
-        }
-        let (tpe_mean, rnd_mean) = (tpe_sum / 10.0, rnd_sum / 10.0);
+        let (tpe, rnd, wins) = compare(&branin_space(), Direction::Maximize, neg_branin, 20);
         assert!(
-            tpe_mean > rnd_mean && wins >= 7,
-            "TPE mean best {tpe_mean:.4}, random {rnd_mean:.4}, TPE better in {wins}/10"
+            tpe > rnd && wins >= 12,
+            "TPE mean best {tpe:.4}, random {rnd:.4}, TPE better in {wins}/20"
+        );
+    }
+
+    #[test]
+    fn tpe_beats_random_search_on_narrow_rotated_quadratic() {
+        let (tpe, rnd, wins) = compare(
+            &square_space(),
+            Direction::Maximize,
+            neg_narrow_quadratic,
+            20,
+        );
+        assert!(
+            tpe > rnd && wins >= 12,
+            "TPE mean best {tpe:.4}, random {rnd:.4}, TPE better in {wins}/20"
         );
     }
 
@@ -560,7 +594,14 @@ pub(crate) mod tests {
     #[test]
     fn tpe_beats_random_search_on_mixed_categorical_log_int_space() {
         let space = mixed_space();
-        let (mut tpe_sum, mut rnd_sum, mut wins, mut good_cat) = (0.0, 0.0, 0, 0);
+        let (tpe, rnd, wins) = compare(&space, Direction::Minimize, mixed, 20);
+        assert!(
+            tpe < rnd && wins >= 13,
+            "TPE mean best {tpe:.4}, random {rnd:.4}, TPE better in {wins}/20"
+        );
+        // After start-up, TPE mostly proposes the good category; random would pick "b" a
+        // quarter of the time (50 of 200 late trials).
+        let mut good_cat = 0;
         for seed in 0..10 {
             let h = run(
                 &space,
@@ -569,36 +610,57 @@ pub(crate) mod tests {
                 40,
                 mixed,
             );
-            let tpe = best(&h, Direction::Minimize);
-            let rnd = best(
-                &run(
-                    &space,
-                    TpeSettings::random(seed),
-                    Direction::Minimize,
-                    40,
-                    mixed,
-                ),
-                Direction::Minimize,
-            );
-            tpe_sum += tpe;
-            rnd_sum += rnd;
-            wins += usize::from(tpe < rnd);
-            // After start-up, TPE should mostly propose the good category.
             good_cat += h[20..]
                 .iter()
                 .filter(|t| t.params.get_str("opt").unwrap() == "b")
                 .count();
         }
-        let (tpe_mean, rnd_mean) = (tpe_sum / 10.0, rnd_sum / 10.0);
-        assert!(
-            tpe_mean < rnd_mean && wins >= 7,
-            "TPE mean best {tpe_mean:.4}, random {rnd_mean:.4}, TPE better in {wins}/10"
-        );
-        // Random would pick "b" a quarter of the time (50 of 200).
         assert!(
             good_cat > 100,
             "good category in {good_cat}/200 late trials"
         );
+    }
+
+    /// The figures behind the two comparisons above, over 100 seeds (run with `--ignored`).
+    #[test]
+    #[ignore = "statistics over 100 seeds; run by hand"]
+    fn tpe_vs_random_over_100_seeds() {
+        type Objective = fn(&Params) -> f64;
+        let cases: [(&str, SearchSpace, Direction, Objective); 3] = [
+            (
+                "neg_branin",
+                branin_space(),
+                Direction::Maximize,
+                neg_branin,
+            ),
+            (
+                "narrow_quadratic",
+                square_space(),
+                Direction::Maximize,
+                neg_narrow_quadratic,
+            ),
+            ("mixed", mixed_space(), Direction::Minimize, mixed),
+        ];
+        for (name, space, dir, f) in cases {
+            for budget in [40, 60] {
+                let (mut t, mut r, mut wins) = (0.0, 0.0, 0);
+                for seed in 0..100 {
+                    let a = best(
+                        &run(&space, TpeSettings::with_seed(seed), dir, budget, f),
+                        dir,
+                    );
+                    let b = best(&run(&space, TpeSettings::random(seed), dir, budget, f), dir);
+                    t += a;
+                    r += b;
+                    wins += usize::from(dir.better(a, b));
+                }
+                println!(
+                    "{name}: {budget} trials, 100 seeds: TPE mean best {:.4}, random {:.4}, TPE better in {wins}/100",
+                    t / 100.0,
+                    r / 100.0
+                );
+            }
+        }
     }
 
     #[test]
