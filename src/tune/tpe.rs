@@ -287,7 +287,7 @@ impl Axis {
         }
     }
 
-    fn to_axis(&self, v: &ParamValue) -> f64 {
+    fn axis_of(&self, v: &ParamValue) -> f64 {
         let x = match v {
             ParamValue::Int(i) => *i as f64,
             ParamValue::Float(f) => *f,
@@ -298,7 +298,7 @@ impl Axis {
 
     /// Maps an axis point back to a value of the distribution (rounded for ints, clamped so
     /// float rounding in exp/ln never leaves the bounds).
-    fn from_axis(&self, y: f64, d: &Distribution) -> ParamValue {
+    fn value_at(&self, y: f64, d: &Distribution) -> ParamValue {
         let x = if self.log { y.exp() } else { y };
         match (self.int, d) {
             (Some((lo, hi)), _) => ParamValue::Int((x.round() as i64).clamp(lo, hi)),
@@ -337,7 +337,7 @@ fn sample_random(d: &Distribution, rng: &mut ChaCha8Rng) -> ParamValue {
         _ => {
             let axis = Axis::of(d).expect("numeric distribution");
             let y = rng.random_range(axis.low..=axis.high);
-            axis.from_axis(y, d)
+            axis.value_at(y, d)
         }
     }
 }
@@ -375,13 +375,13 @@ fn sample_tpe(
         _ => {
             let axis = Axis::of(d).expect("numeric distribution");
             let obs = |vals: &[ParamValue]| -> Vec<f64> {
-                vals.iter().map(|v| axis.to_axis(v)).collect()
+                vals.iter().map(|v| axis.axis_of(v)).collect()
             };
             let l = NumericParzen::new(&obs(below), &wb, axis.low, axis.high, axis.discrete, ps);
             let g = NumericParzen::new(&obs(above), &wa, axis.low, axis.high, axis.discrete, ps);
             best_of(n_cand, rng, |r| {
-                let v = axis.from_axis(l.sample(r), d);
-                let y = axis.to_axis(&v);
+                let v = axis.value_at(l.sample(r), d);
+                let y = axis.axis_of(&v);
                 let score = l.log_pdf(y) - g.log_pdf(y);
                 (v, score)
             })
