@@ -1262,9 +1262,14 @@ mod tests {
         );
         assert!(t[0].finished_unix.is_some());
         // The other host's trial can still be cleared by its missing heartbeat.
-        std::thread::sleep(Duration::from_millis(30));
+        s.conn
+            .execute(
+                "UPDATE trials SET heartbeat_unix = heartbeat_unix - 3600 WHERE number IN (2, 3)",
+                [],
+            )
+            .unwrap();
         s.heartbeat(3).unwrap();
-        assert_eq!(s.fail_stale(Duration::from_millis(20)).unwrap(), [2]);
+        assert_eq!(s.fail_stale(Duration::from_secs(600)).unwrap(), [2]);
         assert_eq!(s.trial(2).unwrap().state, Failed);
         assert_eq!(s.trial(3).unwrap().state, Running);
     }
@@ -1326,6 +1331,45 @@ mod tests {
         )
         .unwrap_err();
         assert!(e.to_string().contains("no/such/dir.sqlite"), "{e}");
+    }
+
+    #[test]
+    fn foreign_files_and_newer_schemas_are_errors_not_panics() {
+        let dir = tempfile::tempdir().unwrap();
+        let junk = dir.path().join("notes.txt");
+        std::fs::write(&junk, "window,hidden\n".repeat(200)).unwrap();
+        let e = Study::open(
+            &junk,
+            "s",
+            &SearchSpace::paper(),
+            Direction::Maximize,
+            TpeSettings::default(),
+        )
+        .unwrap_err();
+        assert!(
+            matches!(e, StudyError::Sqlite { .. }) && e.to_string().contains("notes.txt"),
+            "{e}"
+        );
+
+        let path = dir.path().join("s.db");
+        let s = open(&path);
+        s.conn
+            .execute(
+                "UPDATE checkup_meta SET value = '2' WHERE key = 'schema_version'",
+                [],
+            )
+            .unwrap();
+        drop(s);
+        let e = Study::open(
+            &path,
+            "s",
+            &SearchSpace::paper(),
+            Direction::Maximize,
+            TpeSettings::default(),
+        )
+        .unwrap_err();
+        assert!(matches!(e, StudyError::SchemaVersion { .. }), "{e}");
+        assert!(e.to_string().contains("schema version 2"), "{e}");
     }
 
     #[test]
