@@ -14,3 +14,4 @@ pub mod metrics;
 pub mod scaler;
 pub mod windows;
 pub mod report;
+pub mod tune;
