@@ -9,3 +9,5 @@
 
 pub mod fsutil;
 pub mod metrics;
+pub mod baseline;
+pub mod sim;

@@ -1,0 +1,458 @@
+//! Dataset presets: the paper's protocol (`paper`, ~470 runs) and a scaled-down copy for tests
+//! and the demo (`small`).
+//!
+//! | split | paper | small | content |
+//! |---|---|---|---|
+//! | pretrain | 250 | 20 | label `unknown`; all six instances, all trajectories, 15-50 s (small: 10-20 s), ~15 % carry a defect |
+//! | train | 66 | 12 | normal checkup runs of instances 2 and 4 right after maintenance (wear <= 0.05), winter/spring, dry/wet |
+//! | knn | 20 | 6 | normal checkup runs of instances 1 and 3 in normal operation (wear 0.25-0.5) |
+//! | val | 30 (15/15) | 10 (5/5) | instances 1-3; defects steering and tire only |
+//! | test | 100 (50/50) | 24 (12/12) | instances 1-5, all six defects over a range of severities, all seasons and weathers, including normal runs in heavy rain and without target |
+//!
+//! Labelled splits come in groups of runs recorded under the same conditions (same instance,
+//! weather, season, track, target; the defect and its wheel too), as the paper's test set does;
+//! the manifest's `group` names them (`i3-rain-winter`, `i2-dry-summer-tire`, ...).
+
+use super::SimError;
+use super::noise::{mix64, stream, uniform};
+use super::spec::{
+    CHECKUP_DURATION_S, Defect, DefectKind, Label, N_TRACKS, RunSpec, Season, Split,
+    Trajectory, Weather,
+};
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use std::collections::BTreeMap;
+use std::fmt;
+use std::str::FromStr;
+
+/// A named dataset layout.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Preset {
+    /// The paper's sizes.
+    Paper,
+    /// Same structure, scaled down for tests and `checkup demo`.
+    Small,
+}
+
+impl Preset {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Preset::Paper => "paper",
+            Preset::Small => "small",
+        }
+    }
+}
+
+impl fmt::Display for Preset {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl FromStr for Preset {
+    type Err = SimError;
+    fn from_str(s: &str) -> Result<Self, SimError> {
+        match s {
+            "paper" => Ok(Preset::Paper),
+            "small" => Ok(Preset::Small),
+            _ => Err(SimError::InvalidSpec {
+                field: "preset",
+                reason: format!("unknown preset {s:?}; expected paper or small"),
+            }),
+        }
+    }
+}
+
+/// Conditions shared by a group of runs.
+#[derive(Debug, Clone, Copy)]
+struct Cond {
+    instance: u8,
+    weather: Weather,
+    season: Season,
+    target: bool,
+    track: u8,
+}
+
+struct Builder {
+    rng: ChaCha8Rng,
+    seed: u64,
+    specs: Vec<RunSpec>,
+    groups: BTreeMap<String, usize>,
+}
+
+impl Builder {
+    fn run_seed(&self) -> u64 {
+        mix64(self.seed ^ mix64(0xD5_0000 + self.specs.len() as u64))
+    }
+
+    fn pick<T: Copy>(&mut self, xs: &[T]) -> T {
+        xs[self.rng.random_range(0..xs.len())]
+    }
+
+    fn weighted<T: Copy>(&mut self, xs: &[(T, f64)]) -> T {
+        let total: f64 = xs.iter().map(|x| x.1).sum();
+        let mut u = uniform(&mut self.rng, 0.0, total);
+        for &(x, w) in xs {
+            if u < w {
+                return x;
+            }
+            u -= w;
+        }
+        xs[xs.len() - 1].0
+    }
+
+    /// A unique group label for `c` (and the defect, for anomalous groups).
+    fn group_label(&mut self, c: &Cond, defect: Option<DefectKind>) -> String {
+        let mut g = format!("i{}-{}-{}", c.instance, c.weather, c.season);
+        if !c.target {
+            g.push_str("-notarget");
+        }
+        if let Some(d) = defect {
+            g.push('-');
+            g.push_str(d.as_str());
+        }
+        let n = self.groups.entry(g.clone()).or_insert(0);
+        *n += 1;
+        if *n > 1 {
+            g = format!("{g}-{n}");
+        }
+        g
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn push(
+        &mut self,
+        split: Split,
+        label: Label,
+        c: &Cond,
+        trajectory: Trajectory,
+        duration_s: f64,
+        wear: f64,
+        defect: Option<Defect>,
+        group: &str,
+    ) {
+        let seed = self.run_seed();
+        self.specs.push(RunSpec {
+            split,
+            label,
+            instance: c.instance,
+            trajectory,
+            duration_s,
+            weather: c.weather,
+            season: c.season,
+            target: c.target,
+            wear,
+            track: c.track,
+            defect,
+            group: group.to_string(),
+            seed,
+        });
+    }
+
+    fn cond(&mut self, instances: &[u8], weathers: &[(Weather, f64)], seasons: &[Season]) -> Cond {
+        Cond {
+            instance: self.pick(instances),
+            weather: self.weighted(weathers),
+            season: self.pick(seasons),
+            target: true,
+            track: self.rng.random_range(0..N_TRACKS),
+        }
+    }
+
+    /// A group of `n` normal checkup runs under `c`, wear drawn from `wear`.
+    fn normal_group(&mut self, split: Split, c: Cond, n: usize, wear: (f64, f64)) {
+        let g = self.group_label(&c, None);
+        for _ in 0..n {
+            let w = uniform(&mut self.rng, wear.0, wear.1);
+            self.push(split, Label::Normal, &c, Trajectory::Checkup, CHECKUP_DURATION_S, w, None, &g);
+        }
+    }
+
+    /// A group of `n` checkup runs with defect `kind` at severities spread over `sev`.
+    fn defect_group(&mut self, split: Split, c: Cond, n: usize, kind: DefectKind, sev: (f64, f64)) {
+        let corner = self.pick(kind.corners());
+        let g = self.group_label(&c, Some(kind));
+        for j in 0..n {
+            let f = if n > 1 { j as f64 / (n - 1) as f64 } else { 1.0 };
+            let severity = round3(sev.0 + f * (sev.1 - sev.0));
+            let w = uniform(&mut self.rng, 0.1, 0.5);
+            let d = Defect {
+                kind,
+                severity,
+                corner,
+            };
+            self.push(split, Label::Anomalous, &c, Trajectory::Checkup, CHECKUP_DURATION_S, w, Some(d), &g);
+        }
+    }
+}
+
+fn round3(x: f64) -> f64 {
+    (x * 1000.0).round() / 1000.0
+}
+
+const DRY_WET: &[(Weather, f64)] = &[(Weather::Dry, 0.7), (Weather::Wet, 0.3)];
+const ANY_WEATHER: &[(Weather, f64)] = &[(Weather::Dry, 0.55), (Weather::Wet, 0.3), (Weather::Rain, 0.15)];
+
+/// The run specs of `preset` with dataset seed `seed`, in file order (pretrain, train, knn,
+/// val, test).
+pub fn preset_specs(preset: Preset, seed: u64) -> Vec<RunSpec> {
+    let mut b = Builder {
+        rng: stream(seed, 0x9E5E7),
+        seed,
+        specs: Vec::new(),
+        groups: BTreeMap::new(),
+    };
+    let small = preset == Preset::Small;
+    let n_pre = if small { 20 } else { 250 };
+    for _ in 0..n_pre {
+        pretrain_run(&mut b, small);
+    }
+    // Train: instances 2 and 4 right after the annual maintenance (late winter / spring).
+    let n_train = if small { 12 } else { 66 };
+    let per_group = if small { 3 } else { 6 };
+    let mut left = n_train;
+    let mut inst_i = 0;
+    while left > 0 {
+        let n = per_group.min(left);
+        let mut c = b.cond(&[2], DRY_WET, &[Season::Winter, Season::Spring]);
+        c.instance = [2, 4][inst_i % 2];
+        c.track = b.rng.random_range(0..3);
+        inst_i += 1;
+        b.normal_group(Split::Train, c, n, (0.0, 0.05));
+        left -= n;
+    }
+    // KNN: instances 1 and 3 in normal operation.
+    let n_knn = if small { 6 } else { 20 };
+    let per_group = if small { 3 } else { 5 };
+    for g in 0..n_knn / per_group {
+        let mut c = b.cond(&[1], DRY_WET, &[Season::Spring, Season::Summer, Season::Autumn]);
+        c.instance = [1, 3][g % 2];
+        b.normal_group(Split::Knn, c, per_group, (0.25, 0.5));
+    }
+    // Validation: instances 1-3, steering and tire defects only.
+    let (n_val_groups, per_group) = if small { (1, 5) } else { (3, 5) };
+    for g in 0..n_val_groups {
+        let mut c = b.cond(&[1, 2, 3], DRY_WET, Season::ALL);
+        c.instance = (g % 3) as u8 + 1;
+        b.normal_group(Split::Val, c, per_group, (0.1, 0.5));
+    }
+    if small {
+        let c = b.cond(&[1, 2, 3], DRY_WET, Season::ALL);
+        b.defect_group(Split::Val, c, 3, DefectKind::Steering, (1.2, 2.0));
+        let c = b.cond(&[1, 2, 3], DRY_WET, Season::ALL);
+        b.defect_group(Split::Val, c, 2, DefectKind::Tire, (1.0, 1.6));
+    } else {
+        let c = b.cond(&[1, 2, 3], DRY_WET, Season::ALL);
+        b.defect_group(Split::Val, c, 5, DefectKind::Steering, (0.8, 2.0));
+        let c = b.cond(&[1, 2, 3], DRY_WET, Season::ALL);
+        b.defect_group(Split::Val, c, 5, DefectKind::Tire, (0.5, 1.6));
+        let c = b.cond(&[1, 2, 3], DRY_WET, Season::ALL);
+        let kind = b.pick(&[DefectKind::Steering, DefectKind::Tire]);
+        let r = kind.severity_range();
+        b.defect_group(Split::Val, c, 5, kind, r);
+    }
+    // Test: instances 1-5 over the year.
+    test_split(&mut b, small);
+    b.specs
+}
+
+fn pretrain_run(b: &mut Builder, small: bool) {
+    let c = Cond {
+        instance: b.rng.random_range(1..=6),
+        weather: b.weighted(ANY_WEATHER),
+        season: b.pick(Season::ALL),
+        target: uniform(&mut b.rng, 0.0, 1.0) < 0.8,
+        track: b.rng.random_range(0..N_TRACKS),
+    };
+    let kind = b.weighted(&[(0u8, 0.2), (1, 0.25), (2, 0.15), (3, 0.15), (4, 0.25)]);
+    let (lo, hi) = if small { (10.0, 20.0) } else { (15.0, 50.0) };
+    let dur = (uniform(&mut b.rng, lo, hi) * 10.0).round() / 10.0;
+    let r = &mut b.rng;
+    let (traj, dur) = match kind {
+        0 => (Trajectory::Checkup, CHECKUP_DURATION_S),
+        1 => (
+            Trajectory::Straight {
+                v_max_kmh: round3(uniform(r, 30.0, 100.0)),
+            },
+            dur,
+        ),
+        2 => {
+            let radius_m = round3(uniform(r, 15.0, 60.0));
+            let a_y = uniform(r, 1.0, 3.5);
+            let v_kmh = round3(((a_y * radius_m).sqrt() * 3.6).min(60.0));
+            (Trajectory::Circle { radius_m, v_kmh }, dur)
+        }
+        3 => (
+            Trajectory::Slalom {
+                v_kmh: round3(uniform(r, 15.0, 40.0)),
+                spacing_m: round3(uniform(r, 12.0, 30.0)),
+                amplitude_m: round3(uniform(r, 0.5, 1.5)),
+            },
+            dur,
+        ),
+        _ => (
+            Trajectory::StopAndGo {
+                v_max_kmh: round3(uniform(r, 20.0, 60.0)),
+            },
+            dur,
+        ),
+    };
+    let wear = uniform(&mut b.rng, 0.0, 0.8);
+    let defect = if uniform(&mut b.rng, 0.0, 1.0) < 0.15 {
+        let kind = b.pick(DefectKind::ALL);
+        let (lo, hi) = kind.severity_range();
+        Some(Defect {
+            kind,
+            severity: round3(uniform(&mut b.rng, lo, hi)),
+            corner: b.pick(kind.corners()),
+        })
+    } else {
+        None
+    };
+    // Pre-training runs are not grouped into sessions: the group is just the condition.
+    let mut g = format!("i{}-{}-{}", c.instance, c.weather, c.season);
+    if !c.target {
+        g.push_str("-notarget");
+    }
+    b.push(Split::Pretrain, Label::Unknown, &c, traj, dur, wear, defect, &g);
+}
+
+fn test_split(b: &mut Builder, small: bool) {
+    use Season::*;
+    use Weather::*;
+    let cond = |instance, weather, season, target, b: &mut Builder| Cond {
+        instance,
+        weather,
+        season,
+        target,
+        track: b.rng.random_range(0..N_TRACKS),
+    };
+    // Normal groups: (instance, weather, season, target).
+    let normal: &[(u8, Weather, Season, bool)] = if small {
+        &[(3, Dry, Summer, true), (5, Rain, Autumn, true), (1, Wet, Winter, false)]
+    } else {
+        &[
+            (1, Dry, Summer, true),
+            (2, Wet, Autumn, true),
+            (3, Dry, Winter, true),
+            (4, Rain, Autumn, true),
+            (5, Dry, Spring, true),
+            (1, Wet, Winter, true),
+            (2, Dry, Summer, false),
+            (3, Wet, Spring, true),
+            (4, Dry, Summer, true),
+            (5, Wet, Winter, true),
+        ]
+    };
+    let per_group = if small { 4 } else { 5 };
+    for &(i, w, s, t) in normal {
+        let c = cond(i, w, s, t, b);
+        b.normal_group(Split::Test, c, per_group, (0.1, 0.6));
+    }
+    // Anomalous groups: (defect, severity range, instance, weather, season).
+    let anomalous: &[(DefectKind, (f64, f64), u8, Weather, Season)] = if small {
+        &[
+            (DefectKind::Steering, (1.4, 2.0), 1, Dry, Spring),
+            (DefectKind::Tire, (1.0, 1.6), 2, Wet, Summer),
+            (DefectKind::Damper, (0.8, 0.95), 3, Dry, Autumn),
+            (DefectKind::RearWss, (5.0, 8.0), 4, Dry, Winter),
+            (DefectKind::FrontWss, (0.7, 1.0), 5, Wet, Spring),
+            (DefectKind::Battery, (0.8, 1.0), 1, Dry, Summer),
+        ]
+    } else {
+        &[
+            (DefectKind::Steering, (0.7, 0.9), 1, Dry, Spring),
+            (DefectKind::Steering, (1.4, 1.8), 1, Dry, Spring),
+            (DefectKind::Tire, (0.4, 0.8), 2, Wet, Summer),
+            (DefectKind::Tire, (1.0, 1.6), 3, Dry, Autumn),
+            (DefectKind::Damper, (0.5, 0.75), 4, Dry, Spring),
+            (DefectKind::Damper, (0.8, 0.95), 5, Wet, Winter),
+            (DefectKind::RearWss, (1.5, 8.0), 2, Dry, Winter),
+            (DefectKind::FrontWss, (0.3, 1.0), 3, Wet, Summer),
+            (DefectKind::Battery, (0.4, 0.7), 4, Dry, Autumn),
+            (DefectKind::Battery, (0.75, 1.0), 5, Dry, Summer),
+        ]
+    };
+    let per_group = if small { 2 } else { 5 };
+    for &(kind, sev, i, w, s) in anomalous {
+        let c = cond(i, w, s, true, b);
+        b.defect_group(Split::Test, c, per_group, kind, sev);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn count(specs: &[RunSpec], split: Split, label: Label) -> usize {
+        specs.iter().filter(|s| s.split == split && s.label == label).count()
+    }
+
+    #[test]
+    fn paper_preset_has_the_paper_sizes_and_composition() {
+        let s = preset_specs(Preset::Paper, 42);
+        assert_eq!(count(&s, Split::Pretrain, Label::Unknown), 250);
+        assert_eq!(count(&s, Split::Train, Label::Normal), 66);
+        assert_eq!(count(&s, Split::Knn, Label::Normal), 20);
+        assert_eq!(count(&s, Split::Val, Label::Normal), 15);
+        assert_eq!(count(&s, Split::Val, Label::Anomalous), 15);
+        assert_eq!(count(&s, Split::Test, Label::Normal), 50);
+        assert_eq!(count(&s, Split::Test, Label::Anomalous), 50);
+        let pre_def = s
+            .iter()
+            .filter(|r| r.split == Split::Pretrain && r.defect.is_some())
+            .count();
+        assert!((25..=50).contains(&pre_def), "{pre_def}");
+        let by = |split: Split| -> Vec<u8> {
+            let mut v: Vec<u8> = s.iter().filter(|r| r.split == split).map(|r| r.instance).collect();
+            v.sort();
+            v.dedup();
+            v
+        };
+        assert_eq!(by(Split::Train), vec![2, 4]);
+        assert_eq!(by(Split::Knn), vec![1, 3]);
+        assert_eq!(by(Split::Val), vec![1, 2, 3]);
+        assert_eq!(by(Split::Test), vec![1, 2, 3, 4, 5]);
+        assert_eq!(by(Split::Pretrain), vec![1, 2, 3, 4, 5, 6]);
+        for r in s.iter().filter(|r| r.split == Split::Val && r.defect.is_some()) {
+            let k = r.defect.unwrap().kind;
+            assert!(k == DefectKind::Steering || k == DefectKind::Tire);
+        }
+        let test_kinds: std::collections::BTreeSet<_> = s
+            .iter()
+            .filter_map(|r| (r.split == Split::Test).then_some(r.defect.map(|d| d.kind)).flatten())
+            .collect();
+        assert_eq!(test_kinds.len(), 6);
+        assert!(s.iter().any(|r| r.split == Split::Test && r.label == Label::Normal && r.weather == Weather::Rain));
+        assert!(s.iter().any(|r| r.split == Split::Test && r.label == Label::Normal && !r.target));
+        assert!(s.iter().filter(|r| r.split != Split::Pretrain).all(|r| r.trajectory == Trajectory::Checkup));
+        assert!(s.iter().all(|r| r.validate().is_ok()));
+        let trajs: std::collections::BTreeSet<_> = s.iter().map(|r| r.trajectory.name()).collect();
+        assert_eq!(trajs.len(), 5);
+        // Unique seeds, and groups never mix conditions.
+        let seeds: std::collections::BTreeSet<_> = s.iter().map(|r| r.seed).collect();
+        assert_eq!(seeds.len(), s.len());
+        for r in &s {
+            for q in s.iter().filter(|q| q.group == r.group && q.split != Split::Pretrain) {
+                assert_eq!((q.instance, q.weather, q.season, q.target), (r.instance, r.weather, r.season, r.target));
+            }
+        }
+    }
+
+    #[test]
+    fn small_preset_keeps_the_structure_and_seeds_change_it() {
+        let s = preset_specs(Preset::Small, 1);
+        assert_eq!(s.len(), 20 + 12 + 6 + 10 + 24);
+        assert_eq!(count(&s, Split::Test, Label::Anomalous), 12);
+        let kinds: std::collections::BTreeSet<_> = s
+            .iter()
+            .filter(|r| r.split == Split::Test)
+            .filter_map(|r| r.defect.map(|d| d.kind))
+            .collect();
+        assert_eq!(kinds.len(), 6);
+        assert!(s.iter().filter(|r| r.split == Split::Pretrain).all(|r| r.duration_s <= 25.0));
+        assert_eq!(s, preset_specs(Preset::Small, 1));
+        assert_ne!(s, preset_specs(Preset::Small, 2));
+        assert!("huge".parse::<Preset>().is_err());
+    }
+}
