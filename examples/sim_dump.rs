@@ -10,7 +10,10 @@ fn main() {
         spec.defect = Some(Defect {
             kind: k.parse().expect("defect"),
             severity: s.parse().expect("severity"),
-            corner: a.get(5).map(|c| c.parse().expect("corner")).unwrap_or(Corner::Fl),
+            corner: a
+                .get(5)
+                .map(|c| c.parse().expect("corner"))
+                .unwrap_or(Corner::Fl),
         });
     }
     if let Some(w) = a.get(6) {

@@ -54,7 +54,11 @@ pub struct StatsKnn {
     features: Vec<f64>,
 }
 
-fn check(run: &[f32], n_channels: usize, what: impl Fn() -> String) -> Result<usize, BaselineError> {
+fn check(
+    run: &[f32],
+    n_channels: usize,
+    what: impl Fn() -> String,
+) -> Result<usize, BaselineError> {
     if run.is_empty() || run.len() % n_channels != 0 {
         return Err(BaselineError::Shape {
             what: what(),
@@ -166,7 +170,13 @@ impl StatsKnn {
         let mut d: Vec<f64> = self
             .features
             .chunks_exact(dim)
-            .map(|r| r.iter().zip(&q).map(|(a, b)| (a - b).powi(2)).sum::<f64>().sqrt())
+            .map(|r| {
+                r.iter()
+                    .zip(&q)
+                    .map(|(a, b)| (a - b).powi(2))
+                    .sum::<f64>()
+                    .sqrt()
+            })
             .collect();
         d.sort_by(f64::total_cmp);
         let k = self.k.min(d.len());
@@ -184,7 +194,12 @@ mod tests {
     /// A `[T, 2]` run: channel 0 = offset + small ramp, channel 1 = amplitude * alternating.
     fn run(offset: f32, amp: f32) -> Vec<f32> {
         (0..50)
-            .flat_map(|t| [offset + 0.01 * t as f32, if t % 2 == 0 { amp } else { -amp }])
+            .flat_map(|t| {
+                [
+                    offset + 0.01 * t as f32,
+                    if t % 2 == 0 { amp } else { -amp },
+                ]
+            })
             .collect()
     }
 
@@ -197,9 +212,16 @@ mod tests {
         let normal = b.score(&run(0.25, 1.0)).unwrap();
         let shifted = b.score(&run(3.0, 1.0)).unwrap();
         let noisy = b.score(&run(0.25, 4.0)).unwrap();
-        assert!(shifted > 5.0 * normal && noisy > 5.0 * normal, "{normal} {shifted} {noisy}");
+        assert!(
+            shifted > 5.0 * normal && noisy > 5.0 * normal,
+            "{normal} {shifted} {noisy}"
+        );
         // Kth >= Mean for the same k.
-        let kth = b.clone().with_reduction(Reduction::Kth).score(&run(3.0, 1.0)).unwrap();
+        let kth = b
+            .clone()
+            .with_reduction(Reduction::Kth)
+            .score(&run(3.0, 1.0))
+            .unwrap();
         assert!(kth >= shifted);
         // k larger than the reference set uses all of it.
         let all = StatsKnn::fit(&r, 2, 100).unwrap();
@@ -217,9 +239,18 @@ mod tests {
 
     #[test]
     fn bad_input_is_an_error_not_a_panic() {
-        assert_eq!(StatsKnn::fit(&[], 2, 5).unwrap_err(), BaselineError::NoReference);
-        assert_eq!(StatsKnn::fit(&[&[1.0]], 0, 5).unwrap_err(), BaselineError::NoChannels);
-        assert_eq!(StatsKnn::fit(&[&[1.0]], 1, 0).unwrap_err(), BaselineError::ZeroK);
+        assert_eq!(
+            StatsKnn::fit(&[], 2, 5).unwrap_err(),
+            BaselineError::NoReference
+        );
+        assert_eq!(
+            StatsKnn::fit(&[&[1.0]], 0, 5).unwrap_err(),
+            BaselineError::NoChannels
+        );
+        assert_eq!(
+            StatsKnn::fit(&[&[1.0]], 1, 0).unwrap_err(),
+            BaselineError::ZeroK
+        );
         assert!(matches!(
             StatsKnn::fit(&[&[1.0, 2.0, 3.0]], 2, 1),
             Err(BaselineError::Shape { .. })

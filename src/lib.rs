@@ -7,7 +7,7 @@
 //!
 //! One module per concept of the method; the binary `checkup` is a thin CLI over this library.
 
+pub mod baseline;
 pub mod fsutil;
 pub mod metrics;
-pub mod baseline;
 pub mod sim;

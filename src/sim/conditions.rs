@@ -78,7 +78,7 @@ pub fn environment(spec: &RunSpec, rng: &mut ChaCha8Rng) -> Environment {
     let (mu_base, wind_mean, water_rr, gps_rain, brake_wet) = match spec.weather {
         Weather::Dry => (0.95, uniform(rng, 0.0, 4.0), 0.0, 1.0, 1.0),
         Weather::Wet => (0.74, uniform(rng, 1.0, 6.0), 0.002, 1.1, 0.93),
-        Weather::Rain => (0.55, uniform(rng, 4.0, 10.0), 0.006, 1.35, 0.85),
+        Weather::Rain => (0.5, uniform(rng, 4.0, 10.0), 0.006, 1.35, 0.85),
     };
     // Cold rubber grips less.
     let mu = mu_base * (1.0 - 0.003 * (20.0 - ambient_c).max(0.0)) * (1.0 + 0.025 * gauss(rng));
@@ -210,7 +210,9 @@ mod tests {
         // Height differences over 0.5 m of a class A/B road are a fraction of a millimetre to a
         // few millimetres.
         let rms = ((0..5000)
-            .map(|k| (a.height(true, k as f64 * 0.05) - a.height(true, k as f64 * 0.05 + 0.5)).powi(2))
+            .map(|k| {
+                (a.height(true, k as f64 * 0.05) - a.height(true, k as f64 * 0.05 + 0.5)).powi(2)
+            })
             .sum::<f64>()
             / 5000.0)
             .sqrt();

@@ -150,7 +150,16 @@ pub struct PathFollower {
 
 impl PathFollower {
     /// Steering for the estimated pose (`x`, `y`, `psi`) at speed `v`.
-    pub fn update(&mut self, p: &ControlParams, path: &Path, x: f64, y: f64, psi: f64, v: f64, moving: bool) -> SteerOut {
+    pub fn update(
+        &mut self,
+        p: &ControlParams,
+        path: &Path,
+        x: f64,
+        y: f64,
+        psi: f64,
+        v: f64,
+        moving: bool,
+    ) -> SteerOut {
         let pr: Projection = path.project(x, y, self.hint);
         self.hint = pr.seg;
         let heading_err = wrap(psi - pr.psi);
@@ -168,7 +177,9 @@ impl PathFollower {
         let dist = dx.hypot(dy).max(0.5);
         let eta = wrap(dy.atan2(dx) - psi);
         let kappa = 2.0 * eta.sin() / dist;
-        let cmd = (p.wheelbase * kappa).atan().clamp(-p.steer_max, p.steer_max);
+        let cmd = (p.wheelbase * kappa)
+            .atan()
+            .clamp(-p.steer_max, p.steer_max);
         self.last_cmd = cmd;
         SteerOut {
             cmd,
@@ -274,7 +285,10 @@ mod tests {
         assert!(soft.motor < 0.0 && soft.brake == 0.0, "{soft:?}");
         let mut c = SpeedController::default();
         let firm = c.update(&p, 0.01, 10.0, -5.0, 10.0, &[0.0; 4]);
-        assert!(firm.brake > p.brake.dead_travel && firm.motor < 0.0, "{firm:?}");
+        assert!(
+            firm.brake > p.brake.dead_travel && firm.motor < 0.0,
+            "{firm:?}"
+        );
         let hold = c.update(&p, 0.01, 0.0, 0.0, 0.1, &[0.0; 4]);
         assert_eq!(hold.brake, p.hold_stroke);
     }

@@ -3,7 +3,7 @@
 //! | defect | severity | physical change | channels it shows in |
 //! |---|---|---|---|
 //! | `steering` | play, mm (0.8 = paper's missed case, 1.6 = severe) | dead band of `play / lever` rad between servo and wheels | steering angle vs servo position, servo current, yaw rate, path deviation, heading error, desired curvature |
-//! | `tire` | radius eccentricity, mm | rolling radius `R - 0.3 e + e cos(theta) + 0.25 e cos 2 theta`; the axle rises and falls by the same | that wheel's speed and slip (once-per-revolution ripple, small offset), accel_z at the wheel frequency |
+//! | `tire` | radius eccentricity, mm | rolling radius `R - 0.5 e + e cos(theta) + 0.25 e cos 2 theta`; the axle rises and falls by the same | that wheel's speed and slip (once-per-revolution ripple, small offset), accel_z at the wheel frequency |
 //! | `damper` | fraction of pressure lost, 0..1 | damping of that corner times `1 - 0.9 s` | that wheel's slip (under braking), accel_z ringing after brake onset and at the stop |
 //! | `rear_wss` | gain drift at run end, % | sensor gain `1 + s(t)`, offset `0.01 s(t)` m/s, drifting with a random walk | that rear wheel's speed and slip |
 //! | `front_wss` | looseness, 0..1 | lost pulses (reads low), spikes, and above 0.6 dropouts (reads 0); more on rough road and at speed | that front wheel's speed and slip |
@@ -88,7 +88,11 @@ impl SensorFault {
         let d = spec.defect.as_ref()?;
         match d.kind {
             DefectKind::RearWss => {
-                let sign = if uniform(rng, 0.0, 1.0) < 0.5 { -1.0 } else { 1.0 };
+                let sign = if uniform(rng, 0.0, 1.0) < 0.5 {
+                    -1.0
+                } else {
+                    1.0
+                };
                 Some(SensorFault::Drift {
                     wheel: d.corner.index(),
                     end: sign * d.severity / 100.0,
@@ -107,7 +111,14 @@ impl SensorFault {
 
     /// Applies the fault to the four measured wheel speeds at time `t`, given the vibration
     /// (unsprung acceleration, m/s^2) at each wheel and the vehicle speed.
-    pub fn apply(&mut self, t: f64, speeds: &mut [f64; 4], vib: &[f64; 4], v: f64, rng: &mut ChaCha8Rng) {
+    pub fn apply(
+        &mut self,
+        t: f64,
+        speeds: &mut [f64; 4],
+        vib: &[f64; 4],
+        v: f64,
+        rng: &mut ChaCha8Rng,
+    ) {
         match self {
             SensorFault::Drift {
                 wheel,

@@ -191,7 +191,12 @@ pub fn run(spec: &RunSpec) -> Result<SimRun, SimError> {
         // Slip as the robot derives it: wheel speed against the kinematic reference of that
         // wheel from the speed estimate, the measured yaw rate and steering angle.
         let r_m = imu_s[3];
-        let wx = [WHEELBASE / 2.0, WHEELBASE / 2.0, -WHEELBASE / 2.0, -WHEELBASE / 2.0];
+        let wx = [
+            WHEELBASE / 2.0,
+            WHEELBASE / 2.0,
+            -WHEELBASE / 2.0,
+            -WHEELBASE / 2.0,
+        ];
         let wy = [TRACK / 2.0, -TRACK / 2.0, TRACK / 2.0, -TRACK / 2.0];
         let mut slip = [0.0; 4];
         for i in 0..4 {
@@ -269,10 +274,7 @@ pub fn run(spec: &RunSpec) -> Result<SimRun, SimError> {
             imu.integrate(dt, plant.imu_truth());
         }
     }
-    Ok(SimRun {
-        time,
-        values,
-    })
+    Ok(SimRun { time, values })
 }
 
 /// Mass the controllers are configured with (platform + target), kg.

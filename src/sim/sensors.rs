@@ -168,7 +168,10 @@ mod tests {
         }
         let mean = sum / 100.0;
         assert!((mean / 10.0 - 0.045 / 0.0445).abs() < 2e-3, "{mean}");
-        assert!(levels.len() <= 3, "quantised to the count resolution: {levels:?}");
+        assert!(
+            levels.len() <= 3,
+            "quantised to the count resolution: {levels:?}"
+        );
     }
 
     #[test]

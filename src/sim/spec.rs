@@ -231,12 +231,19 @@ impl RunSpec {
 
     /// Checks that every field is inside the range the simulator models.
     pub fn validate(&self) -> Result<(), SimError> {
-        let bad = |field: &'static str, reason: String| Err(SimError::InvalidSpec { field, reason });
+        let bad =
+            |field: &'static str, reason: String| Err(SimError::InvalidSpec { field, reason });
         if !(1..=N_INSTANCES).contains(&self.instance) {
-            return bad("instance", format!("{} is not in 1..={N_INSTANCES}", self.instance));
+            return bad(
+                "instance",
+                format!("{} is not in 1..={N_INSTANCES}", self.instance),
+            );
         }
         if !(self.duration_s.is_finite() && (1.0..=600.0).contains(&self.duration_s)) {
-            return bad("duration_s", format!("{} is not in 1..=600 s", self.duration_s));
+            return bad(
+                "duration_s",
+                format!("{} is not in 1..=600 s", self.duration_s),
+            );
         }
         if !(self.wear.is_finite() && (0.0..=1.0).contains(&self.wear)) {
             return bad("wear", format!("{} is not in 0..=1", self.wear));
@@ -264,7 +271,10 @@ impl RunSpec {
             Trajectory::Checkup => {}
             Trajectory::Straight { v_max_kmh } | Trajectory::StopAndGo { v_max_kmh } => {
                 if !(finite_pos(v_max_kmh) && v_max_kmh <= 110.0) {
-                    return bad("trajectory", format!("v_max_kmh {v_max_kmh} is not in (0, 110]"));
+                    return bad(
+                        "trajectory",
+                        format!("v_max_kmh {v_max_kmh} is not in (0, 110]"),
+                    );
                 }
             }
             Trajectory::Circle { radius_m, v_kmh } => {
@@ -272,7 +282,9 @@ impl RunSpec {
                 {
                     return bad(
                         "trajectory",
-                        format!("circle radius {radius_m} m / {v_kmh} km/h outside radius >= 8, 0 < v <= 80"),
+                        format!(
+                            "circle radius {radius_m} m / {v_kmh} km/h outside radius >= 8, 0 < v <= 80"
+                        ),
                     );
                 }
             }
@@ -290,7 +302,9 @@ impl RunSpec {
                 {
                     return bad(
                         "trajectory",
-                        format!("slalom {v_kmh} km/h, spacing {spacing_m} m, amplitude {amplitude_m} m outside v <= 70, spacing >= 8, amplitude <= 3"),
+                        format!(
+                            "slalom {v_kmh} km/h, spacing {spacing_m} m, amplitude {amplitude_m} m outside v <= 70, spacing >= 8, amplitude <= 3"
+                        ),
                     );
                 }
             }

@@ -75,31 +75,29 @@ mod tests {
         }
     }
 
-    /// Steps a corner after a 1 kN downward body force step and returns (settled wheel load change,
-    /// number of body-displacement zero crossings after the step).
+    /// Steps a corner after a 1 kN downward body force step and returns (settled wheel load
+    /// change, settling time in ms: last time the body is off its new rest by more than 2 %).
     fn ring(c_s: f64) -> (f64, usize) {
         let p = params(c_s);
         let mut q = QuarterCar::default();
         let mut fz = 0.0;
-        let mut crossings = 0;
-        let mut last = 0.0;
+        let rest = -1000.0 * (1.0 / 60_000.0 + 1.0 / 200_000.0);
+        let mut settle = 0;
         for k in 0..4000 {
             fz = q.step(&p, 0.001, 0.0, 0.0, 900.0, -1000.0);
-            let dev = q.z_s + 1000.0 * (1.0 / 60_000.0 + 1.0 / 200_000.0);
-            if k > 10 && dev * last < 0.0 {
-                crossings += 1;
+            if (q.z_s - rest).abs() > 0.02 * rest.abs() {
+                settle = k;
             }
-            last = dev;
         }
-        (fz - 900.0, crossings)
+        (fz - 900.0, settle)
     }
 
     #[test]
     fn body_force_reaches_the_road_and_weak_damper_rings_longer() {
-        let (dfz, n_good) = ring(1500.0);
+        let (dfz, t_good) = ring(1500.0);
         assert!((dfz - 1000.0).abs() < 5.0, "{dfz}");
-        let (_, n_weak) = ring(250.0);
-        assert!(n_weak > n_good + 4, "{n_weak} vs {n_good}");
+        let (_, t_weak) = ring(250.0);
+        assert!(t_weak > 3 * t_good, "{t_weak} vs {t_good}");
     }
 
     #[test]

@@ -86,7 +86,11 @@ mod tests {
         assert!((f.fx - lin).abs() / lin < 0.01, "{} vs {lin}", f.fx);
         // Locked wheel: force opposes motion and stays below the friction limit.
         let locked = tire_force(&P, 10.0, 0.0, 0.0, fz);
-        assert!(locked.fx < -0.7 * 0.9 * fz && locked.fx > -0.9 * fz, "{}", locked.fx);
+        assert!(
+            locked.fx < -0.7 * 0.9 * fz && locked.fx > -0.9 * fz,
+            "{}",
+            locked.fx
+        );
         // The peak lies between.
         let peak = (1..100)
             .map(|k| -tire_force(&P, 10.0, 0.0, 10.0 * (1.0 - k as f64 / 100.0), fz).fx)
@@ -106,7 +110,11 @@ mod tests {
 
     #[test]
     fn finite_at_standstill_and_zero_load() {
-        for (vx, vy, vc, fz) in [(0.0, 0.0, 0.0, 900.0), (0.0, 0.1, 0.0, 0.0), (1e-12, 0.0, 5.0, -3.0)] {
+        for (vx, vy, vc, fz) in [
+            (0.0, 0.0, 0.0, 900.0),
+            (0.0, 0.1, 0.0, 0.0),
+            (1e-12, 0.0, 5.0, -3.0),
+        ] {
             let f = tire_force(&P, vx, vy, vc, fz);
             assert!(f.fx.is_finite() && f.fy.is_finite() && f.kx_secant >= 0.0);
         }

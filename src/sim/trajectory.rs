@@ -208,7 +208,10 @@ pub fn plan(traj: &Trajectory, n: usize, rng: &mut ChaCha8Rng) -> Plan {
                     Phase::Hold(start),
                     Phase::Ramp { to: v, accel: acc },
                     Phase::Hold(hold),
-                    Phase::Ramp { to: 0.0, accel: 5.0 },
+                    Phase::Ramp {
+                        to: 0.0,
+                        accel: 5.0,
+                    },
                 ],
                 Box::new(move |s: f64| {
                     let u = ((s - lc0) / lc_len).clamp(0.0, 1.0);
@@ -230,7 +233,10 @@ pub fn plan(traj: &Trajectory, n: usize, rng: &mut ChaCha8Rng) -> Plan {
                     Phase::Hold(start),
                     Phase::Ramp { to: v, accel: acc },
                     Phase::Hold(hold),
-                    Phase::Ramp { to: 0.0, accel: dec },
+                    Phase::Ramp {
+                        to: 0.0,
+                        accel: dec,
+                    },
                 ],
                 Box::new(|s: f64| (s, 0.0)),
             )
@@ -247,7 +253,10 @@ pub fn plan(traj: &Trajectory, n: usize, rng: &mut ChaCha8Rng) -> Plan {
                     Phase::Hold(start),
                     Phase::Ramp { to: v, accel: acc },
                     Phase::Hold(hold),
-                    Phase::Ramp { to: 0.0, accel: 3.0 },
+                    Phase::Ramp {
+                        to: 0.0,
+                        accel: 3.0,
+                    },
                 ],
                 Box::new(move |s: f64| {
                     // 10 m straight run-in, then the circle.
@@ -275,12 +284,18 @@ pub fn plan(traj: &Trajectory, n: usize, rng: &mut ChaCha8Rng) -> Plan {
                     Phase::Hold(start),
                     Phase::Ramp { to: v, accel: acc },
                     Phase::Hold(hold),
-                    Phase::Ramp { to: 0.0, accel: 4.0 },
+                    Phase::Ramp {
+                        to: 0.0,
+                        accel: 4.0,
+                    },
                 ],
                 Box::new(move |s: f64| {
                     let u = (s - run_in).max(0.0);
                     let fade = (u / spacing_m).min(1.0);
-                    (s, fade * amplitude_m * (std::f64::consts::PI * u / spacing_m).sin())
+                    (
+                        s,
+                        fade * amplitude_m * (std::f64::consts::PI * u / spacing_m).sin(),
+                    )
                 }),
             )
         }
@@ -295,7 +310,10 @@ pub fn plan(traj: &Trajectory, n: usize, rng: &mut ChaCha8Rng) -> Plan {
                 let stand = uniform(rng, 1.0, 3.0);
                 phases.push(Phase::Ramp { to: v, accel: acc });
                 phases.push(Phase::Hold(hold));
-                phases.push(Phase::Ramp { to: 0.0, accel: dec });
+                phases.push(Phase::Ramp {
+                    to: 0.0,
+                    accel: dec,
+                });
                 phases.push(Phase::Hold(stand));
                 t += v / acc + hold + v / dec + stand;
             }
@@ -320,7 +338,11 @@ pub fn plan(traj: &Trajectory, n: usize, rng: &mut ChaCha8Rng) -> Plan {
 }
 
 fn rng_sign(rng: &mut ChaCha8Rng) -> f64 {
-    if uniform(rng, 0.0, 1.0) < 0.5 { -1.0 } else { 1.0 }
+    if uniform(rng, 0.0, 1.0) < 0.5 {
+        -1.0
+    } else {
+        1.0
+    }
 }
 
 #[cfg(test)]
@@ -356,11 +378,16 @@ mod tests {
         let q = p.path.at(60.0);
         let left = (-q.psi.sin(), q.psi.cos());
         let pr = p.path.project(q.x + 0.3 * left.0, q.y + 0.3 * left.1, 110);
-        assert!((pr.lateral - 0.3).abs() < 0.02 && (pr.s - 60.0).abs() < 0.1, "{pr:?}");
+        assert!(
+            (pr.lateral - 0.3).abs() < 0.02 && (pr.s - 60.0).abs() < 0.1,
+            "{pr:?}"
+        );
         // After a full lap the same site position projects to the later arc length.
         let lap = 2.0 * std::f64::consts::PI * 20.0;
         let q2 = p.path.at(60.0 + lap);
-        let pr2 = p.path.project(q2.x, q2.y, ((60.0 + lap) / 0.5) as usize - 3);
+        let pr2 = p
+            .path
+            .project(q2.x, q2.y, ((60.0 + lap) / 0.5) as usize - 3);
         assert!((pr2.s - 60.0 - lap).abs() < 0.5, "{pr2:?}");
     }
 }

@@ -73,7 +73,11 @@ impl PlantParams {
     /// Combines the instance, the conditions, target, wear and defect of `spec`.
     pub fn new(inst: &InstanceParams, env: &Environment, spec: &RunSpec, fx: &Effects) -> Self {
         let (m_t, h_t, iz_t) = if spec.target {
-            (M_TARGET, 0.55, M_TARGET * (4.2f64.powi(2) + 1.8f64.powi(2)) / 12.0)
+            (
+                M_TARGET,
+                0.55,
+                M_TARGET * (4.2f64.powi(2) + 1.8f64.powi(2)) / 12.0,
+            )
         } else {
             (0.0, 0.0, 0.0)
         };
@@ -116,7 +120,7 @@ impl PlantParams {
         for i in 0..4 {
             let e = fx.ecc_mm[i] * 1e-3;
             // Uneven wear removes rubber: the mean radius drops with the eccentricity.
-            let wear_loss = if fx.uneven[i] { 0.3 * e } else { 0.0 };
+            let wear_loss = if fx.uneven[i] { 0.5 * e } else { 0.0 };
             radius[i] = inst.tire_radius_m[i] - wear_loss;
             ecc[i] = e;
         }
@@ -321,7 +325,9 @@ impl Plant {
         for j in 0..2 {
             let mut mp = p.motor[j];
             if let Some(pl) = self.battery.power_limit {
-                mp.p_max = mp.p_max.min(0.5 * (pl - p.aux_power).max(0.0) * mp.efficiency);
+                mp.p_max = mp
+                    .p_max
+                    .min(0.5 * (pl - p.aux_power).max(0.0) * mp.efficiency);
             }
             let (t, pe) = self.motors[j].step(&mp, dt, u.motor_cmd[j], self.omega[2 + j]);
             drive[2 + j] = t;

@@ -180,8 +180,10 @@ fn prepare_dir(out: &Path) -> Result<(), SimError> {
 /// Removes run files of an earlier, larger dataset in the same folder (only files named like
 /// ours), so the folder holds exactly what the manifest lists.
 fn remove_stale(runs_dir: &Path, names: &[String]) -> Result<(), SimError> {
-    let keep: std::collections::HashSet<&str> =
-        names.iter().filter_map(|n| n.strip_prefix("runs/")).collect();
+    let keep: std::collections::HashSet<&str> = names
+        .iter()
+        .filter_map(|n| n.strip_prefix("runs/"))
+        .collect();
     for e in std::fs::read_dir(runs_dir).map_err(|e| io_err(runs_dir, e))? {
         let e = e.map_err(|e| io_err(runs_dir, e))?;
         let name = e.file_name().to_string_lossy().into_owned();
@@ -233,7 +235,13 @@ pub fn manifest_text(specs: &[RunSpec], paths: &[String]) -> String {
 
 fn csv_safe(s: &str) -> String {
     s.chars()
-        .map(|c| if c == ',' || c == '"' || c == '\n' { '_' } else { c })
+        .map(|c| {
+            if c == ',' || c == '"' || c == '\n' {
+                '_'
+            } else {
+                c
+            }
+        })
         .collect()
 }
 
