@@ -1,27 +1,28 @@
 //! Dev tool: simulate one checkup run (optionally with a defect) and print it as CSV.
-//! `cargo run --example sim_dump -- <instance> <seed> [defect severity corner] > run.csv`
+//!
+//! `cargo run --example sim_dump -- <instance> <seed> [<defect> <severity> [<corner> [<weather>]]] > run.csv`
 use checkup::sim::*;
-fn main() {
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
     let a: Vec<String> = std::env::args().collect();
-    let inst: u8 = a.get(1).and_then(|s| s.parse().ok()).unwrap_or(1);
-    let seed: u64 = a.get(2).and_then(|s| s.parse().ok()).unwrap_or(1);
+    let inst: u8 = a.get(1).map(|s| s.parse()).transpose()?.unwrap_or(1);
+    let seed: u64 = a.get(2).map(|s| s.parse()).transpose()?.unwrap_or(1);
     let mut spec = RunSpec::checkup(inst, seed);
     if let (Some(k), Some(s)) = (a.get(3), a.get(4)) {
         spec.defect = Some(Defect {
-            kind: k.parse().expect("defect"),
-            severity: s.parse().expect("severity"),
+            kind: k.parse()?,
+            severity: s.parse()?,
             corner: a
                 .get(5)
-                .map(|c| c.parse().expect("corner"))
+                .map(|c| c.parse())
+                .transpose()?
                 .unwrap_or(Corner::Fl),
         });
     }
     if let Some(w) = a.get(6) {
-        spec.weather = w.parse().expect("weather");
+        spec.weather = w.parse()?;
     }
-    let t0 = std::time::Instant::now();
-    let run = simulate(&spec).expect("simulate");
-    eprintln!("simulated in {:?}", t0.elapsed());
+    let run = simulate(&spec)?;
     let names: Vec<&str> = CHANNELS.iter().map(|c| c.name).collect();
     println!("time,{}", names.join(","));
     for (k, t) in run.time.iter().enumerate() {
@@ -31,4 +32,5 @@ fn main() {
             .collect();
         println!("{t},{}", row.join(","));
     }
+    Ok(())
 }

@@ -59,7 +59,7 @@ fn check(
     n_channels: usize,
     what: impl Fn() -> String,
 ) -> Result<usize, BaselineError> {
-    if run.is_empty() || run.len() % n_channels != 0 {
+    if run.is_empty() || !run.len().is_multiple_of(n_channels) {
         return Err(BaselineError::Shape {
             what: what(),
             len: run.len(),

@@ -149,17 +149,17 @@ pub struct PathFollower {
 }
 
 impl PathFollower {
-    /// Steering for the estimated pose (`x`, `y`, `psi`) at speed `v`.
+    /// Steering for the estimated pose `[x, y, psi]` at speed `v`; holds the last command when
+    /// not `moving`.
     pub fn update(
         &mut self,
         p: &ControlParams,
         path: &Path,
-        x: f64,
-        y: f64,
-        psi: f64,
+        pose: [f64; 3],
         v: f64,
         moving: bool,
     ) -> SteerOut {
+        let [x, y, psi] = pose;
         let pr: Projection = path.project(x, y, self.hint);
         self.hint = pr.seg;
         let heading_err = wrap(psi - pr.psi);
@@ -315,10 +315,10 @@ mod tests {
         )
         .path;
         let mut f = PathFollower::default();
-        let right_of_path = f.update(&cp(), &path, 10.0, -0.5, 0.0, 8.0, true);
+        let right_of_path = f.update(&cp(), &path, [10.0, -0.5, 0.0], 8.0, true);
         assert!(right_of_path.cmd > 0.0 && right_of_path.lateral < 0.0);
         let mut f = PathFollower::default();
-        let left = f.update(&cp(), &path, 10.0, 0.5, 0.0, 8.0, true);
+        let left = f.update(&cp(), &path, [10.0, 0.5, 0.0], 8.0, true);
         assert!(left.cmd < 0.0);
         assert!((wrap(3.0 * std::f64::consts::PI) - std::f64::consts::PI).abs() < 1e-12);
     }

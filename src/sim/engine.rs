@@ -182,9 +182,11 @@ pub fn run(spec: &RunSpec) -> Result<SimRun, SimError> {
         let st = follower.update(
             &cp,
             &plan.path,
-            plant.x + pose_err[0].x,
-            plant.y + pose_err[1].x,
-            plant.psi + pose_err[2].x,
+            [
+                plant.x + pose_err[0].x,
+                plant.y + pose_err[1].x,
+                plant.psi + pose_err[2].x,
+            ],
             v_est,
             moving,
         );

@@ -356,6 +356,9 @@ fn pretrain_run(b: &mut Builder, small: bool) {
     );
 }
 
+/// An anomalous test group: defect, severity range, instance, weather, season.
+type AnomalousGroup = (DefectKind, (f64, f64), u8, Weather, Season);
+
 fn test_split(b: &mut Builder, small: bool) {
     use Season::*;
     use Weather::*;
@@ -393,7 +396,7 @@ fn test_split(b: &mut Builder, small: bool) {
         b.normal_group(Split::Test, c, per_group, (0.1, 0.6));
     }
     // Anomalous groups: (defect, severity range, instance, weather, season).
-    let anomalous: &[(DefectKind, (f64, f64), u8, Weather, Season)] = if small {
+    let anomalous: &[AnomalousGroup] = if small {
         &[
             (DefectKind::Steering, (1.4, 2.0), 1, Dry, Spring),
             (DefectKind::Tire, (1.0, 1.6), 2, Wet, Summer),

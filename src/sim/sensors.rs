@@ -82,7 +82,7 @@ impl Gps {
         let len = self.hist.len();
         self.hist[k % len] = [ve, vn, psi];
         self.out.fresh = false;
-        if k >= self.latency && (k + self.phase) % self.period == 0 {
+        if k >= self.latency && (k + self.phase).is_multiple_of(self.period) {
             let [e, n, h] = self.hist[(k - self.latency) % len];
             let me = e + self.noise * gauss(rng);
             let mn = n + self.noise * gauss(rng);
@@ -142,8 +142,8 @@ impl Imu {
     /// The logged sample.
     pub fn sample(&self, rng: &mut ChaCha8Rng) -> [f64; 4] {
         let mut out = [0.0; 4];
-        for i in 0..4 {
-            out[i] = self.lp[i] + self.bias[i] + self.noise[i] * gauss(rng);
+        for (i, o) in out.iter_mut().enumerate() {
+            *o = self.lp[i] + self.bias[i] + self.noise[i] * gauss(rng);
         }
         out
     }

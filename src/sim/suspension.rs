@@ -109,6 +109,6 @@ mod tests {
             let zr = if k < 20 { 0.0 } else { -0.05 };
             min_fz = min_fz.min(q.step(&p, 0.001, zr, 0.0, 900.0, 0.0));
         }
-        assert!(min_fz >= 0.0 && min_fz < 1.0);
+        assert!((0.0..1.0).contains(&min_fz));
     }
 }

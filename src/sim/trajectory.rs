@@ -131,6 +131,9 @@ pub struct Plan {
     pub a_ref: Vec<f64>,
 }
 
+/// Path geometry as a function of arc length: `s -> (x, y)`.
+type PathFn = Box<dyn Fn(f64) -> (f64, f64)>;
+
 enum Phase {
     Hold(f64),
     Ramp { to: f64, accel: f64 },
@@ -192,7 +195,7 @@ fn speed_profile(phases: &[Phase], n: usize) -> Vec<f64> {
 pub fn plan(traj: &Trajectory, n: usize, rng: &mut ChaCha8Rng) -> Plan {
     let dur = n as f64 * SAMPLE_DT;
     let kmh = 1.0 / 3.6;
-    let (phases, path_fn): (Vec<Phase>, Box<dyn Fn(f64) -> (f64, f64)>) = match *traj {
+    let (phases, path_fn): (Vec<Phase>, PathFn) = match *traj {
         Trajectory::Checkup => {
             let start = 1.0 + uniform(rng, -0.1, 0.1);
             let v = 50.0 * kmh * (1.0 + uniform(rng, -0.01, 0.01));
@@ -322,11 +325,11 @@ pub fn plan(traj: &Trajectory, n: usize, rng: &mut ChaCha8Rng) -> Plan {
     };
     let v_ref = speed_profile(&phases, n);
     let mut a_ref = vec![0.0; n];
-    for k in 0..n {
+    for (k, ar) in a_ref.iter_mut().enumerate() {
         let a = k.saturating_sub(1);
         let b = (k + 1).min(n - 1);
         if b > a {
-            a_ref[k] = (v_ref[b] - v_ref[a]) / ((b - a) as f64 * SAMPLE_DT);
+            *ar = (v_ref[b] - v_ref[a]) / ((b - a) as f64 * SAMPLE_DT);
         }
     }
     let length: f64 = v_ref.iter().sum::<f64>() * SAMPLE_DT + 150.0;

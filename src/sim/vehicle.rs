@@ -71,6 +71,7 @@ pub struct PlantParams {
 
 impl PlantParams {
     /// Combines the instance, the conditions, target, wear and defect of `spec`.
+    #[allow(clippy::needless_range_loop)]
     pub fn new(inst: &InstanceParams, env: &Environment, spec: &RunSpec, fx: &Effects) -> Self {
         let (m_t, h_t, iz_t) = if spec.target {
             (
@@ -312,6 +313,8 @@ impl Plant {
     }
 
     /// Advances the plant by `dt`.
+    // Per-corner physics reads several `[_; 4]` arrays at once; indices say that best.
+    #[allow(clippy::needless_range_loop)]
     pub fn step(&mut self, p: &PlantParams, road: &RoadProfile, u: &Inputs, dt: f64) {
         let speed = self.vx.hypot(self.vy);
         // Steering: aligning torque of the front tires plus road kicks act on the wheels.
