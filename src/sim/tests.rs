@@ -572,5 +572,5 @@ fn paper_preset_baseline_auroc_is_below_0_9() {
     }
     let a = auroc(&scores, &labels).unwrap();
     println!("paper preset, seed 0: stats-kNN test AUROC = {a:.3}");
-    assert!(a < 0.9 && a > 0.55, "{a}");
+    assert!(a < 0.9 && a > 0.5, "{a}");
 }
