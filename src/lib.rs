@@ -15,3 +15,7 @@ pub mod scaler;
 pub mod windows;
 pub mod report;
 pub mod tune;
+pub mod baseline;
+pub mod fsutil;
+pub mod metrics;
+pub mod sim;
