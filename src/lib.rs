@@ -7,5 +7,7 @@
 //!
 //! One module per concept of the method; the binary `checkup` is a thin CLI over this library.
 
+pub mod config;
 pub mod fsutil;
+pub mod knn;
 pub mod metrics;
