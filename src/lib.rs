@@ -11,3 +11,5 @@ pub mod config;
 pub mod fsutil;
 pub mod knn;
 pub mod metrics;
+pub mod score;
+pub mod threshold;

@@ -1,0 +1,388 @@
+//! The run-level anomaly score (paper section 2.3).
+//!
+//! A defect shows up in a few channels during part of a run, so the score looks only where the
+//! error is worst, relative to what is normal *there*:
+//!
+//! 1. ratio `r[t,f] = e_rec[t,f] / max(e_exp[t,f], floor)`: the actual squared reconstruction
+//!    error over the KNN's expected one, so a manoeuvre the model always reconstructs badly does
+//!    not look anomalous (the floor keeps a zero expected error from dividing by zero);
+//! 2. channel score `s_f`: the mean of the highest `top_time_fraction` of `r[., f]` over time,
+//!    `|T_top| = max(1, round(top_time_fraction * T))` with round-half-to-even as Python's
+//!    `round` does in the reference implementation (`T = 5` at 0.5 gives 2 steps);
+//! 3. run score `s_sample`: the mean of the `top_channels` highest `s_f` (of all channels when
+//!    there are fewer).
+//!
+//! All sums are accumulated in `f64`; the ratio is returned as `f32` for plots.
+
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::config::ScoreSection;
+
+/// Bad parameters or inputs of [`score_run`].
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum ScoreError {
+    #[error("score parameter {name} must be {requirement}, got {got}")]
+    Param {
+        name: &'static str,
+        requirement: &'static str,
+        got: String,
+    },
+    #[error("score needs at least one channel, got F = 0")]
+    ZeroChannels,
+    #[error("score needs at least one time step, got an empty run")]
+    EmptyRun,
+    #[error("e_rec has {len} values, not a multiple of F = {f}")]
+    RecShape { len: usize, f: usize },
+    #[error("e_exp has {len} values, but e_rec has {expected} ([T, F])")]
+    ExpShape { len: usize, expected: usize },
+    #[error("{which}[t={t}, f={f}] is {value}: errors must be finite and >= 0")]
+    BadValue {
+        which: &'static str,
+        t: usize,
+        f: usize,
+        value: f32,
+    },
+}
+
+/// The three constants of the score, validated on construction.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ScoreParams {
+    top_time_fraction: f64,
+    top_channels: usize,
+    error_floor: f64,
+}
+
+impl ScoreParams {
+    /// `top_time_fraction` in `(0, 1]`, `top_channels >= 1`, `error_floor > 0` (all finite).
+    pub fn new(
+        top_time_fraction: f64,
+        top_channels: usize,
+        error_floor: f64,
+    ) -> Result<Self, ScoreError> {
+        if !(top_time_fraction > 0.0 && top_time_fraction <= 1.0) {
+            return Err(ScoreError::Param {
+                name: "top_time_fraction",
+                requirement: "in (0, 1]",
+                got: top_time_fraction.to_string(),
+            });
+        }
+        if top_channels == 0 {
+            return Err(ScoreError::Param {
+                name: "top_channels",
+                requirement: ">= 1",
+                got: "0".into(),
+            });
+        }
+        if !(error_floor > 0.0 && error_floor.is_finite()) {
+            return Err(ScoreError::Param {
+                name: "error_floor",
+                requirement: "finite and > 0",
+                got: error_floor.to_string(),
+            });
+        }
+        Ok(ScoreParams {
+            top_time_fraction,
+            top_channels,
+            error_floor,
+        })
+    }
+
+    /// The parameters of a `[score]` section.
+    pub fn from_config(s: &ScoreSection) -> Result<Self, ScoreError> {
+        ScoreParams::new(s.top_time_fraction, s.top_channels, s.error_floor)
+    }
+
+    pub fn top_time_fraction(&self) -> f64 {
+        self.top_time_fraction
+    }
+
+    pub fn top_channels(&self) -> usize {
+        self.top_channels
+    }
+
+    pub fn error_floor(&self) -> f64 {
+        self.error_floor
+    }
+
+    /// `|T_top|` for a run of `t >= 1` steps: `max(1, round_half_even(fraction * t))`.
+    pub fn n_top_time(&self, t: usize) -> usize {
+        let n = (self.top_time_fraction * t as f64).round_ties_even() as usize;
+        n.clamp(1, t.max(1))
+    }
+}
+
+impl Default for ScoreParams {
+    /// The paper's constants (50 %, 3 channels) with the default floor, as in `[score]`.
+    fn default() -> Self {
+        let s = ScoreSection::default();
+        ScoreParams {
+            top_time_fraction: s.top_time_fraction,
+            top_channels: s.top_channels,
+            error_floor: s.error_floor,
+        }
+    }
+}
+
+/// The score of one run and the pieces it is made of.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunScore {
+    /// The run's anomaly score `s_sample`.
+    pub s_sample: f64,
+    /// Channel scores `s_f`, `[F]`.
+    pub s_f: Vec<f64>,
+    /// The channels averaged into `s_sample`, highest `s_f` first (ties: lower index first);
+    /// `min(top_channels, F)` of them.
+    pub top_channels: Vec<usize>,
+    /// Error ratios `r[t,f]`, `[T, F]` row-major.
+    pub ratio: Vec<f32>,
+}
+
+/// Scores one run from its squared reconstruction errors `e_rec` `[T, F]` and expected errors
+/// `e_exp` `[T, F]` (`None`: `e_exp = 1` everywhere, the paper's ablation without the KNN).
+///
+/// Errors (never panics): `F = 0`, `T = 0`, shapes that do not match, or a value that is NaN,
+/// infinite or negative, named by `(t, f)`.
+pub fn score_run(
+    e_rec: &[f32],
+    e_exp: Option<&[f32]>,
+    f: usize,
+    params: &ScoreParams,
+) -> Result<RunScore, ScoreError> {
+    if f == 0 {
+        return Err(ScoreError::ZeroChannels);
+    }
+    if !e_rec.len().is_multiple_of(f) {
+        return Err(ScoreError::RecShape {
+            len: e_rec.len(),
+            f,
+        });
+    }
+    if e_rec.is_empty() {
+        return Err(ScoreError::EmptyRun);
+    }
+    let t_len = e_rec.len() / f;
+    check_values("e_rec", e_rec, f)?;
+    if let Some(e) = e_exp {
+        if e.len() != e_rec.len() {
+            return Err(ScoreError::ExpShape {
+                len: e.len(),
+                expected: e_rec.len(),
+            });
+        }
+        check_values("e_exp", e, f)?;
+    }
+
+    let floor = params.error_floor;
+    let ratio64: Vec<f64> = match e_exp {
+        Some(e) => e_rec
+            .iter()
+            .zip(e)
+            .map(|(&r, &x)| r as f64 / (x as f64).max(floor))
+            .collect(),
+        None => {
+            let denom = 1f64.max(floor);
+            e_rec.iter().map(|&r| r as f64 / denom).collect()
+        }
+    };
+
+    let n_top = params.n_top_time(t_len);
+    let mut column = Vec::with_capacity(t_len);
+    let s_f: Vec<f64> = (0..f)
+        .map(|c| {
+            column.clear();
+            column.extend(ratio64.iter().skip(c).step_by(f).copied());
+            // Descending; a full sort keeps the summation order, and so the bytes, fixed.
+            column.sort_unstable_by(|a, b| b.total_cmp(a));
+            column[..n_top].iter().sum::<f64>() / n_top as f64
+        })
+        .collect();
+
+    let mut order: Vec<usize> = (0..f).collect();
+    order.sort_by(|&a, &b| s_f[b].total_cmp(&s_f[a]).then(a.cmp(&b)));
+    order.truncate(params.top_channels.min(f));
+    let s_sample = order.iter().map(|&c| s_f[c]).sum::<f64>() / order.len() as f64;
+
+    Ok(RunScore {
+        s_sample,
+        s_f,
+        top_channels: order,
+        ratio: ratio64.iter().map(|&r| r as f32).collect(),
+    })
+}
+
+fn check_values(which: &'static str, v: &[f32], f: usize) -> Result<(), ScoreError> {
+    match v.iter().position(|x| !(x.is_finite() && *x >= 0.0)) {
+        Some(i) => Err(ScoreError::BadValue {
+            which,
+            t: i / f,
+            f: i % f,
+            value: v[i],
+        }),
+        None => Ok(()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn params(frac: f64, top: usize, floor: f64) -> ScoreParams {
+        ScoreParams::new(frac, top, floor).unwrap()
+    }
+
+    // T = 4, F = 3, row-major [t][f].
+    const REC: [f32; 12] = [
+        1.0, 2.0, 0.0, //
+        3.0, 4.0, 0.0, //
+        5.0, 0.0, 0.0, //
+        7.0, 8.0, 9.0,
+    ];
+    const EXP: [f32; 12] = [
+        1.0, 2.0, 1.0, //
+        1.0, 1.0, 1.0, //
+        2.0, 4.0, 1.0, //
+        1.0, 2.0, 3.0,
+    ];
+
+    #[test]
+    fn hand_computed_example() {
+        // Ratios by channel: f0 = 1, 3, 2.5, 7; f1 = 1, 4, 0, 4; f2 = 0, 0, 0, 3.
+        // Top 2 of 4 steps: s_0 = (7 + 3) / 2 = 5, s_1 = (4 + 4) / 2 = 4, s_2 = (3 + 0) / 2 = 1.5.
+        let s = score_run(&REC, Some(&EXP), 3, &params(0.5, 2, 1e-12)).unwrap();
+        assert_eq!(s.s_f, vec![5.0, 4.0, 1.5]);
+        assert_eq!(s.top_channels, vec![0, 1]);
+        assert_eq!(s.s_sample, 4.5);
+        assert_eq!(
+            s.ratio,
+            vec![1.0, 1.0, 0.0, 3.0, 4.0, 0.0, 2.5, 0.0, 0.0, 7.0, 4.0, 3.0]
+        );
+        // All three channels: (5 + 4 + 1.5) / 3.
+        let s = score_run(&REC, Some(&EXP), 3, &params(0.5, 3, 1e-12)).unwrap();
+        assert_eq!(s.s_sample, 3.5);
+        assert_eq!(s.top_channels, vec![0, 1, 2]);
+        // Every step (fraction 1): s_0 = 13.5 / 4, s_1 = 9 / 4, s_2 = 3 / 4; top 1 = f0.
+        let s = score_run(&REC, Some(&EXP), 3, &params(1.0, 1, 1e-12)).unwrap();
+        assert_eq!(s.s_f, vec![3.375, 2.25, 0.75]);
+        assert_eq!(s.s_sample, 3.375);
+    }
+
+    #[test]
+    fn ablation_without_expected_error_and_channel_ties() {
+        // e_exp = 1: f0 top 2 of 1, 3, 5, 7 = 6; f1 of 2, 4, 0, 8 = 6; f2 of 0, 0, 0, 9 = 4.5.
+        let s = score_run(&REC, None, 3, &params(0.5, 1, 1e-12)).unwrap();
+        assert_eq!(s.s_f, vec![6.0, 6.0, 4.5]);
+        // f0 and f1 tie: the lower index comes first.
+        assert_eq!(s.top_channels, vec![0]);
+        assert_eq!(s.s_sample, 6.0);
+        assert_eq!(s.ratio, REC.to_vec());
+        // A floor above 1 still applies to the constant denominator.
+        let s = score_run(&REC, None, 3, &params(0.5, 1, 2.0)).unwrap();
+        assert_eq!(s.s_sample, 3.0);
+    }
+
+    #[test]
+    fn floor_clamps_small_expected_errors() {
+        // e_exp of 0 and 0.1 are both raised to the floor 0.5.
+        let rec = [1.0, 2.0];
+        let exp = [0.0, 0.1];
+        let s = score_run(&rec, Some(&exp), 1, &params(1.0, 3, 0.5)).unwrap();
+        assert_eq!(s.ratio, vec![2.0, 4.0]);
+        assert_eq!(s.s_sample, 3.0);
+        // With the default tiny floor a zero expected error gives a huge but finite ratio.
+        let s = score_run(&[1.0], Some(&[0.0]), 1, &ScoreParams::default()).unwrap();
+        assert_eq!(s.s_sample, 1e12);
+    }
+
+    #[test]
+    fn top_time_count_rounds_half_to_even_and_is_at_least_one() {
+        let p = params(0.5, 3, 1e-12);
+        assert_eq!(p.n_top_time(1), 1); // round(0.5) = 0 -> 1
+        assert_eq!(p.n_top_time(3), 2); // round(1.5) = 2
+        assert_eq!(p.n_top_time(5), 2); // round(2.5) = 2, as Python
+        assert_eq!(p.n_top_time(7), 4); // round(3.5) = 4
+        assert_eq!(params(0.01, 3, 1e-12).n_top_time(10), 1);
+        // T = 5, one channel: ratios 5, 4, 3, 2, 1 -> the top 2 only.
+        let s = score_run(&[5.0, 4.0, 3.0, 2.0, 1.0], None, 1, &p).unwrap();
+        assert_eq!(s.s_sample, 4.5);
+        // T = 1.
+        let s = score_run(&[0.25, 0.5], Some(&[0.5, 0.25]), 2, &p).unwrap();
+        assert_eq!(s.s_f, vec![0.5, 2.0]);
+        assert_eq!(s.top_channels, vec![1, 0]);
+        assert_eq!(s.s_sample, 1.25);
+    }
+
+    #[test]
+    fn fewer_channels_than_top_channels_uses_all() {
+        let s = score_run(&[1.0, 3.0, 1.0, 3.0], None, 2, &params(0.5, 3, 1e-12)).unwrap();
+        assert_eq!(s.top_channels, vec![1, 0]);
+        assert_eq!(s.s_sample, 2.0);
+    }
+
+    #[test]
+    fn bad_inputs_are_errors() {
+        let p = ScoreParams::default();
+        let e = score_run(&[1.0, f32::NAN, 0.0, 1.0], None, 2, &p).unwrap_err();
+        assert!(matches!(
+            e,
+            ScoreError::BadValue {
+                which: "e_rec",
+                t: 0,
+                f: 1,
+                ..
+            }
+        ));
+        let e = score_run(&[1.0, 1.0], Some(&[1.0, f32::NAN]), 1, &p).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "e_exp[t=1, f=0] is NaN: errors must be finite and >= 0"
+        );
+        assert!(matches!(
+            score_run(&[1.0, -1.0], None, 1, &p),
+            Err(ScoreError::BadValue { t: 1, .. })
+        ));
+        assert!(matches!(
+            score_run(&[1.0, f32::INFINITY], None, 2, &p),
+            Err(ScoreError::BadValue { f: 1, .. })
+        ));
+        assert_eq!(score_run(&[], None, 2, &p), Err(ScoreError::EmptyRun));
+        assert_eq!(
+            score_run(&[1.0], None, 0, &p),
+            Err(ScoreError::ZeroChannels)
+        );
+        assert_eq!(
+            score_run(&[1.0; 3], None, 2, &p),
+            Err(ScoreError::RecShape { len: 3, f: 2 })
+        );
+        assert_eq!(
+            score_run(&[1.0; 4], Some(&[1.0; 2]), 2, &p),
+            Err(ScoreError::ExpShape {
+                len: 2,
+                expected: 4
+            })
+        );
+    }
+
+    #[test]
+    fn params_are_validated() {
+        for (frac, top, floor) in [
+            (0.0, 3, 1e-12),
+            (1.5, 3, 1e-12),
+            (f64::NAN, 3, 1e-12),
+            (0.5, 0, 1e-12),
+            (0.5, 3, 0.0),
+            (0.5, 3, f64::INFINITY),
+        ] {
+            assert!(
+                ScoreParams::new(frac, top, floor).is_err(),
+                "{frac} {top} {floor}"
+            );
+        }
+        let p = ScoreParams::from_config(&ScoreSection::default()).unwrap();
+        assert_eq!(p, ScoreParams::default());
+        assert_eq!(
+            (p.top_time_fraction(), p.top_channels(), p.error_floor()),
+            (0.5, 3, 1e-12)
+        );
+    }
+}
