@@ -82,8 +82,8 @@ pub enum KnnError {
 /// The reference database `K = {(z_i, e_rec,i)}` with a search index over the latents.
 ///
 /// The raw arrays stay available ([`latents`](Self::latents), [`errors`](Self::errors)) so a model
-/// bundle can store them and rebuild the index on load with [`KnnReference::new`] (fast: a tree
-/// over 100k 3-D points builds in milliseconds) instead of serialising the tree.
+/// bundle can store them and rebuild the index on load with [`KnnReference::new`] (a tree over
+/// 100k 3-D points builds in about 0.1 s) instead of serialising the tree.
 pub struct KnnReference {
     l: usize,
     f: usize,
