@@ -9,7 +9,9 @@
 
 pub mod data;
 pub mod dataset;
+pub mod config;
 pub mod fsutil;
+pub mod knn;
 pub mod metrics;
 pub mod scaler;
 pub mod windows;
@@ -19,3 +21,5 @@ pub mod baseline;
 pub mod fsutil;
 pub mod metrics;
 pub mod sim;
+pub mod score;
+pub mod threshold;
