@@ -7,19 +7,17 @@
 //!
 //! One module per concept of the method; the binary `checkup` is a thin CLI over this library.
 
+pub mod baseline;
+pub mod config;
 pub mod data;
 pub mod dataset;
-pub mod config;
 pub mod fsutil;
 pub mod knn;
 pub mod metrics;
-pub mod scaler;
-pub mod windows;
 pub mod report;
-pub mod tune;
-pub mod baseline;
-pub mod fsutil;
-pub mod metrics;
-pub mod sim;
+pub mod scaler;
 pub mod score;
+pub mod sim;
 pub mod threshold;
+pub mod tune;
+pub mod windows;
