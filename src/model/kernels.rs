@@ -43,7 +43,13 @@ pub struct Mat<'a> {
 impl<'a> Mat<'a> {
     /// Row-major `[rows, cols]` with rows `ld` apart.
     pub fn new(data: &'a [f32], rows: usize, cols: usize, ld: usize) -> Self {
-        Mat { data, rows, cols, rs: ld, cs: 1 }
+        Mat {
+            data,
+            rows,
+            cols,
+            rs: ld,
+            cs: 1,
+        }
     }
     /// Row-major, densely packed.
     pub fn dense(data: &'a [f32], rows: usize, cols: usize) -> Self {
@@ -51,12 +57,24 @@ impl<'a> Mat<'a> {
     }
     /// The transpose (no copy).
     pub fn t(self) -> Self {
-        Mat { data: self.data, rows: self.cols, cols: self.rows, rs: self.cs, cs: self.rs }
+        Mat {
+            data: self.data,
+            rows: self.cols,
+            cols: self.rows,
+            rs: self.cs,
+            cs: self.rs,
+        }
     }
     fn check(&self, what: &str) {
         if self.rows > 0 && self.cols > 0 {
             let last = (self.rows - 1) * self.rs + (self.cols - 1) * self.cs;
-            assert!(last < self.data.len(), "{what}: view [{}x{}] exceeds buffer of {}", self.rows, self.cols, self.data.len());
+            assert!(
+                last < self.data.len(),
+                "{what}: view [{}x{}] exceeds buffer of {}",
+                self.rows,
+                self.cols,
+                self.data.len()
+            );
         }
     }
 }
@@ -72,7 +90,11 @@ pub fn gemm(dst: &mut [f32], ld: usize, a: Mat, b: Mat, accumulate: bool, par: P
     if m == 0 || n == 0 {
         return;
     }
-    assert!((m - 1) * ld + n <= dst.len(), "gemm: dst [{m}x{n}] ld {ld} exceeds buffer of {}", dst.len());
+    assert!(
+        (m - 1) * ld + n <= dst.len(),
+        "gemm: dst [{m}x{n}] ld {ld} exceeds buffer of {}",
+        dst.len()
+    );
     assert!(ld >= n, "gemm: dst row stride {ld} < {n} columns");
     if k == 0 {
         if !accumulate {
@@ -110,7 +132,16 @@ pub fn gemm(dst: &mut [f32], ld: usize, a: Mat, b: Mat, accumulate: bool, par: P
 }
 
 /// Linear layer forward: `dst[m, n] = (acc ? dst : 0) + x[m, k] · w[n, k]ᵀ` (+ `bias[n]` when given).
-pub fn linear(dst: &mut [f32], ld: usize, x: Mat, w: &[f32], n: usize, bias: Option<&[f32]>, acc: bool, par: Par) {
+pub fn linear(
+    dst: &mut [f32],
+    ld: usize,
+    x: Mat,
+    w: &[f32],
+    n: usize,
+    bias: Option<&[f32]>,
+    acc: bool,
+    par: Par,
+) {
     let k = x.cols;
     let m = x.rows;
     let mut acc = acc;
@@ -265,7 +296,14 @@ fn gates_bwd_impl(
 ) {
     for i in 0..b {
         let s = i * hdim..(i + 1) * hdim;
-        let (dh, hp, r, z, n, hn) = (&dh[s.clone()], &h_prev[s.clone()], &r[s.clone()], &z[s.clone()], &n[s.clone()], &hn[s.clone()]);
+        let (dh, hp, r, z, n, hn) = (
+            &dh[s.clone()],
+            &h_prev[s.clone()],
+            &r[s.clone()],
+            &z[s.clone()],
+            &n[s.clone()],
+            &hn[s.clone()],
+        );
         let dhp = &mut dh_prev[s];
         let gi = &mut dgi[i * 3 * hdim..(i + 1) * 3 * hdim];
         let (gir, rest) = gi.split_at_mut(hdim);
@@ -461,7 +499,8 @@ mod tests {
         for i in 0..a.rows {
             for j in 0..b.cols {
                 for k in 0..a.cols {
-                    c[i * b.cols + j] += a.data[i * a.rs + k * a.cs] as f64 * b.data[k * b.rs + j * b.cs] as f64;
+                    c[i * b.cols + j] +=
+                        a.data[i * a.rs + k * a.cs] as f64 * b.data[k * b.rs + j * b.cs] as f64;
                 }
             }
         }
@@ -476,10 +515,16 @@ mod tests {
         let bm = Mat::dense(&b, 5, 4);
         let mut c = vec![0f32; 6 * 4];
         gemm(&mut c, 4, am, bm, false, Par::Seq);
-        assert_eq!(c.iter().map(|&v| v as f64).collect::<Vec<_>>(), naive(am, bm));
+        assert_eq!(
+            c.iter().map(|&v| v as f64).collect::<Vec<_>>(),
+            naive(am, bm)
+        );
         // Accumulate on top: doubles.
         gemm(&mut c, 4, am, bm, true, Par::Seq);
-        assert_eq!(c.iter().map(|&v| v as f64 / 2.0).collect::<Vec<_>>(), naive(am, bm));
+        assert_eq!(
+            c.iter().map(|&v| v as f64 / 2.0).collect::<Vec<_>>(),
+            naive(am, bm)
+        );
         // aᵀ·a via a transposed view, into a strided destination.
         let mut d = vec![7f32; 5 * 8];
         gemm(&mut d, 8, am.t(), am, false, Par::Threads(2));
@@ -500,7 +545,16 @@ mod tests {
         let w = [1.0f32, 0.0, 0.0, 1.0, 1.0, 1.0]; // [3, 2]
         let bias = [0.5f32, -1.0, 2.0];
         let mut y = vec![0f32; 6];
-        linear(&mut y, 3, Mat::dense(&x, 2, 2), &w, 3, Some(&bias), false, Par::Seq);
+        linear(
+            &mut y,
+            3,
+            Mat::dense(&x, 2, 2),
+            &w,
+            3,
+            Some(&bias),
+            false,
+            Par::Seq,
+        );
         assert_eq!(y, vec![1.5, 1.0, 5.0, 3.5, 3.0, 9.0]);
     }
 
@@ -517,12 +571,38 @@ mod tests {
         let dh: Vec<f32> = (0..b * h).map(|i| rnd(i + 17)).collect();
         let s = |x: f64| 1.0 / (1.0 + (-x).exp());
         let mut out = vec![0f32; b * h];
-        let (mut r, mut z, mut n, mut hn) = (vec![0f32; b * h], vec![0f32; b * h], vec![0f32; b * h], vec![0f32; b * h]);
-        gates_fwd(b, h, &gi, 3 * h, &gh, &bhh, &hp, &mut out, Some(GateCache { r: &mut r, z: &mut z, n: &mut n, hn: &mut hn }));
+        let (mut r, mut z, mut n, mut hn) = (
+            vec![0f32; b * h],
+            vec![0f32; b * h],
+            vec![0f32; b * h],
+            vec![0f32; b * h],
+        );
+        gates_fwd(
+            b,
+            h,
+            &gi,
+            3 * h,
+            &gh,
+            &bhh,
+            &hp,
+            &mut out,
+            Some(GateCache {
+                r: &mut r,
+                z: &mut z,
+                n: &mut n,
+                hn: &mut hn,
+            }),
+        );
         let mut out2 = vec![0f32; b * h];
         gates_fwd_impl(b, h, &gi, 3 * h, &gh, &bhh, &hp, &mut out2, None);
-        let (mut dgi, mut dgh, mut dhp) = (vec![0f32; b * 3 * h], vec![0f32; b * 3 * h], vec![0f32; b * h]);
-        gates_bwd(b, h, &dh, &hp, &r, &z, &n, &hn, &mut dgi, &mut dgh, &mut dhp);
+        let (mut dgi, mut dgh, mut dhp) = (
+            vec![0f32; b * 3 * h],
+            vec![0f32; b * 3 * h],
+            vec![0f32; b * h],
+        );
+        gates_bwd(
+            b, h, &dh, &hp, &r, &z, &n, &hn, &mut dgi, &mut dgh, &mut dhp,
+        );
         for i in 0..b {
             for j in 0..h {
                 let g = |k: usize| gi[i * 3 * h + k * h + j] as f64;
@@ -533,7 +613,11 @@ mod tests {
                 let hpv = hp[i * h + j] as f64;
                 let want = (1.0 - zz) * nn + zz * hpv;
                 let k = i * h + j;
-                assert!((out[k] as f64 - want).abs() < 1e-6, "h' {} vs {want}", out[k]);
+                assert!(
+                    (out[k] as f64 - want).abs() < 1e-6,
+                    "h' {} vs {want}",
+                    out[k]
+                );
                 assert!((out2[k] as f64 - want).abs() < 1e-6);
                 // Backward by the chain rule, in f64.
                 let d = dh[k] as f64;
