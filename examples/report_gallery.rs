@@ -14,8 +14,8 @@ use std::path::PathBuf;
 
 use checkup::metrics::RocPoint;
 use checkup::report::{
-    ChannelScore, ChannelTrace, EpochRecord, EvalReport, RunReport, ScoredRun, TrainingCurve,
-    write_eval_report, write_losses_csv, write_run_report, write_training_report,
+    ChannelScore, ChannelTrace, EpochRecord, EvalReport, RunReport, ScoredRun, TrainingCurve, write_eval_report,
+    write_losses_csv, write_run_report, write_training_report,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -66,11 +66,7 @@ fn channel_scores(rng: &mut ChaCha8Rng, boosts: &[(usize, f64)]) -> Vec<ChannelS
         .map(|(i, (name, sub, _))| {
             let base: f64 = noise.sample(rng);
             let boost = boosts.iter().find(|b| b.0 == i).map_or(0.0, |b| b.1);
-            ChannelScore {
-                name: name.to_string(),
-                subsystem: sub.to_string(),
-                score: base.abs() + boost,
-            }
+            ChannelScore { name: name.to_string(), subsystem: sub.to_string(), score: base.abs() + boost }
         })
         .collect()
 }
@@ -105,11 +101,7 @@ fn trace(rng: &mut ChaCha8Rng, name: &str, unit: &str, s_f: f64, defect_from: f6
         time_s.push(t);
         signal.push(sig as f32);
         recon.push(rec as f32);
-        ratio.push(if i < 99 {
-            f32::NAN
-        } else {
-            (e_rec / e_exp) as f32
-        });
+        ratio.push(if i < 99 { f32::NAN } else { (e_rec / e_exp) as f32 });
     }
     ChannelTrace {
         name: name.to_string(),
@@ -122,10 +114,7 @@ fn trace(rng: &mut ChaCha8Rng, name: &str, unit: &str, s_f: f64, defect_from: f6
     }
 }
 
-fn run_reports(
-    out: &std::path::Path,
-    rng: &mut ChaCha8Rng,
-) -> Result<(), Box<dyn std::error::Error>> {
+fn run_reports(out: &std::path::Path, rng: &mut ChaCha8Rng) -> Result<(), Box<dyn std::error::Error>> {
     // A steering defect (play in steering): the steering channels and a slip lead.
     let channels = channel_scores(rng, &[(24, 1.6), (25, 1.2), (6, 0.7)]);
     let top = top3(&channels);
@@ -147,10 +136,7 @@ fn run_reports(
         top,
         traces,
     };
-    println!(
-        "{}",
-        write_run_report(&out.join("run_anomalous"), &r)?.display()
-    );
+    println!("{}", write_run_report(&out.join("run_anomalous"), &r)?.display());
 
     // A normal run with awkward inputs: markup in names, a NaN score, a constant trace, a
     // single-step trace and one without ratios.
@@ -183,17 +169,11 @@ fn run_reports(
         top,
         traces: vec![constant, single, no_ratio],
     };
-    println!(
-        "{}",
-        write_run_report(&out.join("run_normal"), &r)?.display()
-    );
+    println!("{}", write_run_report(&out.join("run_normal"), &r)?.display());
     Ok(())
 }
 
-fn eval_report(
-    out: &std::path::Path,
-    rng: &mut ChaCha8Rng,
-) -> Result<(), Box<dyn std::error::Error>> {
+fn eval_report(out: &std::path::Path, rng: &mut ChaCha8Rng) -> Result<(), Box<dyn std::error::Error>> {
     // The paper's test set layout: batches of five runs recorded under similar conditions.
     let defects = [
         ("steering", 1.5),
@@ -214,8 +194,7 @@ fn eval_report(
             (format!("UFO {instance}, {d}"), true, level)
         };
         for k in 0..5 {
-            let score = level * (1.0f64 + noise.sample(rng)).max(0.3)
-                + if label { 0.0 } else { 0.05 * k as f64 };
+            let score = level * (1.0f64 + noise.sample(rng)).max(0.3) + if label { 0.0 } else { 0.05 * k as f64 };
             runs.push(ScoredRun {
                 name: format!("run_{g:02}_{k}"),
                 group: Some(group.clone()),
@@ -224,12 +203,7 @@ fn eval_report(
             });
         }
     }
-    runs.push(ScoredRun {
-        name: "unlabelled_extra".into(),
-        group: None,
-        anomalous: None,
-        score: 1.1,
-    });
+    runs.push(ScoredRun { name: "unlabelled_extra".into(), group: None, anomalous: None, score: 1.1 });
     let r = EvalReport::from_runs("stl_ps_ft on the test split", "test", runs, 1.35);
     println!("{}", write_eval_report(&out.join("eval"), &r)?.display());
     // The degenerate case: one class only, so no ROC.
@@ -249,10 +223,7 @@ fn eval_report(
             1.35,
         )
     };
-    println!(
-        "{}",
-        write_eval_report(&out.join("eval_one_class"), &one_class)?.display()
-    );
+    println!("{}", write_eval_report(&out.join("eval_one_class"), &one_class)?.display());
     Ok(())
 }
 
@@ -282,10 +253,7 @@ fn training(out: &std::path::Path, rng: &mut ChaCha8Rng) -> Result<(), Box<dyn s
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let out = std::env::args()
-        .nth(1)
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from("target/report-gallery"));
+    let out = std::env::args().nth(1).map(PathBuf::from).unwrap_or_else(|| PathBuf::from("target/report-gallery"));
     let mut rng = ChaCha8Rng::seed_from_u64(7);
     run_reports(&out, &mut rng)?;
     eval_report(&out, &mut rng)?;

@@ -12,11 +12,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         spec.defect = Some(Defect {
             kind: k.parse()?,
             severity: s.parse()?,
-            corner: a
-                .get(5)
-                .map(|c| c.parse())
-                .transpose()?
-                .unwrap_or(Corner::Fl),
+            corner: a.get(5).map(|c| c.parse()).transpose()?.unwrap_or(Corner::Fl),
         });
     }
     if let Some(w) = a.get(6) {
@@ -26,10 +22,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let names: Vec<&str> = CHANNELS.iter().map(|c| c.name).collect();
     println!("time,{}", names.join(","));
     for (k, t) in run.time.iter().enumerate() {
-        let row: Vec<String> = run.values[k * N_CHANNELS..(k + 1) * N_CHANNELS]
-            .iter()
-            .map(|v| v.to_string())
-            .collect();
+        let row: Vec<String> = run.values[k * N_CHANNELS..(k + 1) * N_CHANNELS].iter().map(|v| v.to_string()).collect();
         println!("{t},{}", row.join(","));
     }
     Ok(())

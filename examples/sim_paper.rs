@@ -11,11 +11,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let a: Vec<String> = std::env::args().collect();
     let preset: Preset = a.get(1).map(|s| s.as_str()).unwrap_or("paper").parse()?;
     let seed: u64 = a.get(2).map(|s| s.parse()).transpose()?.unwrap_or(0);
-    let out = std::path::PathBuf::from(
-        a.get(3)
-            .cloned()
-            .unwrap_or_else(|| format!("target/sim-{preset}")),
-    );
+    let out = std::path::PathBuf::from(a.get(3).cloned().unwrap_or_else(|| format!("target/sim-{preset}")));
     let t0 = Instant::now();
     let summary = write_dataset(preset, seed, &out, &|_, _| {})?;
     let dt = t0.elapsed();
@@ -47,16 +43,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             labels.push(s.label == Label::Anomalous);
             rows.push((s.group.clone(), s.defect.map(|d| (d.kind, d.severity)), sc));
         }
-        println!(
-            "stats-knn {split} AUROC = {:.3}",
-            auroc(&scores, &labels).unwrap_or(f64::NAN)
-        );
+        println!("stats-knn {split} AUROC = {:.3}", auroc(&scores, &labels).unwrap_or(f64::NAN));
         if a.iter().any(|x| x == "-v") {
             for (g, d, s) in rows {
-                println!(
-                    "  {g:32} {:>24} {s:.2}",
-                    d.map(|(k, v)| format!("{k} {v}")).unwrap_or_default()
-                );
+                println!("  {g:32} {:>24} {s:.2}", d.map(|(k, v)| format!("{k} {v}")).unwrap_or_default());
             }
         }
     }

@@ -18,17 +18,9 @@ pub enum BaselineError {
     #[error("stats-knn: k must be > 0")]
     ZeroK,
     #[error("stats-knn: {what} has {len} values, not a positive multiple of {n_channels} channels")]
-    Shape {
-        what: String,
-        len: usize,
-        n_channels: usize,
-    },
+    Shape { what: String, len: usize, n_channels: usize },
     #[error("stats-knn: {what} contains a non-finite value at row {row}, channel {channel}")]
-    NonFinite {
-        what: String,
-        row: usize,
-        channel: usize,
-    },
+    NonFinite { what: String, row: usize, channel: usize },
 }
 
 /// How the distances to the k nearest reference runs become one score.
@@ -54,24 +46,12 @@ pub struct StatsKnn {
     features: Vec<f64>,
 }
 
-fn check(
-    run: &[f32],
-    n_channels: usize,
-    what: impl Fn() -> String,
-) -> Result<usize, BaselineError> {
+fn check(run: &[f32], n_channels: usize, what: impl Fn() -> String) -> Result<usize, BaselineError> {
     if run.is_empty() || !run.len().is_multiple_of(n_channels) {
-        return Err(BaselineError::Shape {
-            what: what(),
-            len: run.len(),
-            n_channels,
-        });
+        return Err(BaselineError::Shape { what: what(), len: run.len(), n_channels });
     }
     if let Some(i) = run.iter().position(|v| !v.is_finite()) {
-        return Err(BaselineError::NonFinite {
-            what: what(),
-            row: i / n_channels,
-            channel: i % n_channels,
-        });
+        return Err(BaselineError::NonFinite { what: what(), row: i / n_channels, channel: i % n_channels });
     }
     Ok(run.len() / n_channels)
 }
@@ -170,13 +150,7 @@ impl StatsKnn {
         let mut d: Vec<f64> = self
             .features
             .chunks_exact(dim)
-            .map(|r| {
-                r.iter()
-                    .zip(&q)
-                    .map(|(a, b)| (a - b).powi(2))
-                    .sum::<f64>()
-                    .sqrt()
-            })
+            .map(|r| r.iter().zip(&q).map(|(a, b)| (a - b).powi(2)).sum::<f64>().sqrt())
             .collect();
         d.sort_by(f64::total_cmp);
         let k = self.k.min(d.len());
@@ -193,14 +167,7 @@ mod tests {
 
     /// A `[T, 2]` run: channel 0 = offset + small ramp, channel 1 = amplitude * alternating.
     fn run(offset: f32, amp: f32) -> Vec<f32> {
-        (0..50)
-            .flat_map(|t| {
-                [
-                    offset + 0.01 * t as f32,
-                    if t % 2 == 0 { amp } else { -amp },
-                ]
-            })
-            .collect()
+        (0..50).flat_map(|t| [offset + 0.01 * t as f32, if t % 2 == 0 { amp } else { -amp }]).collect()
     }
 
     #[test]
@@ -212,16 +179,9 @@ mod tests {
         let normal = b.score(&run(0.25, 1.0)).unwrap();
         let shifted = b.score(&run(3.0, 1.0)).unwrap();
         let noisy = b.score(&run(0.25, 4.0)).unwrap();
-        assert!(
-            shifted > 5.0 * normal && noisy > 5.0 * normal,
-            "{normal} {shifted} {noisy}"
-        );
+        assert!(shifted > 5.0 * normal && noisy > 5.0 * normal, "{normal} {shifted} {noisy}");
         // Kth >= Mean for the same k.
-        let kth = b
-            .clone()
-            .with_reduction(Reduction::Kth)
-            .score(&run(3.0, 1.0))
-            .unwrap();
+        let kth = b.clone().with_reduction(Reduction::Kth).score(&run(3.0, 1.0)).unwrap();
         assert!(kth >= shifted);
         // k larger than the reference set uses all of it.
         let all = StatsKnn::fit(&r, 2, 100).unwrap();
@@ -239,22 +199,10 @@ mod tests {
 
     #[test]
     fn bad_input_is_an_error_not_a_panic() {
-        assert_eq!(
-            StatsKnn::fit(&[], 2, 5).unwrap_err(),
-            BaselineError::NoReference
-        );
-        assert_eq!(
-            StatsKnn::fit(&[&[1.0]], 0, 5).unwrap_err(),
-            BaselineError::NoChannels
-        );
-        assert_eq!(
-            StatsKnn::fit(&[&[1.0]], 1, 0).unwrap_err(),
-            BaselineError::ZeroK
-        );
-        assert!(matches!(
-            StatsKnn::fit(&[&[1.0, 2.0, 3.0]], 2, 1),
-            Err(BaselineError::Shape { .. })
-        ));
+        assert_eq!(StatsKnn::fit(&[], 2, 5).unwrap_err(), BaselineError::NoReference);
+        assert_eq!(StatsKnn::fit(&[&[1.0]], 0, 5).unwrap_err(), BaselineError::NoChannels);
+        assert_eq!(StatsKnn::fit(&[&[1.0]], 1, 0).unwrap_err(), BaselineError::ZeroK);
+        assert!(matches!(StatsKnn::fit(&[&[1.0, 2.0, 3.0]], 2, 1), Err(BaselineError::Shape { .. })));
         let b = StatsKnn::fit(&[&[1.0, 2.0]], 2, 1).unwrap();
         let e = b.score(&[1.0, f32::NAN]).unwrap_err();
         assert!(e.to_string().contains("channel 1"), "{e}");

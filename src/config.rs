@@ -36,10 +36,7 @@ pub const EXAMPLE_TOML: &str = include_str!("../checkup.toml");
 /// validation and the tests walk.
 pub const KEYS: &[(&str, &[&str])] = &[
     ("data", &["channels", "sample_rate_hz"]),
-    (
-        "model",
-        &["mode", "window", "hop", "hidden", "latent", "layers"],
-    ),
+    ("model", &["mode", "window", "hop", "hidden", "latent", "layers"]),
     (
         "train",
         &[
@@ -57,17 +54,7 @@ pub const KEYS: &[(&str, &[&str])] = &[
             "threads",
         ],
     ),
-    (
-        "score",
-        &[
-            "k",
-            "top_time_fraction",
-            "top_channels",
-            "threshold",
-            "expected_error",
-            "error_floor",
-        ],
-    ),
+    ("score", &["k", "top_time_fraction", "top_channels", "threshold", "expected_error", "error_floor"]),
 ];
 
 /// The largest latent dimension accepted (`model.latent`); the KNN serves `1..=16` with a k-d tree.
@@ -78,15 +65,9 @@ pub const MAX_LATENT: usize = 16;
 #[derive(Debug, Error)]
 pub enum ConfigError {
     #[error("cannot read config {}: {source}", path.display())]
-    Read {
-        path: PathBuf,
-        source: std::io::Error,
-    },
+    Read { path: PathBuf, source: std::io::Error },
     #[error("cannot write config {}: {source}", path.display())]
-    Write {
-        path: PathBuf,
-        source: std::io::Error,
-    },
+    Write { path: PathBuf, source: std::io::Error },
     #[error("{origin}: invalid TOML: {message}")]
     Syntax { origin: String, message: String },
     #[error(
@@ -94,44 +75,19 @@ pub enum ConfigError {
     )]
     UnknownSection { origin: String, section: String },
     #[error("{origin}: `{section}` must be a table ([{section}]), got {got}")]
-    NotATable {
-        origin: String,
-        section: String,
-        got: String,
-    },
+    NotATable { origin: String, section: String, got: String },
     #[error("{origin}: unknown key {section}.{key} (known keys in [{section}]: {known})")]
-    UnknownKey {
-        origin: String,
-        section: String,
-        key: String,
-        known: String,
-    },
+    UnknownKey { origin: String, section: String, key: String, known: String },
     #[error("{}{key} must be {expected}, got {got}", prefix(origin))]
-    WrongType {
-        origin: String,
-        key: String,
-        expected: String,
-        got: String,
-    },
+    WrongType { origin: String, key: String, expected: String, got: String },
     #[error("{}{key} must be {requirement}, got {got}", prefix(origin))]
-    Invalid {
-        origin: String,
-        key: String,
-        requirement: String,
-        got: String,
-    },
-    #[error(
-        "malformed override `{text}`: {reason} (expected section.key=value, e.g. model.window=50)"
-    )]
+    Invalid { origin: String, key: String, requirement: String, got: String },
+    #[error("malformed override `{text}`: {reason} (expected section.key=value, e.g. model.window=50)")]
     MalformedOverride { text: String, reason: String },
 }
 
 fn prefix(origin: &str) -> String {
-    if origin.is_empty() {
-        String::new()
-    } else {
-        format!("{origin}: ")
-    }
+    if origin.is_empty() { String::new() } else { format!("{origin}: ") }
 }
 
 macro_rules! string_enum {
@@ -251,11 +207,7 @@ impl FromStr for ThresholdRule {
             .strip_prefix("fpr:")
             .and_then(|a| a.trim().parse::<f64>().ok())
             .ok_or_else(|| THRESHOLD_SPELLING.to_string())?;
-        if (0.0..=1.0).contains(&alpha) {
-            Ok(ThresholdRule::Fpr(alpha))
-        } else {
-            Err(THRESHOLD_SPELLING.to_string())
-        }
+        if (0.0..=1.0).contains(&alpha) { Ok(ThresholdRule::Fpr(alpha)) } else { Err(THRESHOLD_SPELLING.to_string()) }
     }
 }
 
@@ -268,8 +220,7 @@ impl Serialize for ThresholdRule {
 impl<'de> Deserialize<'de> for ThresholdRule {
     fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
         let s = String::deserialize(d)?;
-        s.parse()
-            .map_err(|e: String| serde::de::Error::custom(format!("threshold must be {e}")))
+        s.parse().map_err(|e: String| serde::de::Error::custom(format!("threshold must be {e}")))
     }
 }
 
@@ -288,10 +239,7 @@ pub struct DataSection {
 #[allow(clippy::derivable_impls)]
 impl Default for DataSection {
     fn default() -> Self {
-        DataSection {
-            channels: Vec::new(),
-            sample_rate_hz: None,
-        }
+        DataSection { channels: Vec::new(), sample_rate_hz: None }
     }
 }
 
@@ -314,14 +262,7 @@ pub struct ModelSection {
 
 impl Default for ModelSection {
     fn default() -> Self {
-        ModelSection {
-            mode: Mode::Stateless,
-            window: 20,
-            hop: 1,
-            hidden: 128,
-            latent: 3,
-            layers: 1,
-        }
+        ModelSection { mode: Mode::Stateless, window: 20, hop: 1, hidden: 128, latent: 3, layers: 1 }
     }
 }
 
@@ -437,17 +378,12 @@ impl Config {
 
     /// The CLI's full layering: defaults <- the file (if any) <- the `section.key=value`
     /// overrides in order, validated once at the end, so an override may repair a file value.
-    pub fn from_sources<S: AsRef<str>>(
-        path: Option<&Path>,
-        overrides: &[S],
-    ) -> Result<Config, ConfigError> {
+    pub fn from_sources<S: AsRef<str>>(path: Option<&Path>, overrides: &[S]) -> Result<Config, ConfigError> {
         let mut cfg = Config::default();
         let mut origins = Origins::new();
         if let Some(path) = path {
-            let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-                path: path.to_path_buf(),
-                source,
-            })?;
+            let text = std::fs::read_to_string(path)
+                .map_err(|source| ConfigError::Read { path: path.to_path_buf(), source })?;
             cfg.merge_toml(&text, &path.display().to_string(), &mut origins)?;
         }
         cfg.merge_overrides(overrides, &mut origins)?;
@@ -473,12 +409,8 @@ impl Config {
 
     /// Writes [`Config::to_toml_string`] to `path` atomically.
     pub fn save(&self, path: &Path) -> Result<(), ConfigError> {
-        write_bytes_atomic(path, self.to_toml_string().as_bytes()).map_err(|source| {
-            ConfigError::Write {
-                path: path.to_path_buf(),
-                source,
-            }
-        })
+        write_bytes_atomic(path, self.to_toml_string().as_bytes())
+            .map_err(|source| ConfigError::Write { path: path.to_path_buf(), source })
     }
 
     /// Checks every range and the cross-key rules (`model.hop <= model.window` in stateless
@@ -493,12 +425,7 @@ impl Config {
             for key in *keys {
                 let full = format!("{section}.{key}");
                 if let Err((requirement, got)) = self.check_key(&full) {
-                    return Err(ConfigError::Invalid {
-                        origin: origin(&full),
-                        key: full,
-                        requirement,
-                        got,
-                    });
+                    return Err(ConfigError::Invalid { origin: origin(&full), key: full, requirement, got });
                 }
             }
         }
@@ -519,18 +446,10 @@ impl Config {
     /// The range rule of one key on the typed value: `Err((requirement, got))`.
     fn check_key(&self, full: &str) -> Result<(), (String, String)> {
         fn at_least(v: usize, min: usize) -> Result<(), (String, String)> {
-            if v >= min {
-                Ok(())
-            } else {
-                Err((format!(">= {min}"), v.to_string()))
-            }
+            if v >= min { Ok(()) } else { Err((format!(">= {min}"), v.to_string())) }
         }
         fn float(v: f64, ok: bool, requirement: &str) -> Result<(), (String, String)> {
-            if ok && v.is_finite() {
-                Ok(())
-            } else {
-                Err((requirement.to_string(), v.to_string()))
-            }
+            if ok && v.is_finite() { Ok(()) } else { Err((requirement.to_string(), v.to_string())) }
         }
         let (d, m, t, s) = (&self.data, &self.model, &self.train, &self.score);
         match full {
@@ -566,17 +485,13 @@ impl Config {
             "train.max_epochs" => at_least(t.max_epochs, 1),
             "train.patience" => at_least(t.patience, 1),
             "train.min_delta" => float(t.min_delta, t.min_delta >= 0.0, ">= 0"),
-            "train.holdout_fraction" => float(
-                t.holdout_fraction,
-                t.holdout_fraction > 0.0 && t.holdout_fraction < 1.0,
-                "in (0, 1)",
-            ),
+            "train.holdout_fraction" => {
+                float(t.holdout_fraction, t.holdout_fraction > 0.0 && t.holdout_fraction < 1.0, "in (0, 1)")
+            }
             "score.k" => at_least(s.k, 1),
-            "score.top_time_fraction" => float(
-                s.top_time_fraction,
-                s.top_time_fraction > 0.0 && s.top_time_fraction <= 1.0,
-                "in (0, 1]",
-            ),
+            "score.top_time_fraction" => {
+                float(s.top_time_fraction, s.top_time_fraction > 0.0 && s.top_time_fraction <= 1.0, "in (0, 1]")
+            }
             "score.top_channels" => at_least(s.top_channels, 1),
             "score.threshold" => match s.threshold {
                 ThresholdRule::Fpr(a) if !(0.0..=1.0).contains(&a) => {
@@ -591,18 +506,11 @@ impl Config {
     }
 
     /// Merges the TOML document `s` into `self`, recording each key's origin.
-    fn merge_toml(
-        &mut self,
-        s: &str,
-        source_name: &str,
-        origins: &mut Origins,
-    ) -> Result<(), ConfigError> {
-        let table: toml::Table = s
-            .parse()
-            .map_err(|e: toml::de::Error| ConfigError::Syntax {
-                origin: source_name.to_string(),
-                message: e.to_string().trim_end().to_string(),
-            })?;
+    fn merge_toml(&mut self, s: &str, source_name: &str, origins: &mut Origins) -> Result<(), ConfigError> {
+        let table: toml::Table = s.parse().map_err(|e: toml::de::Error| ConfigError::Syntax {
+            origin: source_name.to_string(),
+            message: e.to_string().trim_end().to_string(),
+        })?;
         let lines = key_lines(s);
         let origin_of = |section: &str, key: Option<&str>| -> String {
             let at = match key {
@@ -616,10 +524,7 @@ impl Config {
         };
         for (section, value) in &table {
             let Some(keys) = section_keys(section) else {
-                return Err(ConfigError::UnknownSection {
-                    origin: origin_of(section, None),
-                    section: section.clone(),
-                });
+                return Err(ConfigError::UnknownSection { origin: origin_of(section, None), section: section.clone() });
             };
             let Value::Table(entries) = value else {
                 return Err(ConfigError::NotATable {
@@ -637,30 +542,19 @@ impl Config {
         Ok(())
     }
 
-    fn merge_overrides<S: AsRef<str>>(
-        &mut self,
-        overrides: &[S],
-        origins: &mut Origins,
-    ) -> Result<(), ConfigError> {
+    fn merge_overrides<S: AsRef<str>>(&mut self, overrides: &[S], origins: &mut Origins) -> Result<(), ConfigError> {
         for text in overrides {
             let text = text.as_ref();
-            let malformed = |reason: &str| ConfigError::MalformedOverride {
-                text: text.to_string(),
-                reason: reason.to_string(),
-            };
+            let malformed =
+                |reason: &str| ConfigError::MalformedOverride { text: text.to_string(), reason: reason.to_string() };
             let (path, raw) = text.split_once('=').ok_or_else(|| malformed("no `=`"))?;
-            let (section, key) = path
-                .trim()
-                .split_once('.')
-                .ok_or_else(|| malformed("the key must be section.key"))?;
+            let (section, key) = path.trim().split_once('.').ok_or_else(|| malformed("the key must be section.key"))?;
             if section.is_empty() || key.is_empty() || key.contains('.') {
                 return Err(malformed("the key must be section.key"));
             }
             let origin = format!("--set {text}");
-            let keys = section_keys(section).ok_or_else(|| ConfigError::UnknownSection {
-                origin: origin.clone(),
-                section: section.to_string(),
-            })?;
+            let keys = section_keys(section)
+                .ok_or_else(|| ConfigError::UnknownSection { origin: origin.clone(), section: section.to_string() })?;
             let value = override_value(raw.trim());
             self.set_reporting(section, key, &value, keys, &origin)?;
             origins.insert(format!("{section}.{key}"), origin);
@@ -700,12 +594,7 @@ impl Config {
 
     /// Converts `v` to the key's type and stores it; ranges are checked later by `validate`.
     fn set_value(&mut self, section: &str, key: &str, v: &Value) -> Result<(), Problem> {
-        let (d, m, t, s) = (
-            &mut self.data,
-            &mut self.model,
-            &mut self.train,
-            &mut self.score,
-        );
+        let (d, m, t, s) = (&mut self.data, &mut self.model, &mut self.train, &mut self.score);
         match (section, key) {
             ("data", "channels") => d.channels = strings(v)?,
             ("data", "sample_rate_hz") => d.sample_rate_hz = Some(number(v)?),
@@ -746,9 +635,7 @@ fn section_keys(section: &str) -> Option<&'static [&'static str]> {
 /// A non-negative integer of the field's type.
 fn count<T: TryFrom<i64>>(v: &Value) -> Result<T, Problem> {
     match v {
-        Value::Integer(i) => {
-            T::try_from(*i).map_err(|_| Problem::Invalid("a non-negative integer".into()))
-        }
+        Value::Integer(i) => T::try_from(*i).map_err(|_| Problem::Invalid("a non-negative integer".into())),
         _ => Err(Problem::Type("an integer".into())),
     }
 }
@@ -767,11 +654,7 @@ fn strings(v: &Value) -> Result<Vec<String>, Problem> {
     let Value::Array(items) = v else {
         return Err(err());
     };
-    items
-        .iter()
-        .map(|x| x.as_str().map(str::to_string))
-        .collect::<Option<Vec<_>>>()
-        .ok_or_else(err)
+    items.iter().map(|x| x.as_str().map(str::to_string)).collect::<Option<Vec<_>>>().ok_or_else(err)
 }
 
 /// A string parsed by the key's [`FromStr`], whose error text lists the accepted spellings.
@@ -779,9 +662,7 @@ fn parsed<T: FromStr<Err = String>>(v: &Value) -> Result<T, Problem> {
     match v {
         Value::String(s) => s.parse().map_err(Problem::Invalid),
         // No spelling is empty, so parsing "" yields the list of accepted spellings.
-        _ => Err(Problem::Type(
-            T::from_str("").err().unwrap_or_else(|| "a string".into()),
-        )),
+        _ => Err(Problem::Type(T::from_str("").err().unwrap_or_else(|| "a string".into()))),
     }
 }
 
@@ -819,10 +700,7 @@ fn key_lines(s: &str) -> BTreeMap<(String, String), usize> {
         out.insert((name.clone(), String::new()), line_of(section.span().start));
         if let toml::de::DeValue::Table(entries) = value.get_ref() {
             for (key, _) in entries.iter() {
-                out.insert(
-                    (name.clone(), key.get_ref().to_string()),
-                    line_of(key.span().start),
-                );
+                out.insert((name.clone(), key.get_ref().to_string()), line_of(key.span().start));
             }
         }
     }
@@ -834,9 +712,7 @@ mod tests {
     use super::*;
 
     fn err(s: &str) -> String {
-        Config::from_toml_str(s, "test.toml")
-            .unwrap_err()
-            .to_string()
+        Config::from_toml_str(s, "test.toml").unwrap_err().to_string()
     }
 
     #[test]
@@ -847,10 +723,7 @@ mod tests {
         // directly above it.
         let lines: Vec<&str> = EXAMPLE_TOML.lines().collect();
         for (section, keys) in KEYS {
-            assert!(
-                lines.contains(&format!("[{section}]").as_str()),
-                "[{section}] missing"
-            );
+            assert!(lines.contains(&format!("[{section}]").as_str()), "[{section}] missing");
             for key in *keys {
                 let pos = lines
                     .iter()
@@ -859,10 +732,7 @@ mod tests {
                         l.starts_with(&format!("{key} =")) && !l.starts_with(&format!("{key} =="))
                     })
                     .unwrap_or_else(|| panic!("{section}.{key} not in checkup.toml"));
-                assert!(
-                    pos > 0 && lines[pos - 1].starts_with('#'),
-                    "{section}.{key} has no comment above it"
-                );
+                assert!(pos > 0 && lines[pos - 1].starts_with('#'), "{section}.{key} has no comment above it");
             }
         }
     }
@@ -913,10 +783,7 @@ expected_error = "none"
         let back = Config::from_toml_str(&c.to_toml_string(), "round-trip").unwrap();
         assert_eq!(back, c);
         let def = Config::default();
-        assert_eq!(
-            Config::from_toml_str(&def.to_toml_string(), "rt").unwrap(),
-            def
-        );
+        assert_eq!(Config::from_toml_str(&def.to_toml_string(), "rt").unwrap(), def);
         // The serde path (used to embed the config in a bundle) agrees too.
         let json = serde_json::to_string(&c).unwrap();
         assert_eq!(serde_json::from_str::<Config>(&json).unwrap(), c);
@@ -940,85 +807,40 @@ expected_error = "none"
     #[test]
     fn wrong_types_name_key_and_expected_type() {
         let e = err("[model]\n\nwindow = \"big\"\n");
-        assert_eq!(
-            e,
-            "test.toml line 3: model.window must be an integer, got string \"big\""
-        );
+        assert_eq!(e, "test.toml line 3: model.window must be an integer, got string \"big\"");
         let e = err("[model]\nwindow = 2.5\n");
-        assert!(
-            e.contains("model.window must be an integer, got float 2.5"),
-            "{e}"
-        );
+        assert!(e.contains("model.window must be an integer, got float 2.5"), "{e}");
         let e = err("[train]\nlr = \"fast\"\n");
         assert!(e.contains("train.lr must be a number"), "{e}");
         let e = err("[data]\nchannels = [\"a\", 1]\n");
-        assert!(
-            e.contains("data.channels must be an array of strings"),
-            "{e}"
-        );
+        assert!(e.contains("data.channels must be an array of strings"), "{e}");
         let e = err("[model]\nmode = \"stateles\"\n");
-        assert!(
-            e.contains("model.mode must be one of \"stateless\", \"stateful\""),
-            "{e}"
-        );
+        assert!(e.contains("model.mode must be one of \"stateless\", \"stateful\""), "{e}");
         let e = err("[model]\nmode = 1\n");
-        assert!(
-            e.ends_with("model.mode must be one of \"stateless\", \"stateful\", got integer 1"),
-            "{e}"
-        );
+        assert!(e.ends_with("model.mode must be one of \"stateless\", \"stateful\", got integer 1"), "{e}");
         let e = err("[score]\nthreshold = \"fpr:abc\"\n");
         assert!(e.contains("score.threshold must be \"max_f1\" or"), "{e}");
         let e = err("[model]\nwindow = -3\n");
-        assert!(
-            e.contains("model.window must be a non-negative integer, got integer -3"),
-            "{e}"
-        );
+        assert!(e.contains("model.window must be a non-negative integer, got integer -3"), "{e}");
         let e = err("[model\nwindow = 3\n");
         assert!(e.starts_with("test.toml: invalid TOML"), "{e}");
     }
 
     #[test]
     fn ranges_are_checked_with_origin() {
-        assert_eq!(
-            err("[train]\nlr = -1\n"),
-            "test.toml line 2: train.lr must be > 0, got -1"
-        );
+        assert_eq!(err("[train]\nlr = -1\n"), "test.toml line 2: train.lr must be > 0, got -1");
         for (text, needle) in [
             ("[model]\nwindow = 0", "model.window must be >= 1, got 0"),
-            (
-                "[model]\nlatent = 17",
-                "model.latent must be in 1..=16, got 17",
-            ),
-            (
-                "[train]\nholdout_fraction = 1.0",
-                "train.holdout_fraction must be in (0, 1)",
-            ),
-            (
-                "[train]\nkl_weight = nan",
-                "train.kl_weight must be >= 0, got NaN",
-            ),
-            (
-                "[score]\ntop_time_fraction = 0",
-                "score.top_time_fraction must be in (0, 1]",
-            ),
-            (
-                "[score]\nerror_floor = 0.0",
-                "score.error_floor must be > 0",
-            ),
-            (
-                "[score]\nthreshold = \"fpr:1.5\"",
-                "score.threshold must be",
-            ),
+            ("[model]\nlatent = 17", "model.latent must be in 1..=16, got 17"),
+            ("[train]\nholdout_fraction = 1.0", "train.holdout_fraction must be in (0, 1)"),
+            ("[train]\nkl_weight = nan", "train.kl_weight must be >= 0, got NaN"),
+            ("[score]\ntop_time_fraction = 0", "score.top_time_fraction must be in (0, 1]"),
+            ("[score]\nerror_floor = 0.0", "score.error_floor must be > 0"),
+            ("[score]\nthreshold = \"fpr:1.5\"", "score.threshold must be"),
             ("[score]\nk = 0", "score.k must be >= 1"),
-            (
-                "[data]\nsample_rate_hz = -5",
-                "data.sample_rate_hz must be > 0",
-            ),
+            ("[data]\nsample_rate_hz = -5", "data.sample_rate_hz must be > 0"),
             ("[data]\nchannels = [\"a\", \"a\"]", "without duplicates"),
-            (
-                "[model]\nwindow = 5\nhop = 6",
-                "model.hop must be <= model.window (5)",
-            ),
+            ("[model]\nwindow = 5\nhop = 6", "model.hop must be <= model.window (5)"),
         ] {
             let e = err(text);
             assert!(e.contains(needle), "{text}: {e}");
@@ -1028,10 +850,7 @@ expected_error = "none"
         // A value set in code is validated without an origin.
         let mut c = Config::default();
         c.train.batch = 0;
-        assert_eq!(
-            c.validate().unwrap_err().to_string(),
-            "train.batch must be >= 1, got 0"
-        );
+        assert_eq!(c.validate().unwrap_err().to_string(), "train.batch must be >= 1, got 0");
     }
 
     #[test]
@@ -1056,35 +875,17 @@ expected_error = "none"
         assert_eq!(c.data.sample_rate_hz, Some(50.0));
 
         let mut c = Config::default();
-        let e = c
-            .apply_overrides(&["model.windw=5"])
-            .unwrap_err()
-            .to_string();
-        assert!(
-            e.contains("--set model.windw=5: unknown key model.windw"),
-            "{e}"
-        );
-        let e = c
-            .apply_overrides(&["modl.window=5"])
-            .unwrap_err()
-            .to_string();
+        let e = c.apply_overrides(&["model.windw=5"]).unwrap_err().to_string();
+        assert!(e.contains("--set model.windw=5: unknown key model.windw"), "{e}");
+        let e = c.apply_overrides(&["modl.window=5"]).unwrap_err().to_string();
         assert!(e.contains("`modl`"), "{e}");
         for bad in ["model.window", "window=5", "model.=5", "a.b.c=1"] {
             let e = c.apply_overrides(&[bad]).unwrap_err();
-            assert!(
-                matches!(e, ConfigError::MalformedOverride { .. }),
-                "{bad}: {e}"
-            );
+            assert!(matches!(e, ConfigError::MalformedOverride { .. }), "{bad}: {e}");
             assert!(e.to_string().contains(bad), "{e}");
         }
-        let e = c
-            .apply_overrides(&["model.window=abc"])
-            .unwrap_err()
-            .to_string();
-        assert_eq!(
-            e,
-            "--set model.window=abc: model.window must be an integer, got string \"abc\""
-        );
+        let e = c.apply_overrides(&["model.window=abc"]).unwrap_err().to_string();
+        assert_eq!(e, "--set model.window=abc: model.window must be an integer, got string \"abc\"");
         // A value that smuggles a second key is just a (wrongly typed) string.
         let e = c.apply_overrides(&["model.window=1\nhop = 2"]).unwrap_err();
         assert!(matches!(e, ConfigError::WrongType { .. }), "{e}");
@@ -1127,14 +928,8 @@ expected_error = "none"
     #[test]
     fn threshold_rule_spellings() {
         assert_eq!("max_f1".parse::<ThresholdRule>(), Ok(ThresholdRule::MaxF1));
-        assert_eq!(
-            "fpr:0".parse::<ThresholdRule>(),
-            Ok(ThresholdRule::Fpr(0.0))
-        );
-        assert_eq!(
-            "fpr:1".parse::<ThresholdRule>(),
-            Ok(ThresholdRule::Fpr(1.0))
-        );
+        assert_eq!("fpr:0".parse::<ThresholdRule>(), Ok(ThresholdRule::Fpr(0.0)));
+        assert_eq!("fpr:1".parse::<ThresholdRule>(), Ok(ThresholdRule::Fpr(1.0)));
         for bad in ["fpr:", "fpr:-0.1", "fpr:nan", "maxf1", "fpr0.05"] {
             assert!(bad.parse::<ThresholdRule>().is_err(), "{bad}");
         }

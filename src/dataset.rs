@@ -34,13 +34,7 @@ pub enum Split {
 }
 
 impl Split {
-    pub const ALL: [Split; 5] = [
-        Split::Pretrain,
-        Split::Train,
-        Split::Knn,
-        Split::Val,
-        Split::Test,
-    ];
+    pub const ALL: [Split; 5] = [Split::Pretrain, Split::Train, Split::Knn, Split::Val, Split::Test];
     pub fn as_str(self) -> &'static str {
         match self {
             Split::Pretrain => "pretrain",
@@ -64,9 +58,7 @@ impl FromStr for Split {
         Split::ALL
             .into_iter()
             .find(|x| x.as_str() == s)
-            .ok_or_else(|| {
-                format!("unknown split `{s}` (expected pretrain, train, knn, val or test)")
-            })
+            .ok_or_else(|| format!("unknown split `{s}` (expected pretrain, train, knn, val or test)"))
     }
 }
 
@@ -130,10 +122,7 @@ pub struct ManifestEntry {
 impl ManifestEntry {
     /// An extra column's value, `None` when the column is absent or the cell empty.
     pub fn meta(&self, key: &str) -> Option<&str> {
-        self.meta
-            .get(key)
-            .map(String::as_str)
-            .filter(|v| !v.is_empty())
+        self.meta.get(key).map(String::as_str).filter(|v| !v.is_empty())
     }
     /// The group a report puts this run in: the `group` column, else `defect`, else none.
     pub fn group(&self) -> Option<&str> {
@@ -141,10 +130,7 @@ impl ManifestEntry {
     }
     /// The run's name: its file name without extension.
     pub fn name(&self) -> String {
-        Path::new(&self.path)
-            .file_stem()
-            .map(|s| s.to_string_lossy().into_owned())
-            .unwrap_or_default()
+        Path::new(&self.path).file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default()
     }
 }
 
@@ -154,34 +140,17 @@ pub enum DatasetError {
     #[error("{dir}: not a dataset folder (no {MANIFEST})")]
     NoManifest { dir: PathBuf },
     #[error("{path}: cannot read: {source}")]
-    Io {
-        path: PathBuf,
-        source: std::io::Error,
-    },
+    Io { path: PathBuf, source: std::io::Error },
     #[error("{path}, line {line}: {message}")]
-    Manifest {
-        path: PathBuf,
-        line: u64,
-        message: String,
-    },
+    Manifest { path: PathBuf, line: u64, message: String },
     #[error("{path}: the manifest lists no runs{}", .filter.as_deref().map(|f| format!(" in {f}")).unwrap_or_default())]
-    NoRuns {
-        path: PathBuf,
-        filter: Option<String>,
-    },
+    NoRuns { path: PathBuf, filter: Option<String> },
     #[error("{dir}: {} bad run file(s):\n{}", .errors.len(), list(.errors))]
-    BadRuns {
-        dir: PathBuf,
-        errors: Vec<DataError>,
-    },
+    BadRuns { dir: PathBuf, errors: Vec<DataError> },
 }
 
 fn list(errors: &[DataError]) -> String {
-    errors
-        .iter()
-        .map(|e| format!("  - {e}"))
-        .collect::<Vec<_>>()
-        .join("\n")
+    errors.iter().map(|e| format!("  - {e}")).collect::<Vec<_>>().join("\n")
 }
 
 /// The manifest of a dataset folder.
@@ -200,22 +169,11 @@ impl Manifest {
     pub fn read(dir: &Path) -> Result<Manifest, DatasetError> {
         let path = dir.join(MANIFEST);
         if !path.is_file() {
-            return Err(DatasetError::NoManifest {
-                dir: dir.to_path_buf(),
-            });
+            return Err(DatasetError::NoManifest { dir: dir.to_path_buf() });
         }
-        let raw = std::fs::read(&path).map_err(|source| DatasetError::Io {
-            path: path.clone(),
-            source,
-        })?;
-        let bad = |line: u64, message: String| DatasetError::Manifest {
-            path: path.clone(),
-            line,
-            message,
-        };
-        let mut rdr = csv::ReaderBuilder::new()
-            .trim(csv::Trim::All)
-            .from_reader(raw.as_slice());
+        let raw = std::fs::read(&path).map_err(|source| DatasetError::Io { path: path.clone(), source })?;
+        let bad = |line: u64, message: String| DatasetError::Manifest { path: path.clone(), line, message };
+        let mut rdr = csv::ReaderBuilder::new().trim(csv::Trim::All).from_reader(raw.as_slice());
         let header: Vec<String> = rdr
             .headers()
             .map_err(|e| bad(1, e.to_string()))?
@@ -223,20 +181,14 @@ impl Manifest {
             .map(|h| h.trim_start_matches('\u{feff}').to_string())
             .collect();
         let col = |name: &str| {
-            header.iter().position(|h| h == name).ok_or_else(|| {
-                bad(
-                    1,
-                    format!("missing column `{name}` (the header must have path, split, label)"),
-                )
-            })
+            header
+                .iter()
+                .position(|h| h == name)
+                .ok_or_else(|| bad(1, format!("missing column `{name}` (the header must have path, split, label)")))
         };
         let (pc, sc, lc) = (col("path")?, col("split")?, col("label")?);
-        let extra: Vec<(usize, String)> = header
-            .iter()
-            .enumerate()
-            .filter(|(i, _)| ![pc, sc, lc].contains(i))
-            .map(|(i, h)| (i, h.clone()))
-            .collect();
+        let extra: Vec<(usize, String)> =
+            header.iter().enumerate().filter(|(i, _)| ![pc, sc, lc].contains(i)).map(|(i, h)| (i, h.clone())).collect();
         let mut entries = Vec::new();
         let mut seen = BTreeMap::new();
         for rec in rdr.records() {
@@ -251,28 +203,12 @@ impl Manifest {
                 return Err(bad(line, "column `path` is empty".into()));
             }
             if let Some(prev) = seen.insert(p.clone(), line) {
-                return Err(bad(
-                    line,
-                    format!("run `{p}` is listed twice (also on line {prev})"),
-                ));
+                return Err(bad(line, format!("run `{p}` is listed twice (also on line {prev})")));
             }
-            let split = field(sc)
-                .parse()
-                .map_err(|m| bad(line, format!("column `split`: {m}")))?;
-            let label = field(lc)
-                .parse()
-                .map_err(|m| bad(line, format!("column `label`: {m}")))?;
-            let meta = extra
-                .iter()
-                .map(|(i, h)| (h.clone(), field(*i).to_string()))
-                .collect();
-            entries.push(ManifestEntry {
-                path: p,
-                split,
-                label,
-                meta,
-                line,
-            });
+            let split = field(sc).parse().map_err(|m| bad(line, format!("column `split`: {m}")))?;
+            let label = field(lc).parse().map_err(|m| bad(line, format!("column `label`: {m}")))?;
+            let meta = extra.iter().map(|(i, h)| (h.clone(), field(*i).to_string())).collect();
+            entries.push(ManifestEntry { path: p, split, label, meta, line });
         }
         if entries.is_empty() {
             return Err(DatasetError::NoRuns { path, filter: None });
@@ -341,14 +277,8 @@ impl Dataset {
             .cloned()
             .collect();
         if entries.is_empty() {
-            let filter = opts
-                .splits
-                .as_ref()
-                .map(|s| s.iter().map(|x| x.as_str()).collect::<Vec<_>>().join("/"));
-            return Err(DatasetError::NoRuns {
-                path: dir.join(MANIFEST),
-                filter,
-            });
+            let filter = opts.splits.as_ref().map(|s| s.iter().map(|x| x.as_str()).collect::<Vec<_>>().join("/"));
+            return Err(DatasetError::NoRuns { path: dir.join(MANIFEST), filter });
         }
         // The first run fixes channels and rate unless the caller did: prefer a training run,
         // since that is what a model is fitted on.
@@ -359,30 +289,18 @@ impl Dataset {
                 _ => 2,
             })
             .unwrap_or(0);
-        let mut base = ReadOptions {
-            channels: opts.channels.clone(),
-            sample_rate_hz: opts.sample_rate_hz,
-            min_len: opts.min_len,
-        };
+        let mut base =
+            ReadOptions { channels: opts.channels.clone(), sample_rate_hz: opts.sample_rate_hz, min_len: opts.min_len };
         let first_run = match data::read_run(&manifest.run_path(&entries[first]), &base) {
             Ok(r) => r,
             Err(_) => {
                 // Without a readable reference run, report every run's own problems.
-                let errors = load_parallel(&manifest, &entries, &base)
-                    .into_iter()
-                    .filter_map(Result::err)
-                    .collect();
-                return Err(DatasetError::BadRuns {
-                    dir: dir.to_path_buf(),
-                    errors,
-                });
+                let errors = load_parallel(&manifest, &entries, &base).into_iter().filter_map(Result::err).collect();
+                return Err(DatasetError::BadRuns { dir: dir.to_path_buf(), errors });
             }
         };
         let channels = first_run.channels.clone();
-        let rate = opts
-            .sample_rate_hz
-            .or_else(|| first_run.sample_rate_hz())
-            .unwrap_or(f64::NAN);
+        let rate = opts.sample_rate_hz.or_else(|| first_run.sample_rate_hz()).unwrap_or(f64::NAN);
         base.channels = Some(channels.clone());
         base.sample_rate_hz = rate.is_finite().then_some(rate);
         let results = load_parallel(&manifest, &entries, &base);
@@ -395,33 +313,19 @@ impl Dataset {
             }
         }
         if !errors.is_empty() {
-            return Err(DatasetError::BadRuns {
-                dir: dir.to_path_buf(),
-                errors,
-            });
+            return Err(DatasetError::BadRuns { dir: dir.to_path_buf(), errors });
         }
-        Ok(Dataset {
-            manifest,
-            entries,
-            runs,
-            channels,
-            sample_rate_hz: rate,
-        })
+        Ok(Dataset { manifest, entries, runs, channels, sample_rate_hz: rate })
     }
 
     /// Indices (into `entries`/`runs`) of one split, in manifest order.
     pub fn indices(&self, split: Split) -> Vec<usize> {
-        (0..self.entries.len())
-            .filter(|&i| self.entries[i].split == split)
-            .collect()
+        (0..self.entries.len()).filter(|&i| self.entries[i].split == split).collect()
     }
 
     /// The runs of one split, in manifest order.
     pub fn runs_of(&self, split: Split) -> Vec<&Run> {
-        self.indices(split)
-            .into_iter()
-            .map(|i| &self.runs[i])
-            .collect()
+        self.indices(split).into_iter().map(|i| &self.runs[i]).collect()
     }
 
     pub fn has_split(&self, split: Split) -> bool {
@@ -430,17 +334,9 @@ impl Dataset {
 }
 
 /// Reads every entry's run with up to `available_parallelism` threads; results in entry order.
-fn load_parallel(
-    manifest: &Manifest,
-    entries: &[ManifestEntry],
-    opts: &ReadOptions,
-) -> Vec<Result<Run, DataError>> {
+fn load_parallel(manifest: &Manifest, entries: &[ManifestEntry], opts: &ReadOptions) -> Vec<Result<Run, DataError>> {
     let n = entries.len();
-    let threads = std::thread::available_parallelism()
-        .map(|n| n.get())
-        .unwrap_or(1)
-        .min(n)
-        .max(1);
+    let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1).min(n).max(1);
     let mut slots: Vec<Option<Result<Run, DataError>>> = (0..n).map(|_| None).collect();
     let next = std::sync::atomic::AtomicUsize::new(0);
     let done = std::sync::Mutex::new(Vec::with_capacity(n));
@@ -461,8 +357,5 @@ fn load_parallel(
     for (i, r) in done.into_inner().unwrap_or_else(|p| p.into_inner()) {
         slots[i] = Some(r);
     }
-    slots
-        .into_iter()
-        .map(|s| s.expect("every index is loaded exactly once"))
-        .collect()
+    slots.into_iter().map(|s| s.expect("every index is loaded exactly once")).collect()
 }

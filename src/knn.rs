@@ -42,39 +42,20 @@ pub enum KnnError {
     ZeroChannels,
     #[error("KNN reference latents have {len} values, not a multiple of the latent dimension {l}")]
     LatentShape { len: usize, l: usize },
-    #[error(
-        "KNN reference errors have {len} values, expected {n} points x {f} channels = {expected}"
-    )]
-    ErrorShape {
-        len: usize,
-        n: usize,
-        f: usize,
-        expected: usize,
-    },
+    #[error("KNN reference errors have {len} values, expected {n} points x {f} channels = {expected}")]
+    ErrorShape { len: usize, n: usize, f: usize, expected: usize },
     #[error("KNN reference set has {0} points, more than the supported {max}", max = u32::MAX)]
     TooManyPoints(usize),
     #[error("KNN reference latent [point {point}, dim {dim}] is {value}, not finite")]
-    LatentNotFinite {
-        point: usize,
-        dim: usize,
-        value: f32,
-    },
+    LatentNotFinite { point: usize, dim: usize, value: f32 },
     #[error(
         "KNN reference error [point {point}, channel {channel}] is {value}: squared errors must be finite and >= 0"
     )]
-    BadError {
-        point: usize,
-        channel: usize,
-        value: f32,
-    },
+    BadError { point: usize, channel: usize, value: f32 },
     #[error("KNN query latents have {len} values, not a multiple of the latent dimension {l}")]
     QueryShape { len: usize, l: usize },
     #[error("KNN query latent [query {query}, dim {dim}] is {value}, not finite")]
-    QueryNotFinite {
-        query: usize,
-        dim: usize,
-        value: f32,
-    },
+    QueryNotFinite { query: usize, dim: usize, value: f32 },
     #[error("KNN k must be >= 1")]
     ZeroK,
 }
@@ -119,19 +100,11 @@ impl KnnReference {
             return Err(KnnError::ZeroChannels);
         }
         if !latents.len().is_multiple_of(l) {
-            return Err(KnnError::LatentShape {
-                len: latents.len(),
-                l,
-            });
+            return Err(KnnError::LatentShape { len: latents.len(), l });
         }
         let n = latents.len() / l;
         if n.checked_mul(f) != Some(errors.len()) {
-            return Err(KnnError::ErrorShape {
-                len: errors.len(),
-                n,
-                f,
-                expected: n.saturating_mul(f),
-            });
+            return Err(KnnError::ErrorShape { len: errors.len(), n, f, expected: n.saturating_mul(f) });
         }
         if n == 0 {
             return Err(KnnError::Empty);
@@ -140,27 +113,13 @@ impl KnnReference {
             return Err(KnnError::TooManyPoints(n));
         }
         if let Some(i) = latents.iter().position(|v| !v.is_finite()) {
-            return Err(KnnError::LatentNotFinite {
-                point: i / l,
-                dim: i % l,
-                value: latents[i],
-            });
+            return Err(KnnError::LatentNotFinite { point: i / l, dim: i % l, value: latents[i] });
         }
         if let Some(i) = errors.iter().position(|v| !(v.is_finite() && *v >= 0.0)) {
-            return Err(KnnError::BadError {
-                point: i / f,
-                channel: i % f,
-                value: errors[i],
-            });
+            return Err(KnnError::BadError { point: i / f, channel: i % f, value: errors[i] });
         }
         let index = build_index(&latents, l);
-        Ok(KnnReference {
-            l,
-            f,
-            latents,
-            errors,
-            index,
-        })
+        Ok(KnnReference { l, f, latents, errors, index })
     }
 
     /// Number of reference points `N`.
@@ -209,8 +168,7 @@ impl KnnReference {
         self.check_queries(query, k)?;
         let mut scratch = Vec::new();
         let mut out = Vec::new();
-        self.index
-            .nearest(&to_f64(query), k.min(self.len()), &mut scratch, &mut out);
+        self.index.nearest(&to_f64(query), k.min(self.len()), &mut scratch, &mut out);
         Ok(out.into_iter().map(|i| i as usize).collect())
     }
 
@@ -225,21 +183,12 @@ impl KnnReference {
     }
 
     /// [`expected_error`](Self::expected_error) with an explicit thread count (`0` = all cores).
-    pub fn expected_error_threads(
-        &self,
-        queries: &[f32],
-        k: usize,
-        threads: usize,
-    ) -> Result<Vec<f32>, KnnError> {
+    pub fn expected_error_threads(&self, queries: &[f32], k: usize, threads: usize) -> Result<Vec<f32>, KnnError> {
         self.check_queries(queries, k)?;
         let (l, f) = (self.l, self.f);
         let m = queries.len() / l;
         let mut out = vec![0f32; m * f];
-        let threads = if threads == 0 {
-            thread::available_parallelism().map_or(1, |n| n.get())
-        } else {
-            threads
-        };
+        let threads = if threads == 0 { thread::available_parallelism().map_or(1, |n| n.get()) } else { threads };
         let threads = threads.min(m.div_ceil(MIN_QUERIES_PER_THREAD)).max(1);
         if threads == 1 {
             self.fill_expected(queries, k, &mut out);
@@ -259,17 +208,10 @@ impl KnnReference {
             return Err(KnnError::ZeroK);
         }
         if !queries.len().is_multiple_of(self.l) {
-            return Err(KnnError::QueryShape {
-                len: queries.len(),
-                l: self.l,
-            });
+            return Err(KnnError::QueryShape { len: queries.len(), l: self.l });
         }
         if let Some(i) = queries.iter().position(|v| !v.is_finite()) {
-            return Err(KnnError::QueryNotFinite {
-                query: i / self.l,
-                dim: i % self.l,
-                value: queries[i],
-            });
+            return Err(KnnError::QueryNotFinite { query: i / self.l, dim: i % self.l, value: queries[i] });
         }
         Ok(())
     }
@@ -280,10 +222,7 @@ impl KnnReference {
         let mut scratch = Vec::new();
         let mut idx = Vec::with_capacity(k + 1);
         let mut acc = vec![0f64; self.f];
-        for (q, o) in queries
-            .chunks_exact(self.l)
-            .zip(out.chunks_exact_mut(self.f))
-        {
+        for (q, o) in queries.chunks_exact(self.l).zip(out.chunks_exact_mut(self.f)) {
             self.index.nearest(&to_f64(q), k, &mut scratch, &mut idx);
             // Summation order fixed by index, not by distance, so equal neighbour sets give
             // equal bytes.
@@ -343,11 +282,7 @@ impl Search for BruteForce {
         // ascending index order, so a later point only enters on a strictly smaller distance.
         let mut heap: BinaryHeap<Cand> = BinaryHeap::with_capacity(k + 1);
         for (i, p) in self.points.chunks_exact(self.l).enumerate() {
-            let bound = if heap.len() == k {
-                heap.peek().map_or(f64::INFINITY, |c| c.0)
-            } else {
-                f64::INFINITY
-            };
+            let bound = if heap.len() == k { heap.peek().map_or(f64::INFINITY, |c| c.0) } else { f64::INFINITY };
             let d: f64 = p.iter().zip(q).map(|(a, b)| (a - b) * (a - b)).sum();
             if d < bound {
                 if heap.len() == k {
@@ -390,10 +325,7 @@ struct Tree<const L: usize> {
 
 impl<const L: usize> Tree<L> {
     fn build(latents: &[f32]) -> Option<Self> {
-        let pts: Vec<[f64; L]> = latents
-            .chunks_exact(L)
-            .map(|c| std::array::from_fn(|d| c[d] as f64))
-            .collect();
+        let pts: Vec<[f64; L]> = latents.chunks_exact(L).map(|c| std::array::from_fn(|d| c[d] as f64)).collect();
         let tree = ImmutableKdTree::<f64, L>::new_from_slice(&pts).ok()?;
         Some(Tree { tree, n: pts.len() })
     }
@@ -407,11 +339,7 @@ impl<const L: usize> Search for Tree<L> {
         let Some(kp1) = NonZeroUsize::new(k.min(self.n) + 1) else {
             return;
         };
-        let res = self
-            .tree
-            .query(&q)
-            .nearest_n::<SquaredEuclidean<f64>>(kp1)
-            .execute();
+        let res = self.tree.query(&q).nearest_n::<SquaredEuclidean<f64>>(kp1).execute();
         scratch.clear();
         scratch.extend(res.iter().map(|r| (r.distance, r.item)));
         let dk = match scratch.get(k - 1) {
@@ -421,11 +349,7 @@ impl<const L: usize> Search for Tree<L> {
         if scratch.get(k).is_none_or(|c| c.0 > dk) {
             return take_first_k(&mut scratch[..k], k, out);
         }
-        let all = self
-            .tree
-            .query(&q)
-            .within::<SquaredEuclidean<f64>>(dk)
-            .execute();
+        let all = self.tree.query(&q).within::<SquaredEuclidean<f64>>(dk).execute();
         scratch.clear();
         scratch.extend(all.iter().map(|r| (r.distance, r.item)));
         take_first_k(scratch, k, out);
@@ -433,10 +357,7 @@ impl<const L: usize> Search for Tree<L> {
 }
 
 fn brute(latents: &[f32], l: usize) -> Box<dyn Search> {
-    Box::new(BruteForce {
-        l,
-        points: latents.iter().map(|&v| v as f64).collect(),
-    })
+    Box::new(BruteForce { l, points: latents.iter().map(|&v| v as f64).collect() })
 }
 
 macro_rules! tree_for_dims {
@@ -450,8 +371,7 @@ macro_rules! tree_for_dims {
 
 /// The k-d tree for `l` in `1..=MAX_TREE_DIM`, else (or if the tree refuses the points) the scan.
 fn build_index(latents: &[f32], l: usize) -> Box<dyn Search> {
-    tree_for_dims!(latents, l, 1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16)
-        .unwrap_or_else(|| brute(latents, l))
+    tree_for_dims!(latents, l, 1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16).unwrap_or_else(|| brute(latents, l))
 }
 
 #[cfg(test)]
@@ -462,14 +382,7 @@ mod tests {
 
     /// Independent reference: full sort of (distance, index), mean of the first k rows summed
     /// in ascending index order.
-    fn reference(
-        latents: &[f32],
-        errors: &[f32],
-        l: usize,
-        f: usize,
-        q: &[f32],
-        k: usize,
-    ) -> (Vec<usize>, Vec<f32>) {
+    fn reference(latents: &[f32], errors: &[f32], l: usize, f: usize, q: &[f32], k: usize) -> (Vec<usize>, Vec<f32>) {
         let n = latents.len() / l;
         let mut d: Vec<(f64, usize)> = (0..n)
             .map(|i| {
@@ -496,21 +409,9 @@ mod tests {
         (idx, acc.iter().map(|a| (a / k as f64) as f32).collect())
     }
 
-    fn random_set(
-        rng: &mut ChaCha8Rng,
-        n: usize,
-        l: usize,
-        f: usize,
-        grid: bool,
-    ) -> (Vec<f32>, Vec<f32>) {
+    fn random_set(rng: &mut ChaCha8Rng, n: usize, l: usize, f: usize, grid: bool) -> (Vec<f32>, Vec<f32>) {
         let lat = (0..n * l)
-            .map(|_| {
-                if grid {
-                    rng.random_range(0..3) as f32
-                } else {
-                    rng.random_range(-2.0..2.0)
-                }
-            })
+            .map(|_| if grid { rng.random_range(0..3) as f32 } else { rng.random_range(-2.0..2.0) })
             .collect();
         let err = (0..n * f).map(|_| rng.random_range(0.0..1.0)).collect();
         (lat, err)
@@ -523,28 +424,14 @@ mod tests {
         let m = 40;
         // Grid queries on half-integers and integers: many exact distance ties.
         let queries: Vec<f32> = (0..m * l)
-            .map(|_| {
-                if grid {
-                    rng.random_range(0..5) as f32 * 0.5
-                } else {
-                    rng.random_range(-2.5..2.5)
-                }
-            })
+            .map(|_| if grid { rng.random_range(0..5) as f32 * 0.5 } else { rng.random_range(-2.5..2.5) })
             .collect();
         for k in [1, 2, 5, 10, n, n + 3] {
             let got = knn.expected_error(&queries, k).unwrap();
             for (qi, q) in queries.chunks(l).enumerate() {
                 let (idx, want) = reference(&lat, &err, l, f, q, k);
-                assert_eq!(
-                    knn.neighbours(q, k).unwrap(),
-                    idx,
-                    "n={n} l={l} k={k} query {qi}"
-                );
-                assert_eq!(
-                    &got[qi * f..(qi + 1) * f],
-                    &want[..],
-                    "n={n} l={l} k={k} query {qi}"
-                );
+                assert_eq!(knn.neighbours(q, k).unwrap(), idx, "n={n} l={l} k={k} query {qi}");
+                assert_eq!(&got[qi * f..(qi + 1) * f], &want[..], "n={n} l={l} k={k} query {qi}");
             }
         }
     }
@@ -563,8 +450,7 @@ mod tests {
             check_against_reference(300, l, 3, true, seed);
         }
         // All points identical: the neighbours are simply the first k indices.
-        let knn =
-            KnnReference::new(vec![1.0; 20], (0..10).map(|i| i as f32).collect(), 2, 1).unwrap();
+        let knn = KnnReference::new(vec![1.0; 20], (0..10).map(|i| i as f32).collect(), 2, 1).unwrap();
         assert_eq!(knn.neighbours(&[0.0, 0.0], 3).unwrap(), vec![0, 1, 2]);
         assert_eq!(knn.expected_error(&[5.0, 5.0], 4).unwrap(), vec![1.5]);
     }
@@ -606,42 +492,23 @@ mod tests {
 
     #[test]
     fn bad_inputs_are_errors() {
-        assert_eq!(
-            KnnReference::new(vec![], vec![], 3, 2).unwrap_err(),
-            KnnError::Empty
-        );
-        assert_eq!(
-            KnnReference::new(vec![0.0; 3], vec![0.0; 2], 0, 2).unwrap_err(),
-            KnnError::ZeroLatentDim
-        );
+        assert_eq!(KnnReference::new(vec![], vec![], 3, 2).unwrap_err(), KnnError::Empty);
+        assert_eq!(KnnReference::new(vec![0.0; 3], vec![0.0; 2], 0, 2).unwrap_err(), KnnError::ZeroLatentDim);
         assert!(matches!(
             KnnReference::new(vec![0.0; 5], vec![0.0; 2], 3, 2),
             Err(KnnError::LatentShape { len: 5, l: 3 })
         ));
         assert!(matches!(
             KnnReference::new(vec![0.0; 6], vec![0.0; 3], 3, 2),
-            Err(KnnError::ErrorShape {
-                len: 3,
-                n: 2,
-                f: 2,
-                expected: 4
-            })
+            Err(KnnError::ErrorShape { len: 3, n: 2, f: 2, expected: 4 })
         ));
         assert!(matches!(
             KnnReference::new(vec![0.0, 0.0, f32::NAN, 0.0], vec![0.0; 2], 2, 1),
-            Err(KnnError::LatentNotFinite {
-                point: 1,
-                dim: 0,
-                ..
-            })
+            Err(KnnError::LatentNotFinite { point: 1, dim: 0, .. })
         ));
         assert!(matches!(
             KnnReference::new(vec![0.0], vec![0.0, -1.0], 1, 2),
-            Err(KnnError::BadError {
-                point: 0,
-                channel: 1,
-                ..
-            })
+            Err(KnnError::BadError { point: 0, channel: 1, .. })
         ));
         let e = KnnReference::new(vec![0.0; 2], vec![f32::NAN, 0.0], 1, 1).unwrap_err();
         assert!(e.to_string().contains("point 0, channel 0"), "{e}");
@@ -649,17 +516,10 @@ mod tests {
         let knn = KnnReference::new(vec![0.0, 1.0], vec![1.0, 2.0], 1, 1).unwrap();
         assert_eq!(knn.expected_error(&[0.0], 0).unwrap_err(), KnnError::ZeroK);
         let knn2 = KnnReference::new(vec![0.0; 4], vec![1.0, 2.0], 2, 1).unwrap();
-        assert!(matches!(
-            knn2.expected_error(&[0.0; 3], 1),
-            Err(KnnError::QueryShape { len: 3, l: 2 })
-        ));
+        assert!(matches!(knn2.expected_error(&[0.0; 3], 1), Err(KnnError::QueryShape { len: 3, l: 2 })));
         assert!(matches!(
             knn.expected_error(&[0.0, f32::INFINITY], 1),
-            Err(KnnError::QueryNotFinite {
-                query: 1,
-                dim: 0,
-                ..
-            })
+            Err(KnnError::QueryNotFinite { query: 1, dim: 0, .. })
         ));
         // An empty batch is fine and gives an empty result.
         assert_eq!(knn.expected_error(&[], 3).unwrap(), Vec::<f32>::new());
@@ -672,10 +532,7 @@ mod tests {
         let a = KnnReference::new(lat, err, 3, 2).unwrap();
         let b = KnnReference::new(a.latents().to_vec(), a.errors().to_vec(), 3, 2).unwrap();
         let q: Vec<f32> = (0..60).map(|_| rng.random_range(-2.0..2.0)).collect();
-        assert_eq!(
-            a.expected_error(&q, 7).unwrap(),
-            b.expected_error(&q, 7).unwrap()
-        );
+        assert_eq!(a.expected_error(&q, 7).unwrap(), b.expected_error(&q, 7).unwrap());
         assert_eq!((a.len(), a.latent_dim(), a.channels()), (500, 3, 2));
     }
 

@@ -8,6 +8,7 @@
 //! One module per concept of the method; the binary `checkup` is a thin CLI over this library.
 
 pub mod baseline;
+pub mod bench;
 pub mod config;
 pub mod data;
 pub mod dataset;

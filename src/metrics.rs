@@ -11,11 +11,7 @@ use serde::{Deserialize, Serialize};
 ///
 /// Returns `None` when either class is absent (the AUROC is undefined), or when a score is NaN.
 pub fn auroc(scores: &[f64], labels: &[bool]) -> Option<f64> {
-    assert_eq!(
-        scores.len(),
-        labels.len(),
-        "scores and labels differ in length"
-    );
+    assert_eq!(scores.len(), labels.len(), "scores and labels differ in length");
     let n_pos = labels.iter().filter(|&&l| l).count();
     let n_neg = labels.len() - n_pos;
     if n_pos == 0 || n_neg == 0 || scores.iter().any(|s| s.is_nan()) {
@@ -54,11 +50,7 @@ pub struct RocPoint {
 /// The ROC curve from (0,0) to (1,1), one point per distinct score (descending), as a plot needs it.
 /// Empty when either class is absent.
 pub fn roc_curve(scores: &[f64], labels: &[bool]) -> Vec<RocPoint> {
-    assert_eq!(
-        scores.len(),
-        labels.len(),
-        "scores and labels differ in length"
-    );
+    assert_eq!(scores.len(), labels.len(), "scores and labels differ in length");
     let n_pos = labels.iter().filter(|&&l| l).count() as f64;
     let n_neg = labels.len() as f64 - n_pos;
     if n_pos == 0.0 || n_neg == 0.0 {
@@ -66,11 +58,7 @@ pub fn roc_curve(scores: &[f64], labels: &[bool]) -> Vec<RocPoint> {
     }
     let mut order: Vec<usize> = (0..scores.len()).collect();
     order.sort_by(|&a, &b| scores[b].total_cmp(&scores[a]));
-    let mut pts = vec![RocPoint {
-        threshold: f64::INFINITY,
-        fpr: 0.0,
-        tpr: 0.0,
-    }];
+    let mut pts = vec![RocPoint { threshold: f64::INFINITY, fpr: 0.0, tpr: 0.0 }];
     let (mut tp, mut fp) = (0.0, 0.0);
     let mut i = 0;
     while i < order.len() {
@@ -83,11 +71,7 @@ pub fn roc_curve(scores: &[f64], labels: &[bool]) -> Vec<RocPoint> {
             }
             i += 1;
         }
-        pts.push(RocPoint {
-            threshold: s,
-            fpr: fp / n_neg,
-            tpr: tp / n_pos,
-        });
+        pts.push(RocPoint { threshold: s, fpr: fp / n_neg, tpr: tp / n_pos });
     }
     pts
 }
@@ -105,11 +89,7 @@ pub struct Confusion {
 impl Confusion {
     /// Counts for "anomalous iff score > threshold".
     pub fn at_threshold(scores: &[f64], labels: &[bool], threshold: f64) -> Self {
-        assert_eq!(
-            scores.len(),
-            labels.len(),
-            "scores and labels differ in length"
-        );
+        assert_eq!(scores.len(), labels.len(), "scores and labels differ in length");
         let mut c = Confusion::default();
         for (&s, &l) in scores.iter().zip(labels) {
             match (s > threshold, l) {
@@ -181,14 +161,8 @@ mod tests {
 
     #[test]
     fn auroc_perfect_inverse_and_undefined() {
-        assert_eq!(
-            auroc(&[0.1, 0.2, 0.8, 0.9], &[false, false, true, true]),
-            Some(1.0)
-        );
-        assert_eq!(
-            auroc(&[0.9, 0.8, 0.2, 0.1], &[false, false, true, true]),
-            Some(0.0)
-        );
+        assert_eq!(auroc(&[0.1, 0.2, 0.8, 0.9], &[false, false, true, true]), Some(1.0));
+        assert_eq!(auroc(&[0.9, 0.8, 0.2, 0.1], &[false, false, true, true]), Some(0.0));
         assert_eq!(auroc(&[0.1, 0.2], &[true, true]), None);
         assert_eq!(auroc(&[f64::NAN, 0.2], &[true, false]), None);
     }
@@ -200,10 +174,7 @@ mod tests {
         let l = [true, false, false, true];
         assert_eq!(auroc(&s, &l), Some(0.875));
         // All tied: exactly one half.
-        assert_eq!(
-            auroc(&[1.0; 6], &[true, false, true, false, true, false]),
-            Some(0.5)
-        );
+        assert_eq!(auroc(&[1.0; 6], &[true, false, true, false, true, false]), Some(0.5));
     }
 
     #[test]
@@ -211,15 +182,7 @@ mod tests {
         let s = [0.1, 0.4, 0.35, 0.8, 0.5];
         let l = [false, false, true, true, true];
         let c = Confusion::at_threshold(&s, &l, 0.36);
-        assert_eq!(
-            c,
-            Confusion {
-                tp: 2,
-                fp: 1,
-                tn: 1,
-                fn_: 1
-            }
-        );
+        assert_eq!(c, Confusion { tp: 2, fp: 1, tn: 1, fn_: 1 });
         assert!((c.tpr() - 2.0 / 3.0).abs() < 1e-12);
         assert!((c.fpr() - 0.5).abs() < 1e-12);
         assert!((c.precision() - 2.0 / 3.0).abs() < 1e-12);
@@ -235,10 +198,7 @@ mod tests {
         let pts = roc_curve(&s, &l);
         assert_eq!(pts.first().map(|p| (p.fpr, p.tpr)), Some((0.0, 0.0)));
         assert_eq!(pts.last().map(|p| (p.fpr, p.tpr)), Some((1.0, 1.0)));
-        let area: f64 = pts
-            .windows(2)
-            .map(|w| (w[1].fpr - w[0].fpr) * (w[1].tpr + w[0].tpr) / 2.0)
-            .sum();
+        let area: f64 = pts.windows(2).map(|w| (w[1].fpr - w[0].fpr) * (w[1].tpr + w[0].tpr) / 2.0).sum();
         assert!((area - auroc(&s, &l).unwrap()).abs() < 1e-12);
     }
 }

@@ -32,21 +32,14 @@ pub struct ScalerFitter {
 
 impl ScalerFitter {
     pub fn new(channels: usize) -> Self {
-        ScalerFitter {
-            n: 0,
-            mean: vec![0.0; channels],
-            m2: vec![0.0; channels],
-        }
+        ScalerFitter { n: 0, mean: vec![0.0; channels], m2: vec![0.0; channels] }
     }
 
     /// Adds the samples of one run. `values`: `[T, F]`.
     pub fn update(&mut self, values: &[f32]) -> Result<(), ScalerError> {
         let f = self.mean.len();
         if f == 0 || values.len() % f != 0 {
-            return Err(ScalerError::Shape {
-                found: values.len(),
-                channels: f,
-            });
+            return Err(ScalerError::Shape { found: values.len(), channels: f });
         }
         // Welford within the run, then Chan's merge: the per-run pass is numerically stable
         // and the merge keeps a long set of runs from accumulating round-off.
@@ -94,12 +87,7 @@ impl ScalerFitter {
             constant.push(is_const);
             scale.push(if is_const { 1.0 } else { sd });
         }
-        Ok(StandardScaler {
-            mean: self.mean.clone(),
-            scale,
-            constant,
-            n_samples: self.n,
-        })
+        Ok(StandardScaler { mean: self.mean.clone(), scale, constant, n_samples: self.n })
     }
 }
 
@@ -118,10 +106,7 @@ pub struct StandardScaler {
 
 impl StandardScaler {
     /// Fits on a set of runs, each `[T, F]`.
-    pub fn fit<'a>(
-        runs: impl IntoIterator<Item = &'a [f32]>,
-        channels: usize,
-    ) -> Result<Self, ScalerError> {
+    pub fn fit<'a>(runs: impl IntoIterator<Item = &'a [f32]>, channels: usize) -> Result<Self, ScalerError> {
         let mut f = ScalerFitter::new(channels);
         for r in runs {
             f.update(r)?;
@@ -136,10 +121,7 @@ impl StandardScaler {
     fn check(&self, values: &[f32]) -> Result<usize, ScalerError> {
         let f = self.n_channels();
         if f == 0 || values.len() % f != 0 {
-            return Err(ScalerError::Shape {
-                found: values.len(),
-                channels: f,
-            });
+            return Err(ScalerError::Shape { found: values.len(), channels: f });
         }
         Ok(f)
     }
@@ -195,10 +177,7 @@ mod tests {
         assert!((t[0] - (2.0 / 2f64.sqrt()) as f32).abs() < 1e-6);
         assert_eq!(t[1], 0.0, "constant channel at its fit value maps to 0");
         assert!((t[2] + (2.0 / 2f64.sqrt()) as f32).abs() < 1e-6);
-        assert_eq!(
-            t[3], 2.0,
-            "constant channel deviations stay in units, no division by zero"
-        );
+        assert_eq!(t[3], 2.0, "constant channel deviations stay in units, no division by zero");
         let mut back = t.clone();
         s.inverse_in_place(&mut back).unwrap();
         for (x, y) in back.iter().zip([5.0, 7.0, 1.0, 9.0]) {
@@ -209,14 +188,11 @@ mod tests {
     #[test]
     fn streaming_equals_one_pass_on_large_offsets() {
         // Large offset + small spread: a naive sum-of-squares would lose the variance.
-        let vals: Vec<f32> = (0..10_000)
-            .map(|i| 1.0e4 + ((i * 7919) % 101) as f32 * 0.01)
-            .collect();
+        let vals: Vec<f32> = (0..10_000).map(|i| 1.0e4 + ((i * 7919) % 101) as f32 * 0.01).collect();
         let whole = StandardScaler::fit([&vals[..]], 1).unwrap();
         let parts = StandardScaler::fit(vals.chunks(333), 1).unwrap();
         let mean: f64 = vals.iter().map(|&v| v as f64).sum::<f64>() / vals.len() as f64;
-        let var: f64 =
-            vals.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / vals.len() as f64;
+        let var: f64 = vals.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / vals.len() as f64;
         assert!((whole.mean[0] - mean).abs() < 1e-9);
         assert!((whole.scale[0] - var.sqrt()).abs() < 1e-9);
         assert!((parts.mean[0] - mean).abs() < 1e-9);
@@ -225,14 +201,8 @@ mod tests {
 
     #[test]
     fn errors() {
-        assert_eq!(
-            StandardScaler::fit(std::iter::empty(), 3),
-            Err(ScalerError::NoSamples)
-        );
-        assert!(matches!(
-            StandardScaler::fit([&[1.0f32, 2.0, 3.0][..]], 2),
-            Err(ScalerError::Shape { .. })
-        ));
+        assert_eq!(StandardScaler::fit(std::iter::empty(), 3), Err(ScalerError::NoSamples));
+        assert!(matches!(StandardScaler::fit([&[1.0f32, 2.0, 3.0][..]], 2), Err(ScalerError::Shape { .. })));
         let s = StandardScaler::fit([&[1.0f32, 2.0][..]], 2).unwrap();
         assert!(s.transform(&[1.0, 2.0, 3.0]).is_err());
     }

@@ -23,11 +23,7 @@ use crate::config::ScoreSection;
 #[derive(Debug, Error, Clone, PartialEq)]
 pub enum ScoreError {
     #[error("score parameter {name} must be {requirement}, got {got}")]
-    Param {
-        name: &'static str,
-        requirement: &'static str,
-        got: String,
-    },
+    Param { name: &'static str, requirement: &'static str, got: String },
     #[error("score needs at least one channel, got F = 0")]
     ZeroChannels,
     #[error("score needs at least one time step, got an empty run")]
@@ -37,12 +33,7 @@ pub enum ScoreError {
     #[error("e_exp has {len} values, but e_rec has {expected} ([T, F])")]
     ExpShape { len: usize, expected: usize },
     #[error("{which}[t={t}, f={f}] is {value}: errors must be finite and >= 0")]
-    BadValue {
-        which: &'static str,
-        t: usize,
-        f: usize,
-        value: f32,
-    },
+    BadValue { which: &'static str, t: usize, f: usize, value: f32 },
 }
 
 /// The three constants of the score, validated on construction.
@@ -55,11 +46,7 @@ pub struct ScoreParams {
 
 impl ScoreParams {
     /// `top_time_fraction` in `(0, 1]`, `top_channels >= 1`, `error_floor > 0` (all finite).
-    pub fn new(
-        top_time_fraction: f64,
-        top_channels: usize,
-        error_floor: f64,
-    ) -> Result<Self, ScoreError> {
+    pub fn new(top_time_fraction: f64, top_channels: usize, error_floor: f64) -> Result<Self, ScoreError> {
         if !(top_time_fraction > 0.0 && top_time_fraction <= 1.0) {
             return Err(ScoreError::Param {
                 name: "top_time_fraction",
@@ -68,11 +55,7 @@ impl ScoreParams {
             });
         }
         if top_channels == 0 {
-            return Err(ScoreError::Param {
-                name: "top_channels",
-                requirement: ">= 1",
-                got: "0".into(),
-            });
+            return Err(ScoreError::Param { name: "top_channels", requirement: ">= 1", got: "0".into() });
         }
         if !(error_floor > 0.0 && error_floor.is_finite()) {
             return Err(ScoreError::Param {
@@ -81,11 +64,7 @@ impl ScoreParams {
                 got: error_floor.to_string(),
             });
         }
-        Ok(ScoreParams {
-            top_time_fraction,
-            top_channels,
-            error_floor,
-        })
+        Ok(ScoreParams { top_time_fraction, top_channels, error_floor })
     }
 
     /// The parameters of a `[score]` section.
@@ -116,11 +95,7 @@ impl Default for ScoreParams {
     /// The paper's constants (50 %, 3 channels) with the default floor, as in `[score]`.
     fn default() -> Self {
         let s = ScoreSection::default();
-        ScoreParams {
-            top_time_fraction: s.top_time_fraction,
-            top_channels: s.top_channels,
-            error_floor: s.error_floor,
-        }
+        ScoreParams { top_time_fraction: s.top_time_fraction, top_channels: s.top_channels, error_floor: s.error_floor }
     }
 }
 
@@ -143,20 +118,12 @@ pub struct RunScore {
 ///
 /// Errors (never panics): `F = 0`, `T = 0`, shapes that do not match, or a value that is NaN,
 /// infinite or negative, named by `(t, f)`.
-pub fn score_run(
-    e_rec: &[f32],
-    e_exp: Option<&[f32]>,
-    f: usize,
-    params: &ScoreParams,
-) -> Result<RunScore, ScoreError> {
+pub fn score_run(e_rec: &[f32], e_exp: Option<&[f32]>, f: usize, params: &ScoreParams) -> Result<RunScore, ScoreError> {
     if f == 0 {
         return Err(ScoreError::ZeroChannels);
     }
     if !e_rec.len().is_multiple_of(f) {
-        return Err(ScoreError::RecShape {
-            len: e_rec.len(),
-            f,
-        });
+        return Err(ScoreError::RecShape { len: e_rec.len(), f });
     }
     if e_rec.is_empty() {
         return Err(ScoreError::EmptyRun);
@@ -165,21 +132,14 @@ pub fn score_run(
     check_values("e_rec", e_rec, f)?;
     if let Some(e) = e_exp {
         if e.len() != e_rec.len() {
-            return Err(ScoreError::ExpShape {
-                len: e.len(),
-                expected: e_rec.len(),
-            });
+            return Err(ScoreError::ExpShape { len: e.len(), expected: e_rec.len() });
         }
         check_values("e_exp", e, f)?;
     }
 
     let floor = params.error_floor;
     let ratio64: Vec<f64> = match e_exp {
-        Some(e) => e_rec
-            .iter()
-            .zip(e)
-            .map(|(&r, &x)| r as f64 / (x as f64).max(floor))
-            .collect(),
+        Some(e) => e_rec.iter().zip(e).map(|(&r, &x)| r as f64 / (x as f64).max(floor)).collect(),
         None => {
             let denom = 1f64.max(floor);
             e_rec.iter().map(|&r| r as f64 / denom).collect()
@@ -203,22 +163,12 @@ pub fn score_run(
     order.truncate(params.top_channels.min(f));
     let s_sample = order.iter().map(|&c| s_f[c]).sum::<f64>() / order.len() as f64;
 
-    Ok(RunScore {
-        s_sample,
-        s_f,
-        top_channels: order,
-        ratio: ratio64.iter().map(|&r| r as f32).collect(),
-    })
+    Ok(RunScore { s_sample, s_f, top_channels: order, ratio: ratio64.iter().map(|&r| r as f32).collect() })
 }
 
 fn check_values(which: &'static str, v: &[f32], f: usize) -> Result<(), ScoreError> {
     match v.iter().position(|x| !(x.is_finite() && *x >= 0.0)) {
-        Some(i) => Err(ScoreError::BadValue {
-            which,
-            t: i / f,
-            f: i % f,
-            value: v[i],
-        }),
+        Some(i) => Err(ScoreError::BadValue { which, t: i / f, f: i % f, value: v[i] }),
         None => Ok(()),
     }
 }
@@ -253,10 +203,7 @@ mod tests {
         assert_eq!(s.s_f, vec![5.0, 4.0, 1.5]);
         assert_eq!(s.top_channels, vec![0, 1]);
         assert_eq!(s.s_sample, 4.5);
-        assert_eq!(
-            s.ratio,
-            vec![1.0, 1.0, 0.0, 3.0, 4.0, 0.0, 2.5, 0.0, 0.0, 7.0, 4.0, 3.0]
-        );
+        assert_eq!(s.ratio, vec![1.0, 1.0, 0.0, 3.0, 4.0, 0.0, 2.5, 0.0, 0.0, 7.0, 4.0, 3.0]);
         // All three channels: (5 + 4 + 1.5) / 3.
         let s = score_run(&REC, Some(&EXP), 3, &params(0.5, 3, 1e-12)).unwrap();
         assert_eq!(s.s_sample, 3.5);
@@ -323,44 +270,15 @@ mod tests {
     fn bad_inputs_are_errors() {
         let p = ScoreParams::default();
         let e = score_run(&[1.0, f32::NAN, 0.0, 1.0], None, 2, &p).unwrap_err();
-        assert!(matches!(
-            e,
-            ScoreError::BadValue {
-                which: "e_rec",
-                t: 0,
-                f: 1,
-                ..
-            }
-        ));
+        assert!(matches!(e, ScoreError::BadValue { which: "e_rec", t: 0, f: 1, .. }));
         let e = score_run(&[1.0, 1.0], Some(&[1.0, f32::NAN]), 1, &p).unwrap_err();
-        assert_eq!(
-            e.to_string(),
-            "e_exp[t=1, f=0] is NaN: errors must be finite and >= 0"
-        );
-        assert!(matches!(
-            score_run(&[1.0, -1.0], None, 1, &p),
-            Err(ScoreError::BadValue { t: 1, .. })
-        ));
-        assert!(matches!(
-            score_run(&[1.0, f32::INFINITY], None, 2, &p),
-            Err(ScoreError::BadValue { f: 1, .. })
-        ));
+        assert_eq!(e.to_string(), "e_exp[t=1, f=0] is NaN: errors must be finite and >= 0");
+        assert!(matches!(score_run(&[1.0, -1.0], None, 1, &p), Err(ScoreError::BadValue { t: 1, .. })));
+        assert!(matches!(score_run(&[1.0, f32::INFINITY], None, 2, &p), Err(ScoreError::BadValue { f: 1, .. })));
         assert_eq!(score_run(&[], None, 2, &p), Err(ScoreError::EmptyRun));
-        assert_eq!(
-            score_run(&[1.0], None, 0, &p),
-            Err(ScoreError::ZeroChannels)
-        );
-        assert_eq!(
-            score_run(&[1.0; 3], None, 2, &p),
-            Err(ScoreError::RecShape { len: 3, f: 2 })
-        );
-        assert_eq!(
-            score_run(&[1.0; 4], Some(&[1.0; 2]), 2, &p),
-            Err(ScoreError::ExpShape {
-                len: 2,
-                expected: 4
-            })
-        );
+        assert_eq!(score_run(&[1.0], None, 0, &p), Err(ScoreError::ZeroChannels));
+        assert_eq!(score_run(&[1.0; 3], None, 2, &p), Err(ScoreError::RecShape { len: 3, f: 2 }));
+        assert_eq!(score_run(&[1.0; 4], Some(&[1.0; 2]), 2, &p), Err(ScoreError::ExpShape { len: 2, expected: 4 }));
     }
 
     #[test]
@@ -373,16 +291,10 @@ mod tests {
             (0.5, 3, 0.0),
             (0.5, 3, f64::INFINITY),
         ] {
-            assert!(
-                ScoreParams::new(frac, top, floor).is_err(),
-                "{frac} {top} {floor}"
-            );
+            assert!(ScoreParams::new(frac, top, floor).is_err(), "{frac} {top} {floor}");
         }
         let p = ScoreParams::from_config(&ScoreSection::default()).unwrap();
         assert_eq!(p, ScoreParams::default());
-        assert_eq!(
-            (p.top_time_fraction(), p.top_channels(), p.error_floor()),
-            (0.5, 3, 1e-12)
-        );
+        assert_eq!((p.top_time_fraction(), p.top_channels(), p.error_floor()), (0.5, 3, 1e-12));
     }
 }

@@ -57,35 +57,22 @@ pub enum ThresholdError {
 }
 
 /// Fits a threshold to run `scores` with `labels` (`true` = anomalous) by `rule`.
-pub fn choose_threshold(
-    rule: &ThresholdRule,
-    scores: &[f64],
-    labels: &[bool],
-) -> Result<Threshold, ThresholdError> {
+pub fn choose_threshold(rule: &ThresholdRule, scores: &[f64], labels: &[bool]) -> Result<Threshold, ThresholdError> {
     if scores.len() != labels.len() {
-        return Err(ThresholdError::LengthMismatch {
-            scores: scores.len(),
-            labels: labels.len(),
-        });
+        return Err(ThresholdError::LengthMismatch { scores: scores.len(), labels: labels.len() });
     }
     if scores.is_empty() {
         return Err(ThresholdError::Empty);
     }
     if let Some(index) = scores.iter().position(|s| !s.is_finite()) {
-        return Err(ThresholdError::NotFinite {
-            index,
-            value: scores[index],
-        });
+        return Err(ThresholdError::NotFinite { index, value: scores[index] });
     }
     let n_anomalous = labels.iter().filter(|&&l| l).count();
     let n_normal = labels.len() - n_anomalous;
     let value = match *rule {
         ThresholdRule::MaxF1 => {
             if n_anomalous == 0 || n_normal == 0 {
-                return Err(ThresholdError::NeedBothClasses {
-                    n_anomalous,
-                    n_normal,
-                });
+                return Err(ThresholdError::NeedBothClasses { n_anomalous, n_normal });
             }
             max_f1_cut(scores, labels, n_anomalous)
         }
@@ -96,22 +83,12 @@ pub fn choose_threshold(
             if n_normal == 0 {
                 return Err(ThresholdError::NoNormalRuns { alpha });
             }
-            let normal: Vec<f64> = scores
-                .iter()
-                .zip(labels)
-                .filter(|(_, l)| !**l)
-                .map(|(s, _)| *s)
-                .collect();
+            let normal: Vec<f64> = scores.iter().zip(labels).filter(|(_, l)| !**l).map(|(s, _)| *s).collect();
             fpr_cut(&normal, alpha)
         }
     };
     let c = Confusion::at_threshold(scores, labels, value);
-    Ok(Threshold {
-        value,
-        rule: *rule,
-        f1_on_fit: (n_anomalous > 0).then(|| c.f1()),
-        fpr_on_fit: c.fpr(),
-    })
+    Ok(Threshold { value, rule: *rule, f1_on_fit: (n_anomalous > 0).then(|| c.f1()), fpr_on_fit: c.fpr() })
 }
 
 /// Distinct values of `v` ascending, with how many of `v` equal each.
@@ -139,19 +116,12 @@ fn cuts(d: &[f64]) -> Vec<(f64, f64)> {
     let m = d.len();
     let edge_gap = |a: f64, b: f64| (b - a) / 2.0;
     let lone = |x: f64| if x == 0.0 { 0.5 } else { x.abs() / 2.0 };
-    let (h_low, h_high) = if m >= 2 {
-        (edge_gap(d[0], d[1]), edge_gap(d[m - 2], d[m - 1]))
-    } else {
-        (lone(d[0]), lone(d[0]))
-    };
+    let (h_low, h_high) =
+        if m >= 2 { (edge_gap(d[0], d[1]), edge_gap(d[m - 2], d[m - 1])) } else { (lone(d[0]), lone(d[0])) };
     let mut out = Vec::with_capacity(m + 1);
     // Below the minimum: it must stay strictly below d[0] even where the half-gap rounds away.
     let below = d[0] - h_low;
-    let below = if below < d[0] && below.is_finite() {
-        below
-    } else {
-        d[0].next_down()
-    };
+    let below = if below < d[0] && below.is_finite() { below } else { d[0].next_down() };
     out.push((below, d[0] - below));
     for w in d.windows(2) {
         let (a, b) = (w[0], w[1]);
@@ -193,8 +163,7 @@ fn max_f1_cut(scores: &[f64], labels: &[bool], n_pos: usize) -> f64 {
         // F1 = 2 TP / (TP + FP + P); compare tp/(tp+fp+p) against tp_b/(tp_b+fp_b+p) exactly.
         let lhs = tp * (tp_b + fp_b + p);
         let rhs = tp_b * (tp + fp + p);
-        let better =
-            lhs > rhs || (lhs == rhs && (fp < fp_b || (fp == fp_b && cuts[i].1 > cuts[best].1)));
+        let better = lhs > rhs || (lhs == rhs && (fp < fp_b || (fp == fp_b && cuts[i].1 > cuts[best].1)));
         if better {
             best = i;
         }
@@ -246,11 +215,7 @@ mod tests {
     fn max_f1_tie_goes_to_lower_fpr() {
         // Cut 4.5: TP 1, FP 0 -> F1 2/3. Cut 1.5: TP 2, FP 2 -> F1 4/6 = 2/3 too, FPR 2/3.
         // Every other cut is worse (3.5: 1/2, 2.5: 2/5, 0.5: 4/7, 5.5: 0).
-        let t = fit(
-            ThresholdRule::MaxF1,
-            &[5.0, 4.0, 3.0, 2.0, 1.0],
-            &[A, N, N, A, N],
-        );
+        let t = fit(ThresholdRule::MaxF1, &[5.0, 4.0, 3.0, 2.0, 1.0], &[A, N, N, A, N]);
         assert_eq!(t.value, 4.5);
         assert_eq!(t.fpr_on_fit, 0.0);
         assert!((t.f1_on_fit.unwrap() - 2.0 / 3.0).abs() < 1e-15);
@@ -260,11 +225,7 @@ mod tests {
     fn max_f1_with_duplicates_can_cut_below_the_minimum() {
         // Distinct 1, 2, 3. Below 1 (at 0.5): TP 3 FP 2 -> 6/8; 1.5: TP 2 FP 1 -> 4/6;
         // 2.5: TP 1 FP 0 -> 2/4. The cut below the minimum mirrors the first gap: 1 - 0.5.
-        let t = fit(
-            ThresholdRule::MaxF1,
-            &[1.0, 1.0, 2.0, 2.0, 3.0],
-            &[N, A, N, A, A],
-        );
+        let t = fit(ThresholdRule::MaxF1, &[1.0, 1.0, 2.0, 2.0, 3.0], &[N, A, N, A, A]);
         assert_eq!(t.value, 0.5);
         assert_eq!((t.f1_on_fit, t.fpr_on_fit), (Some(0.75), 1.0));
         // All scores equal: the only useful cut is below them, by half their magnitude.
@@ -340,23 +301,11 @@ mod tests {
     #[test]
     fn errors_say_what_is_missing() {
         let e = choose_threshold(&ThresholdRule::MaxF1, &[1.0, 2.0], &[N, N]).unwrap_err();
-        assert_eq!(
-            e,
-            ThresholdError::NeedBothClasses {
-                n_anomalous: 0,
-                n_normal: 2
-            }
-        );
-        assert!(
-            e.to_string()
-                .contains("at least one anomalous and one normal")
-        );
+        assert_eq!(e, ThresholdError::NeedBothClasses { n_anomalous: 0, n_normal: 2 });
+        assert!(e.to_string().contains("at least one anomalous and one normal"));
         assert!(matches!(
             choose_threshold(&ThresholdRule::MaxF1, &[1.0], &[A]),
-            Err(ThresholdError::NeedBothClasses {
-                n_anomalous: 1,
-                n_normal: 0
-            })
+            Err(ThresholdError::NeedBothClasses { n_anomalous: 1, n_normal: 0 })
         ));
         assert_eq!(
             choose_threshold(&ThresholdRule::Fpr(0.05), &[1.0], &[A]).unwrap_err(),
@@ -366,20 +315,14 @@ mod tests {
             choose_threshold(&ThresholdRule::Fpr(1.5), &[1.0], &[N]).unwrap_err(),
             ThresholdError::BadAlpha(1.5)
         );
-        assert_eq!(
-            choose_threshold(&ThresholdRule::MaxF1, &[], &[]).unwrap_err(),
-            ThresholdError::Empty
-        );
+        assert_eq!(choose_threshold(&ThresholdRule::MaxF1, &[], &[]).unwrap_err(), ThresholdError::Empty);
         assert!(matches!(
             choose_threshold(&ThresholdRule::MaxF1, &[1.0, f64::NAN], &[N, A]),
             Err(ThresholdError::NotFinite { index: 1, .. })
         ));
         assert!(matches!(
             choose_threshold(&ThresholdRule::MaxF1, &[1.0], &[N, A]),
-            Err(ThresholdError::LengthMismatch {
-                scores: 1,
-                labels: 2
-            })
+            Err(ThresholdError::LengthMismatch { scores: 1, labels: 2 })
         ));
     }
 
@@ -390,9 +333,7 @@ mod tests {
         for _ in 0..200 {
             let n = rng.random_range(2..30);
             // Scores on a coarse grid: many ties.
-            let s: Vec<f64> = (0..n)
-                .map(|_| rng.random_range(0..8) as f64 / 4.0)
-                .collect();
+            let s: Vec<f64> = (0..n).map(|_| rng.random_range(0..8) as f64 / 4.0).collect();
             let mut l: Vec<bool> = (0..n).map(|_| rng.random_bool(0.4)).collect();
             l[0] = true;
             l[1] = false;
@@ -400,10 +341,7 @@ mod tests {
             // No threshold at all (tried at every score and just below the minimum) beats it.
             let mut candidates = s.clone();
             candidates.push(s.iter().cloned().fold(f64::INFINITY, f64::min) - 1.0);
-            let best = candidates
-                .iter()
-                .map(|&c| Confusion::at_threshold(&s, &l, c).f1())
-                .fold(0.0, f64::max);
+            let best = candidates.iter().map(|&c| Confusion::at_threshold(&s, &l, c).f1()).fold(0.0, f64::max);
             assert_eq!(t.f1_on_fit, Some(best), "{s:?} {l:?}");
         }
     }

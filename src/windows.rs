@@ -25,11 +25,7 @@ pub struct WindowRef {
 
 /// Number of stateless windows of length `window` with hop `hop` in a run of `len` steps.
 pub fn stateless_count(len: usize, window: usize, hop: usize) -> usize {
-    if window == 0 || hop == 0 || len < window {
-        0
-    } else {
-        (len - window) / hop + 1
-    }
+    if window == 0 || hop == 0 || len < window { 0 } else { (len - window) / hop + 1 }
 }
 
 /// Every stateless window of every run, run by run, in time order. `lens[i]` is run `i`'s length.
@@ -37,10 +33,7 @@ pub fn stateless_windows(lens: &[usize], window: usize, hop: usize) -> Vec<Windo
     let mut out = Vec::with_capacity(lens.iter().map(|&l| stateless_count(l, window, hop)).sum());
     for (r, &len) in lens.iter().enumerate() {
         for k in 0..stateless_count(len, window, hop) {
-            out.push(WindowRef {
-                run: r as u32,
-                start: (k * hop) as u32,
-            });
+            out.push(WindowRef { run: r as u32, start: (k * hop) as u32 });
         }
     }
     out
@@ -62,11 +55,7 @@ pub fn stateful_windows(lens: &[usize], window: usize) -> Vec<StatefulWindow> {
     }
     for (r, &len) in lens.iter().enumerate() {
         for k in 0..len / window {
-            out.push(StatefulWindow {
-                run: r as u32,
-                start: (k * window) as u32,
-                first: k == 0,
-            });
+            out.push(StatefulWindow { run: r as u32, start: (k * window) as u32, first: k == 0 });
         }
     }
     out
@@ -82,12 +71,7 @@ pub fn epoch_rng(seed: u64, epoch: u64) -> ChaCha8Rng {
 
 /// The windows of one epoch in shuffled order; with `cap`, a random subset of at most `cap`
 /// windows (a different subset every epoch). Deterministic in `(seed, epoch)`.
-pub fn epoch_order(
-    windows: &[WindowRef],
-    seed: u64,
-    epoch: u64,
-    cap: Option<usize>,
-) -> Vec<WindowRef> {
+pub fn epoch_order(windows: &[WindowRef], seed: u64, epoch: u64, cap: Option<usize>) -> Vec<WindowRef> {
     let mut v = windows.to_vec();
     let mut rng = epoch_rng(seed, epoch);
     v.shuffle(&mut rng);
@@ -99,18 +83,11 @@ pub fn epoch_order(
 
 /// Copies the windows `refs` of `runs` (each `[T, F]`, already scaled) into `out` as
 /// `[refs.len(), window, F]`, batch-major. `out` is resized as needed and reused across batches.
-pub fn fill_batch(
-    runs: &[&[f32]],
-    f: usize,
-    window: usize,
-    refs: &[WindowRef],
-    out: &mut Vec<f32>,
-) {
+pub fn fill_batch(runs: &[&[f32]], f: usize, window: usize, refs: &[WindowRef], out: &mut Vec<f32>) {
     out.resize(refs.len() * window * f, 0.0);
     for (b, w) in refs.iter().enumerate() {
         let s = w.start as usize * f;
-        out[b * window * f..(b + 1) * window * f]
-            .copy_from_slice(&runs[w.run as usize][s..s + window * f]);
+        out[b * window * f..(b + 1) * window * f].copy_from_slice(&runs[w.run as usize][s..s + window * f]);
     }
 }
 
@@ -137,10 +114,7 @@ impl LaneSchedule {
     /// `order`: the runs in the order lanes take them (shuffle it per epoch for training);
     /// `lens[r]`: run `r`'s length. Runs shorter than one window are skipped.
     pub fn new(order: &[usize], lens: &[usize], window: usize, lanes: usize) -> Self {
-        let mut queue = order
-            .iter()
-            .copied()
-            .filter(|&r| window > 0 && lens[r] >= window);
+        let mut queue = order.iter().copied().filter(|&r| window > 0 && lens[r] >= window);
         let lanes = lanes.max(1);
         // (run, next window index, windows in run) per lane.
         let mut cur: Vec<Option<(usize, usize, usize)>> = vec![None; lanes];
@@ -154,11 +128,7 @@ impl LaneSchedule {
                     reset = true;
                 }
                 row.push(slot.as_mut().map(|(r, k, _)| {
-                    let w = LaneWindow {
-                        run: *r as u32,
-                        start: (*k * window) as u32,
-                        reset,
-                    };
+                    let w = LaneWindow { run: *r as u32, start: (*k * window) as u32, reset };
                     *k += 1;
                     w
                 }));
@@ -193,26 +163,14 @@ mod tests {
         assert_eq!(stateless_count(99, 100, 1), 0);
         assert_eq!(stateless_count(10, 3, 2), 4); // starts 0, 2, 4, 6
         let w = stateless_windows(&[5, 3, 2], 3, 1);
-        assert_eq!(
-            w.iter().map(|w| (w.run, w.start)).collect::<Vec<_>>(),
-            vec![(0, 0), (0, 1), (0, 2), (1, 0)]
-        );
+        assert_eq!(w.iter().map(|w| (w.run, w.start)).collect::<Vec<_>>(), vec![(0, 0), (0, 1), (0, 2), (1, 0)]);
     }
 
     #[test]
     fn stateful_windows_non_overlapping_with_reset_flags() {
         let w = stateful_windows(&[7, 3, 6], 3);
         let got: Vec<_> = w.iter().map(|w| (w.run, w.start, w.first)).collect();
-        assert_eq!(
-            got,
-            vec![
-                (0, 0, true),
-                (0, 3, false),
-                (1, 0, true),
-                (2, 0, true),
-                (2, 3, false)
-            ]
-        );
+        assert_eq!(got, vec![(0, 0, true), (0, 3, false), (1, 0, true), (2, 0, true), (2, 3, false)]);
     }
 
     #[test]
@@ -234,10 +192,7 @@ mod tests {
     #[test]
     fn batches_cover_every_window_once_and_copy_the_right_samples() {
         let f = 2;
-        let runs: Vec<Vec<f32>> = vec![
-            (0..20).map(|x| x as f32).collect(),
-            (100..112).map(|x| x as f32).collect(),
-        ];
+        let runs: Vec<Vec<f32>> = vec![(0..20).map(|x| x as f32).collect(), (100..112).map(|x| x as f32).collect()];
         let refs: Vec<&[f32]> = runs.iter().map(|r| r.as_slice()).collect();
         let lens = [10, 6];
         let w = stateless_windows(&lens, 4, 1);
@@ -265,40 +220,14 @@ mod tests {
         let lens = [30, 15, 20, 5];
         let s = LaneSchedule::new(&[0, 1, 2, 3], &lens, 10, 2);
         let lane = |l: usize| -> Vec<Option<(u32, u32, bool)>> {
-            s.steps()
-                .iter()
-                .map(|row| row[l].map(|w| (w.run, w.start, w.reset)))
-                .collect()
+            s.steps().iter().map(|row| row[l].map(|w| (w.run, w.start, w.reset))).collect()
         };
-        assert_eq!(
-            lane(0),
-            vec![
-                Some((0, 0, true)),
-                Some((0, 10, false)),
-                Some((0, 20, false))
-            ]
-        );
-        assert_eq!(
-            lane(1),
-            vec![Some((1, 0, true)), Some((2, 0, true)), Some((2, 10, false))]
-        );
-        assert_eq!(
-            s.n_windows(),
-            6,
-            "run 3 is shorter than a window and skipped"
-        );
+        assert_eq!(lane(0), vec![Some((0, 0, true)), Some((0, 10, false)), Some((0, 20, false))]);
+        assert_eq!(lane(1), vec![Some((1, 0, true)), Some((2, 0, true)), Some((2, 10, false))]);
+        assert_eq!(s.n_windows(), 6, "run 3 is shorter than a window and skipped");
         // Every stateful window exactly once.
-        let all: HashSet<_> = s
-            .steps()
-            .iter()
-            .flatten()
-            .flatten()
-            .map(|w| (w.run, w.start))
-            .collect();
-        let expect: HashSet<_> = stateful_windows(&lens, 10)
-            .iter()
-            .map(|w| (w.run, w.start))
-            .collect();
+        let all: HashSet<_> = s.steps().iter().flatten().flatten().map(|w| (w.run, w.start)).collect();
+        let expect: HashSet<_> = stateful_windows(&lens, 10).iter().map(|w| (w.run, w.start)).collect();
         assert_eq!(all, expect);
     }
 }

@@ -24,30 +24,15 @@ fn csv(n: usize, hz: f64) -> String {
 }
 
 fn inspect(args: &[&str]) -> (i32, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_checkup"))
-        .arg("inspect")
-        .args(args)
-        .output()
-        .unwrap();
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
+    let out = Command::new(env!("CARGO_BIN_EXE_checkup")).arg("inspect").args(args).output().unwrap();
+    (out.status.code().unwrap_or(-1), String::from_utf8_lossy(&out.stderr).into_owned())
 }
 
 /// Asserts the library error and the CLI both name the file and contain every `needle`.
-fn assert_fails(
-    path: &Path,
-    opts: &ReadOptions,
-    cli_extra: &[&str],
-    needles: &[&str],
-) -> DataError {
+fn assert_fails(path: &Path, opts: &ReadOptions, cli_extra: &[&str], needles: &[&str]) -> DataError {
     let err = read_run(path, opts).expect_err("must fail");
     let msg = err.to_string();
-    assert!(
-        msg.contains(&path.display().to_string()),
-        "message must name the file: {msg}"
-    );
+    assert!(msg.contains(&path.display().to_string()), "message must name the file: {msg}");
     for n in needles {
         assert!(msg.contains(n), "message must contain `{n}`: {msg}");
     }
@@ -55,15 +40,9 @@ fn assert_fails(
     args.extend_from_slice(cli_extra);
     let (code, stderr) = inspect(&args);
     assert_ne!(code, 0, "CLI must exit non-zero for: {msg}");
-    assert!(
-        stderr.contains(&path.display().to_string()),
-        "CLI stderr names the file: {stderr}"
-    );
+    assert!(stderr.contains(&path.display().to_string()), "CLI stderr names the file: {stderr}");
     for n in needles {
-        assert!(
-            stderr.contains(n),
-            "CLI stderr must contain `{n}`: {stderr}"
-        );
+        assert!(stderr.contains(n), "CLI stderr must contain `{n}`: {stderr}");
     }
     err
 }
@@ -92,14 +71,8 @@ fn valid_csv_semicolon_tab_and_parquet_read_the_same() {
     let o = read_run(&pq, &ReadOptions::default()).unwrap();
     assert_eq!((o.values, o.time), (r.values.clone(), r.time.clone()));
     // Channel selection reorders.
-    let sel = read_run(
-        &comma,
-        &ReadOptions {
-            channels: Some(vec!["b".into(), "a".into()]),
-            ..Default::default()
-        },
-    )
-    .unwrap();
+    let sel =
+        read_run(&comma, &ReadOptions { channels: Some(vec!["b".into(), "a".into()]), ..Default::default() }).unwrap();
     assert_eq!(sel.row(3), &[-2.0, 1.5]);
     let (code, _) = inspect(&[comma.to_str().unwrap()]);
     assert_eq!(code, 0);
@@ -112,18 +85,7 @@ fn csv_write_round_trips_exactly() {
         source: PathBuf::new(),
         channels: vec!["x".into(), "y".into()],
         time: (0..5).map(|i| i as f64 * 0.01).collect(),
-        values: vec![
-            0.1,
-            1e-7,
-            3.4028e38,
-            -2.5,
-            1.0 / 3.0,
-            7.0,
-            0.0,
-            -0.0,
-            123456.79,
-            1e-3,
-        ],
+        values: vec![0.1, 1e-7, 3.4028e38, -2.5, 1.0 / 3.0, 7.0, 0.0, -0.0, 123456.79, 1e-3],
     };
     let p = d.path().join("r.csv");
     write_run(&p, &run).unwrap();
@@ -136,16 +98,8 @@ fn csv_write_round_trips_exactly() {
 fn missing_channel() {
     let d = tempfile::tempdir().unwrap();
     let p = write(d.path(), "r.csv", &csv(10, 100.0));
-    let opts = ReadOptions {
-        channels: Some(vec!["a".into(), "zz".into()]),
-        ..Default::default()
-    };
-    let e = assert_fails(
-        &p,
-        &opts,
-        &["--channels", "a,zz"],
-        &["channel `zz` is missing"],
-    );
+    let opts = ReadOptions { channels: Some(vec!["a".into(), "zz".into()]), ..Default::default() };
+    let e = assert_fails(&p, &opts, &["--channels", "a,zz"], &["channel `zz` is missing"]);
     assert!(matches!(e, DataError::MissingChannel { .. }));
 }
 
@@ -153,12 +107,7 @@ fn missing_channel() {
 fn duplicate_column_and_no_time() {
     let d = tempfile::tempdir().unwrap();
     let p = write(d.path(), "dup.csv", "time,a,a\n0,1,2\n0.01,1,2\n");
-    assert_fails(
-        &p,
-        &ReadOptions::default(),
-        &[],
-        &["column `a` appears twice"],
-    );
+    assert_fails(&p, &ReadOptions::default(), &[], &["column `a` appears twice"]);
     let p = write(d.path(), "notime.csv", "t,a\n0,1\n");
     assert_fails(&p, &ReadOptions::default(), &[], &["no `time` column"]);
 }
@@ -167,12 +116,7 @@ fn duplicate_column_and_no_time() {
 fn non_numeric_cell_names_line_and_column() {
     let d = tempfile::tempdir().unwrap();
     let p = write(d.path(), "r.csv", "time,a,b\n0,1,2\n0.01,1,abc\n0.02,1,2\n");
-    let e = assert_fails(
-        &p,
-        &ReadOptions::default(),
-        &[],
-        &["line 3", "column `b`", "`abc` is not a number"],
-    );
+    let e = assert_fails(&p, &ReadOptions::default(), &[], &["line 3", "column `b`", "`abc` is not a number"]);
     assert!(matches!(e, DataError::NotNumeric { .. }));
     let p = write(d.path(), "empty_cell.csv", "time,a,b\n0,1,2\n0.01,,2\n");
     assert_fails(&p, &ReadOptions::default(), &[], &["line 3", "column `a`"]);
@@ -182,26 +126,11 @@ fn non_numeric_cell_names_line_and_column() {
 fn nan_and_inf() {
     let d = tempfile::tempdir().unwrap();
     let p = write(d.path(), "nan.csv", "time,a,b\n0,1,2\n0.01,NaN,2\n");
-    assert_fails(
-        &p,
-        &ReadOptions::default(),
-        &[],
-        &["line 3", "column `a`", "not finite"],
-    );
+    assert_fails(&p, &ReadOptions::default(), &[], &["line 3", "column `a`", "not finite"]);
     let p = write(d.path(), "inf.csv", "time,a,b\n0,1,2\n0.01,1,-inf\n");
-    assert_fails(
-        &p,
-        &ReadOptions::default(),
-        &[],
-        &["line 3", "column `b`", "not finite"],
-    );
+    assert_fails(&p, &ReadOptions::default(), &[], &["line 3", "column `b`", "not finite"]);
     let p = write(d.path(), "big.csv", "time,a,b\n0,1,2\n0.01,1,1e300\n");
-    assert_fails(
-        &p,
-        &ReadOptions::default(),
-        &[],
-        &["column `b`", "f32 range"],
-    );
+    assert_fails(&p, &ReadOptions::default(), &[], &["column `b`", "f32 range"]);
 }
 
 #[test]
@@ -214,28 +143,14 @@ fn empty_header_only_and_truncated() {
     let mut body = csv(10, 100.0);
     body.truncate(body.len() - 4); // cut the last row mid-way
     let p = write(d.path(), "trunc.csv", &body);
-    assert_fails(
-        &p,
-        &ReadOptions::default(),
-        &[],
-        &["line 11", "expected 3 fields, found 2"],
-    );
+    assert_fails(&p, &ReadOptions::default(), &[], &["line 11", "expected 3 fields, found 2"]);
 }
 
 #[test]
 fn time_axis_not_increasing_gap_and_wrong_rate() {
     let d = tempfile::tempdir().unwrap();
-    let p = write(
-        d.path(),
-        "back.csv",
-        "time,a\n0,1\n0.01,1\n0.005,1\n0.03,1\n",
-    );
-    assert_fails(
-        &p,
-        &ReadOptions::default(),
-        &[],
-        &["line 4", "does not increase"],
-    );
+    let p = write(d.path(), "back.csv", "time,a\n0,1\n0.01,1\n0.005,1\n0.03,1\n");
+    assert_fails(&p, &ReadOptions::default(), &[], &["line 4", "does not increase"]);
     let mut s = String::from("time,a\n");
     for i in (0..30).filter(|i| *i != 15 && *i != 16) {
         s += &format!("{},1\n", i as f64 * 0.01);
@@ -243,32 +158,16 @@ fn time_axis_not_increasing_gap_and_wrong_rate() {
     let p = write(d.path(), "gap.csv", &s);
     assert_fails(&p, &ReadOptions::default(), &[], &["line 17", "irregular"]);
     let p = write(d.path(), "50hz.csv", &csv(30, 50.0));
-    let opts = ReadOptions {
-        sample_rate_hz: Some(100.0),
-        ..Default::default()
-    };
-    assert_fails(
-        &p,
-        &opts,
-        &["--sample-rate", "100"],
-        &["50.0000 Hz", "100.0000 Hz"],
-    );
+    let opts = ReadOptions { sample_rate_hz: Some(100.0), ..Default::default() };
+    assert_fails(&p, &opts, &["--sample-rate", "100"], &["50.0000 Hz", "100.0000 Hz"]);
 }
 
 #[test]
 fn run_shorter_than_window() {
     let d = tempfile::tempdir().unwrap();
     let p = write(d.path(), "short.csv", &csv(10, 100.0));
-    let opts = ReadOptions {
-        min_len: Some(20),
-        ..Default::default()
-    };
-    assert_fails(
-        &p,
-        &opts,
-        &["--window", "20"],
-        &["10 time steps", "window of 20"],
-    );
+    let opts = ReadOptions { min_len: Some(20), ..Default::default() };
+    assert_fails(&p, &opts, &["--window", "20"], &["10 time steps", "window of 20"]);
 }
 
 #[test]
@@ -285,22 +184,13 @@ fn parquet_truncated_null_and_wrong_type() {
     use arrow_array::{ArrayRef, Float64Array, RecordBatch, StringArray};
     use std::sync::Arc;
     let d = tempfile::tempdir().unwrap();
-    let good = read_run(
-        &write(d.path(), "g.csv", &csv(50, 100.0)),
-        &ReadOptions::default(),
-    )
-    .unwrap();
+    let good = read_run(&write(d.path(), "g.csv", &csv(50, 100.0)), &ReadOptions::default()).unwrap();
     let pq = d.path().join("g.parquet");
     write_run(&pq, &good).unwrap();
     let bytes = std::fs::read(&pq).unwrap();
     let cut = d.path().join("cut.parquet");
     std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
-    assert_fails(
-        &cut,
-        &ReadOptions::default(),
-        &[],
-        &["not a readable Parquet file"],
-    );
+    assert_fails(&cut, &ReadOptions::default(), &[], &["not a readable Parquet file"]);
     let empty = d.path().join("empty.parquet");
     std::fs::write(&empty, b"").unwrap();
     assert_fails(&empty, &ReadOptions::default(), &[], &["the file is empty"]);
@@ -317,41 +207,15 @@ fn parquet_truncated_null_and_wrong_type() {
     let t: ArrayRef = Arc::new(Float64Array::from(vec![0.0, 0.01, 0.02]));
     let null = write_batch(
         "null.parquet",
-        vec![
-            ("time", t.clone()),
-            (
-                "a",
-                Arc::new(Float64Array::from(vec![Some(1.0), None, Some(2.0)])),
-            ),
-        ],
+        vec![("time", t.clone()), ("a", Arc::new(Float64Array::from(vec![Some(1.0), None, Some(2.0)])))],
     );
-    assert_fails(
-        &null,
-        &ReadOptions::default(),
-        &[],
-        &["row 1", "column `a`", "null"],
-    );
-    let text = write_batch(
-        "text.parquet",
-        vec![
-            ("time", t.clone()),
-            ("a", Arc::new(StringArray::from(vec!["x", "y", "z"]))),
-        ],
-    );
+    assert_fails(&null, &ReadOptions::default(), &[], &["row 1", "column `a`", "null"]);
+    let text =
+        write_batch("text.parquet", vec![("time", t.clone()), ("a", Arc::new(StringArray::from(vec!["x", "y", "z"])))]);
     assert_fails(&text, &ReadOptions::default(), &[], &["column `a`", "Utf8"]);
-    let nan = write_batch(
-        "nan.parquet",
-        vec![
-            ("time", t),
-            ("a", Arc::new(Float64Array::from(vec![1.0, f64::NAN, 2.0]))),
-        ],
-    );
-    assert_fails(
-        &nan,
-        &ReadOptions::default(),
-        &[],
-        &["row 1", "column `a`", "not finite"],
-    );
+    let nan =
+        write_batch("nan.parquet", vec![("time", t), ("a", Arc::new(Float64Array::from(vec![1.0, f64::NAN, 2.0])))]);
+    assert_fails(&nan, &ReadOptions::default(), &[], &["row 1", "column `a`", "not finite"]);
 }
 
 fn dataset(files: &[(&str, String)], manifest: &str) -> tempfile::TempDir {
@@ -367,11 +231,7 @@ fn dataset(files: &[(&str, String)], manifest: &str) -> tempfile::TempDir {
 #[test]
 fn dataset_loads_and_counts() {
     let d = dataset(
-        &[
-            ("runs/a.csv", csv(30, 100.0)),
-            ("runs/b.csv", csv(40, 100.0)),
-            ("runs/c.csv", csv(30, 100.0)),
-        ],
+        &[("runs/a.csv", csv(30, 100.0)), ("runs/b.csv", csv(40, 100.0)), ("runs/c.csv", csv(30, 100.0))],
         "path,split,label,group\nruns/a.csv,train,normal,g1\nruns/b.csv,test,anomalous,g2\nruns/c.csv,test,normal,g1\n",
     );
     let ds = Dataset::load(d.path(), &LoadOptions::default()).unwrap();
@@ -379,11 +239,7 @@ fn dataset_loads_and_counts() {
     assert_eq!(ds.channels, vec!["a", "b"]);
     assert_eq!(ds.entries[1].group(), Some("g2"));
     assert_eq!(ds.indices(checkup::dataset::Split::Test), vec![1, 2]);
-    let out = Command::new(env!("CARGO_BIN_EXE_checkup"))
-        .arg("inspect")
-        .arg(d.path())
-        .output()
-        .unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_checkup")).arg("inspect").arg(d.path()).output().unwrap();
     assert!(out.status.success());
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(text.contains("3 runs"), "{text}");
@@ -407,14 +263,7 @@ fn dataset_reports_all_bad_files_at_once() {
         "path,split,label\nruns/ok.csv,train,normal\nruns/nan.csv,val,normal\nruns/short.csv,val,anomalous\n\
          runs/rate.csv,test,normal\nruns/nochan.csv,test,normal\nruns/missing.csv,test,normal\n",
     );
-    let err = Dataset::load(
-        d.path(),
-        &LoadOptions {
-            min_len: Some(10),
-            ..Default::default()
-        },
-    )
-    .unwrap_err();
+    let err = Dataset::load(d.path(), &LoadOptions { min_len: Some(10), ..Default::default() }).unwrap_err();
     let msg = err.to_string();
     match &err {
         DatasetError::BadRuns { errors, .. } => assert_eq!(errors.len(), 5, "{msg}"),
@@ -437,33 +286,19 @@ fn dataset_reports_all_bad_files_at_once() {
 #[test]
 fn manifest_errors_name_line_and_column() {
     let cases = [
-        (
-            "path,split\nruns/a.csv,train\n",
-            "line 1: missing column `label`",
-        ),
-        (
-            "path,split,label\nruns/a.csv,training,normal\n",
-            "line 2: column `split`: unknown split `training`",
-        ),
-        (
-            "path,split,label\nruns/a.csv,train,ok\n",
-            "line 2: column `label`: unknown label `ok`",
-        ),
+        ("path,split\nruns/a.csv,train\n", "line 1: missing column `label`"),
+        ("path,split,label\nruns/a.csv,training,normal\n", "line 2: column `split`: unknown split `training`"),
+        ("path,split,label\nruns/a.csv,train,ok\n", "line 2: column `label`: unknown label `ok`"),
         (
             "path,split,label\nruns/a.csv,train,normal\nruns/a.csv,test,normal\n",
             "line 3: run `runs/a.csv` is listed twice",
         ),
         ("path,split,label\n", "lists no runs"),
-        (
-            "path,split,label\n,train,normal\n",
-            "line 2: column `path` is empty",
-        ),
+        ("path,split,label\n,train,normal\n", "line 2: column `path` is empty"),
     ];
     for (manifest, needle) in cases {
         let d = dataset(&[("runs/a.csv", csv(30, 100.0))], manifest);
-        let msg = Dataset::load(d.path(), &LoadOptions::default())
-            .unwrap_err()
-            .to_string();
+        let msg = Dataset::load(d.path(), &LoadOptions::default()).unwrap_err().to_string();
         assert!(msg.contains("manifest.csv"), "{msg}");
         assert!(msg.contains(needle), "`{needle}` missing from: {msg}");
         let (code, stderr) = inspect(&[d.path().to_str().unwrap()]);
@@ -471,8 +306,6 @@ fn manifest_errors_name_line_and_column() {
         assert!(stderr.contains(needle), "{stderr}");
     }
     let d = tempfile::tempdir().unwrap();
-    let msg = Dataset::load(d.path(), &LoadOptions::default())
-        .unwrap_err()
-        .to_string();
+    let msg = Dataset::load(d.path(), &LoadOptions::default()).unwrap_err().to_string();
     assert!(msg.contains("not a dataset folder"), "{msg}");
 }

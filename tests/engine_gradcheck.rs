@@ -2,7 +2,7 @@
 //! layers, with and without noise and carried initial state) every parameter tensor's analytic
 //! gradient agrees with central differences of the loss.
 
-use checkup::model::vae::{Norm, Worker, train_step};
+use checkup::model::vae::{Engine, Norm};
 use checkup::model::{GruVae, GruVaeConfig};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -15,18 +15,8 @@ struct Case {
     carried: bool,
 }
 
-fn loss(
-    m: &GruVae,
-    x: &[f32],
-    b: usize,
-    w: usize,
-    eps: Option<&[f32]>,
-    h0: Option<&[f32]>,
-    beta: f64,
-) -> f64 {
-    let mut workers = vec![Worker::default()];
-    let mut g = vec![0f32; m.n_params()];
-    let r = train_step(m, x, b, w, eps, h0, beta, &mut workers, &mut g, false);
+fn loss(m: &GruVae, x: &[f32], b: usize, w: usize, eps: Option<&[f32]>, h0: Option<&[f32]>, beta: f64) -> f64 {
+    let r = Engine::new(1).step(m, x, b, w, eps, h0, beta, false);
     Norm::new(b, w, m.config.features, beta).loss(&r.sums)
 }
 
@@ -38,45 +28,22 @@ fn check(case: &Case, seed: u64) {
         *p *= 2.5;
     }
     let c = case.cfg;
-    let x: Vec<f32> = (0..case.b * case.w * c.features)
-        .map(|_| rng.random_range(-1.5..1.5))
-        .collect();
-    let eps: Vec<f32> = (0..case.b * case.w * c.latent)
-        .map(|_| rng.random_range(-1.0..1.0))
-        .collect();
-    let h0: Vec<f32> = (0..2 * c.layers * case.b * c.hidden)
-        .map(|_| rng.random_range(-0.8..0.8))
-        .collect();
+    let x: Vec<f32> = (0..case.b * case.w * c.features).map(|_| rng.random_range(-1.5..1.5)).collect();
+    let eps: Vec<f32> = (0..case.b * case.w * c.latent).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let h0: Vec<f32> = (0..2 * c.layers * case.b * c.hidden).map(|_| rng.random_range(-0.8..0.8)).collect();
     let eps = case.noise.then_some(&eps[..]);
     let h0 = case.carried.then_some(&h0[..]);
     let beta = 0.7;
-    let mut workers = vec![Worker::default(), Worker::default()];
-    let mut grads = vec![0f32; m.n_params()];
-    train_step(
-        &m,
-        &x,
-        case.b,
-        case.w,
-        eps,
-        h0,
-        beta,
-        &mut workers,
-        &mut grads,
-        true,
-    );
+    let mut eng = Engine::new(2);
+    eng.step(&m, &x, case.b, case.w, eps, h0, beta, true);
+    let grads = eng.grads.clone();
     for t in m.layout.tensors.clone() {
         let r = t.range();
         let gmax = grads[r.clone()].iter().fold(0f32, |a, b| a.max(b.abs())) as f64;
         // The largest-gradient entry plus a few random ones.
         let mut idx: Vec<usize> = (0..4).map(|_| rng.random_range(r.clone())).collect();
         idx.push(
-            r.start
-                + grads[r.clone()]
-                    .iter()
-                    .enumerate()
-                    .max_by(|a, b| a.1.abs().total_cmp(&b.1.abs()))
-                    .unwrap()
-                    .0,
+            r.start + grads[r.clone()].iter().enumerate().max_by(|a, b| a.1.abs().total_cmp(&b.1.abs())).unwrap().0,
         );
         for i in idx {
             let orig = m.params[i];
@@ -111,48 +78,28 @@ fn check(case: &Case, seed: u64) {
 fn finite_differences_match_every_parameter() {
     let cases = [
         Case {
-            cfg: GruVaeConfig {
-                features: 3,
-                hidden: 5,
-                latent: 2,
-                layers: 1,
-            },
+            cfg: GruVaeConfig { features: 3, hidden: 5, latent: 2, layers: 1 },
             b: 3,
             w: 4,
             noise: true,
             carried: false,
         },
         Case {
-            cfg: GruVaeConfig {
-                features: 2,
-                hidden: 9,
-                latent: 3,
-                layers: 2,
-            },
+            cfg: GruVaeConfig { features: 2, hidden: 9, latent: 3, layers: 2 },
             b: 2,
             w: 3,
             noise: true,
             carried: true,
         },
         Case {
-            cfg: GruVaeConfig {
-                features: 7,
-                hidden: 3,
-                latent: 1,
-                layers: 1,
-            },
+            cfg: GruVaeConfig { features: 7, hidden: 3, latent: 1, layers: 1 },
             b: 1,
             w: 1,
             noise: false,
             carried: true,
         },
         Case {
-            cfg: GruVaeConfig {
-                features: 4,
-                hidden: 6,
-                latent: 3,
-                layers: 2,
-            },
+            cfg: GruVaeConfig { features: 4, hidden: 6, latent: 3, layers: 2 },
             b: 5,
             w: 5,
             noise: false,

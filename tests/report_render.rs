@@ -6,9 +6,9 @@
 use std::path::Path;
 
 use checkup::report::{
-    ChannelScore, ChannelTrace, EVAL_REPORT_FILE, EpochRecord, EvalReport, RUN_REPORT_FILE,
-    ReportError, RunReport, ScoredRun, TRAINING_REPORT_FILE, TrainingCurve, render_eval_report,
-    render_run_report, write_eval_report, write_run_report, write_training_report,
+    ChannelScore, ChannelTrace, EVAL_REPORT_FILE, EpochRecord, EvalReport, RUN_REPORT_FILE, ReportError, RunReport,
+    ScoredRun, TRAINING_REPORT_FILE, TrainingCurve, render_eval_report, render_run_report, write_eval_report,
+    write_run_report, write_training_report,
 };
 
 const HOSTILE: &str = "wheel<b>&\"rr\"'";
@@ -20,24 +20,8 @@ fn trace(name: &str, n: usize, s_f: f64) -> ChannelTrace {
     let time_s: Vec<f64> = (0..n).map(|i| i as f64 * 0.01).collect();
     let signal: Vec<f32> = time_s.iter().map(|t| (t * 3.0).sin() as f32).collect();
     let recon: Vec<f32> = signal.iter().map(|v| v * 0.9).collect();
-    let ratio = (0..n)
-        .map(|i| {
-            if i < 10 {
-                f32::NAN
-            } else {
-                1.0 + (i % 7) as f32
-            }
-        })
-        .collect();
-    ChannelTrace {
-        name: name.into(),
-        unit: Some("deg".into()),
-        s_f,
-        time_s,
-        signal,
-        recon,
-        ratio,
-    }
+    let ratio = (0..n).map(|i| if i < 10 { f32::NAN } else { 1.0 + (i % 7) as f32 }).collect();
+    ChannelTrace { name: name.into(), unit: Some("deg".into()), s_f, time_s, signal, recon, ratio }
 }
 
 fn run_report(anomalous: bool) -> RunReport {
@@ -58,18 +42,10 @@ fn run_report(anomalous: bool) -> RunReport {
         channels: names
             .iter()
             .zip(scores)
-            .map(|(&(n, s), score)| ChannelScore {
-                name: n.into(),
-                subsystem: s.into(),
-                score,
-            })
+            .map(|(&(n, s), score)| ChannelScore { name: n.into(), subsystem: s.into(), score })
             .collect(),
         top: vec![0, 1, 3],
-        traces: vec![
-            trace("steering_angle", 500, 2.5),
-            trace(HOSTILE, 500, 1.9),
-            trace("brake_pressure", 500, 1.2),
-        ],
+        traces: vec![trace("steering_angle", 500, 2.5), trace(HOSTILE, 500, 1.9), trace("brake_pressure", 500, 1.2)],
     }
 }
 
@@ -125,35 +101,21 @@ fn check_svg(svg: &str) -> (String, Vec<(String, usize)>) {
 }
 
 fn fill_count(fills: &[(String, usize)], color: &str) -> usize {
-    fills
-        .iter()
-        .find(|(c, _)| c == color)
-        .map_or(0, |(_, k)| *k)
+    fills.iter().find(|(c, _)| c == color).map_or(0, |(_, k)| *k)
 }
 
 /// Parses the whole page as XML and returns (title, texts of elements with `class`).
 fn page(html: &str) -> (String, Vec<(String, String)>) {
-    let opt = roxmltree::ParsingOptions {
-        allow_dtd: true,
-        ..Default::default()
-    };
-    let doc = roxmltree::Document::parse_with_options(html, opt)
-        .unwrap_or_else(|e| panic!("page is not well-formed: {e}"));
-    let title = doc
-        .descendants()
-        .find(|n| n.has_tag_name("title"))
-        .and_then(|n| n.text())
-        .expect("no <title>")
-        .to_string();
+    let opt = roxmltree::ParsingOptions { allow_dtd: true, ..Default::default() };
+    let doc =
+        roxmltree::Document::parse_with_options(html, opt).unwrap_or_else(|e| panic!("page is not well-formed: {e}"));
+    let title =
+        doc.descendants().find(|n| n.has_tag_name("title")).and_then(|n| n.text()).expect("no <title>").to_string();
     let classed = doc
         .descendants()
         .filter_map(|n| {
             n.attribute("class").map(|c| {
-                let t: String = n
-                    .descendants()
-                    .filter(|d| d.is_text())
-                    .filter_map(|d| d.text())
-                    .collect();
+                let t: String = n.descendants().filter(|d| d.is_text()).filter_map(|d| d.text()).collect();
                 (c.to_string(), t)
             })
         })
@@ -162,15 +124,9 @@ fn page(html: &str) -> (String, Vec<(String, String)>) {
 }
 
 fn only_file(dir: &Path, name: &str) {
-    let names: Vec<String> = std::fs::read_dir(dir)
-        .unwrap()
-        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-        .collect();
-    assert_eq!(
-        names,
-        vec![name.to_string()],
-        "atomic write left other files"
-    );
+    let names: Vec<String> =
+        std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    assert_eq!(names, vec![name.to_string()], "atomic write left other files");
 }
 
 #[test]
@@ -184,10 +140,7 @@ fn run_report_structure_plots_and_escaping() {
     let html = std::fs::read_to_string(&path).unwrap();
 
     let (title, classed) = page(&html);
-    assert!(
-        title.contains("run<7>&co") && title.contains("ANOMALOUS"),
-        "{title}"
-    );
+    assert!(title.contains("run<7>&co") && title.contains("ANOMALOUS"), "{title}");
     assert!(classed.contains(&("verdict anomalous".into(), "ANOMALOUS".into())));
     // Hostile names never reach the markup raw, neither in HTML nor in SVG text.
     assert!(!html.contains(HOSTILE) && !html.contains("run<7>"));
@@ -201,11 +154,7 @@ fn run_report_structure_plots_and_escaping() {
     assert_eq!(s.len(), 1 + r.traces.len(), "one svg per plot");
     let (bar_text, bar_fills) = check_svg(s[0]);
     for c in &r.channels {
-        assert!(
-            bar_text.contains(&format!("{} ({})", c.name, c.subsystem)),
-            "{} missing",
-            c.name
-        );
+        assert!(bar_text.contains(&format!("{} ({})", c.name, c.subsystem)), "{} missing", c.name);
     }
     // Exactly the top channels are red (plus the legend swatch).
     assert_eq!(fill_count(&bar_fills, TOP_FILL), r.top.len() + 1);
@@ -214,10 +163,7 @@ fn run_report_structure_plots_and_escaping() {
     for (svg, t) in s[1..].iter().zip(&r.traces) {
         let (text, _) = check_svg(svg);
         assert!(text.contains(&t.name), "trace of {} lacks its name", t.name);
-        assert!(
-            text.contains(&format!("s_f = {:.4}", t.s_f)),
-            "s_f not in legend: {text}"
-        );
+        assert!(text.contains(&format!("s_f = {:.4}", t.s_f)), "s_f not in legend: {text}");
         assert!(text.contains("time [s]"));
     }
 }
@@ -262,21 +208,9 @@ fn degenerate_run_inputs_still_give_valid_reports() {
             s_sample: f64::INFINITY,
             threshold: 0.0,
             channels: vec![
-                ChannelScore {
-                    name: "nan".into(),
-                    subsystem: String::new(),
-                    score: f64::NAN,
-                },
-                ChannelScore {
-                    name: "inf".into(),
-                    subsystem: "x".into(),
-                    score: f64::INFINITY,
-                },
-                ChannelScore {
-                    name: "neg".into(),
-                    subsystem: "x".into(),
-                    score: -1.0,
-                },
+                ChannelScore { name: "nan".into(), subsystem: String::new(), score: f64::NAN },
+                ChannelScore { name: "inf".into(), subsystem: "x".into(), score: f64::INFINITY },
+                ChannelScore { name: "neg".into(), subsystem: "x".into(), score: -1.0 },
             ],
             top: vec![0, 1],
             traces: vec![empty, single, all_nan, no_ratio, constant],
@@ -285,11 +219,7 @@ fn degenerate_run_inputs_still_give_valid_reports() {
         // Scores spanning decades: log axis.
         RunReport {
             channels: (0..4)
-                .map(|i| ChannelScore {
-                    name: format!("c{i}"),
-                    subsystem: "s".into(),
-                    score: 10f64.powi(i),
-                })
+                .map(|i| ChannelScore { name: format!("c{i}"), subsystem: "s".into(), score: 10f64.powi(i) })
                 .collect(),
             top: vec![3, 2, 1],
             traces: vec![],
@@ -326,10 +256,7 @@ fn inconsistent_run_inputs_are_errors_naming_the_culprit() {
     match render_run_report(&r) {
         Err(e @ ReportError::Trace { .. }) => {
             let m = e.to_string();
-            assert!(
-                m.contains(&format!("{HOSTILE:?}")) && m.contains("recon has 499 steps"),
-                "{m}"
-            );
+            assert!(m.contains(&format!("{HOSTILE:?}")) && m.contains("recon has 499 steps"), "{m}");
         }
         other => panic!("expected a trace error, got {other:?}"),
     }
@@ -343,20 +270,13 @@ fn inconsistent_run_inputs_are_errors_naming_the_culprit() {
 fn long_traces_are_reduced_but_keep_their_spike() {
     let mut t = trace("long", 200_000, 3.0);
     t.signal[123_457] = 40.0;
-    let r = RunReport {
-        traces: vec![t],
-        ..run_report(true)
-    };
+    let r = RunReport { traces: vec![t], ..run_report(true) };
     let html = render_run_report(&r).unwrap();
     let s = svgs(&html);
     assert!(s[1].len() < 400_000, "trace SVG is {} bytes", s[1].len());
     // The spike sets the y range: a label at or above 40 exists.
     let (text, _) = check_svg(s[1]);
-    assert!(
-        text.lines()
-            .any(|l| l.parse::<f64>().is_ok_and(|v| v >= 40.0)),
-        "{text}"
-    );
+    assert!(text.lines().any(|l| l.parse::<f64>().is_ok_and(|v| v >= 40.0)), "{text}");
 }
 
 fn eval_runs() -> Vec<ScoredRun> {
@@ -366,17 +286,9 @@ fn eval_runs() -> Vec<ScoredRun> {
             let anomalous = g >= 2;
             runs.push(ScoredRun {
                 name: format!("g{g}r{k}"),
-                group: Some(if g == 3 {
-                    "<cold> & wet".to_string()
-                } else {
-                    format!("group {g}")
-                }),
+                group: Some(if g == 3 { "<cold> & wet".to_string() } else { format!("group {g}") }),
                 anomalous: Some(anomalous),
-                score: if anomalous {
-                    2.0 + k as f64
-                } else {
-                    0.8 + 0.1 * k as f64
-                },
+                score: if anomalous { 2.0 + k as f64 } else { 0.8 + 0.1 * k as f64 },
             });
         }
     }
@@ -384,12 +296,7 @@ fn eval_runs() -> Vec<ScoredRun> {
     // without group, a NaN score.
     runs[0].score = 1.6;
     runs[10].score = 1.4;
-    runs.push(ScoredRun {
-        name: "extra".into(),
-        group: None,
-        anomalous: None,
-        score: 1.0,
-    });
+    runs.push(ScoredRun { name: "extra".into(), group: None, anomalous: None, score: 1.0 });
     runs.push(ScoredRun {
         name: "broken".into(),
         group: Some("group 0".into()),
@@ -414,16 +321,9 @@ fn eval_report_distribution_roc_and_table() {
     assert_eq!(title, "model <x> on test");
     assert!(!html.contains("<cold>") && !html.contains("<x>"));
     // The misclassified runs' rows are highlighted, and only they (highest score first).
-    let hl: Vec<&String> = classed
-        .iter()
-        .filter(|(c, _)| c == "hl")
-        .map(|(_, t)| t)
-        .collect();
+    let hl: Vec<&String> = classed.iter().filter(|(c, _)| c == "hl").map(|(_, t)| t).collect();
     assert_eq!(hl.len(), 2);
-    assert!(
-        hl[0].starts_with("g0r0") && hl[1].starts_with("g2r0"),
-        "{hl:?}"
-    );
+    assert!(hl[0].starts_with("g0r0") && hl[1].starts_with("g2r0"), "{hl:?}");
     assert!(html.contains("1 run(s) with a non-finite score are not drawn"));
 
     let s = svgs(&html);
@@ -431,13 +331,7 @@ fn eval_report_distribution_roc_and_table() {
     let (roc_text, _) = check_svg(s[0]);
     assert!(roc_text.contains("AUROC = 0.990"), "{roc_text}");
     let (dist_text, fills) = check_svg(s[1]);
-    for g in [
-        "group 0 (6)",
-        "group 1 (5)",
-        "group 2 (5)",
-        "<cold> & wet (5)",
-        "(no group) (1)",
-    ] {
+    for g in ["group 0 (6)", "group 1 (5)", "group 2 (5)", "<cold> & wet (5)", "(no group) (1)"] {
         assert!(dist_text.contains(g), "{g} missing in {dist_text}");
     }
     assert!(dist_text.contains("threshold τ = 1.5000"));
@@ -459,10 +353,7 @@ fn eval_scores_spanning_decades_use_a_log_axis_and_one_class_has_no_roc() {
     let (text, _) = check_svg(svgs(&html)[1]);
     assert!(text.contains("log scale"));
 
-    let normal: Vec<ScoredRun> = eval_runs()
-        .into_iter()
-        .filter(|r| r.anomalous == Some(false))
-        .collect();
+    let normal: Vec<ScoredRun> = eval_runs().into_iter().filter(|r| r.anomalous == Some(false)).collect();
     let r = EvalReport::from_runs("only normal", "knn", normal, 1.5);
     assert!(r.roc.is_empty() && r.auroc.is_none());
     let html = render_eval_report(&r).unwrap();
@@ -501,19 +392,12 @@ fn training_report_marks_the_best_epoch() {
     assert_eq!(path, dir.path().join(TRAINING_REPORT_FILE));
     let html = std::fs::read_to_string(path).unwrap();
     let (_, classed) = page(&html);
-    assert!(
-        classed
-            .iter()
-            .any(|(c, t)| c == "hl" && t.starts_with("11"))
-    );
+    assert!(classed.iter().any(|(c, t)| c == "hl" && t.starts_with("11")));
     let s = svgs(&html);
     assert_eq!(s.len(), 2, "losses and validation AUROC");
     let (loss_text, _) = check_svg(s[0]);
     assert!(loss_text.contains("best epoch 11") && loss_text.contains("hold-out loss"));
-    assert!(
-        loss_text.contains("(log)"),
-        "losses span decades: {loss_text}"
-    );
+    assert!(loss_text.contains("(log)"), "losses span decades: {loss_text}");
     check_svg(s[1]);
 
     // No AUROC recorded: one plot only; no epochs at all: still a page.
@@ -522,10 +406,7 @@ fn training_report_marks_the_best_epoch() {
     )
     .unwrap();
     assert_eq!(svgs(&html).len(), 1);
-    let empty = TrainingCurve {
-        epochs: vec![],
-        best_epoch: Some(4),
-    };
+    let empty = TrainingCurve { epochs: vec![], best_epoch: Some(4) };
     let html = std::fs::read_to_string(write_training_report(dir.path(), &empty).unwrap()).unwrap();
     page(&html);
     let s = svgs(&html);

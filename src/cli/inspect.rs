@@ -26,23 +26,12 @@ pub fn run(a: Args) -> Result<ExitCode> {
     if a.path.is_dir() {
         let ds = Dataset::load(
             &a.path,
-            &LoadOptions {
-                channels: a.channels,
-                sample_rate_hz: a.sample_rate,
-                min_len: a.window,
-                splits: None,
-            },
+            &LoadOptions { channels: a.channels, sample_rate_hz: a.sample_rate, min_len: a.window, splits: None },
         )?;
         print!("{}", describe_dataset(&ds));
     } else {
-        let run = read_run(
-            &a.path,
-            &ReadOptions {
-                channels: a.channels,
-                sample_rate_hz: a.sample_rate,
-                min_len: a.window,
-            },
-        )?;
+        let run =
+            read_run(&a.path, &ReadOptions { channels: a.channels, sample_rate_hz: a.sample_rate, min_len: a.window })?;
         print!("{}", describe_run(&run));
     }
     Ok(ExitCode::SUCCESS)
@@ -72,12 +61,7 @@ fn describe_dataset(ds: &Dataset) -> String {
             continue;
         }
         let c = |l: Label| counts.get(&(split, l)).copied().unwrap_or(0);
-        let row = [
-            c(Label::Normal),
-            c(Label::Anomalous),
-            c(Label::Unknown),
-            idx.len(),
-        ];
+        let row = [c(Label::Normal), c(Label::Anomalous), c(Label::Unknown), idx.len()];
         for (t, r) in totals.iter_mut().zip(row) {
             *t += r;
         }
@@ -96,24 +80,11 @@ fn describe_dataset(ds: &Dataset) -> String {
             lens[lens.len() - 1]
         );
     }
-    let _ = writeln!(
-        s,
-        "{:<10}{:>8}{:>11}{:>9}{:>8}",
-        "all", totals[0], totals[1], totals[2], totals[3]
-    );
+    let _ = writeln!(s, "{:<10}{:>8}{:>11}{:>9}{:>8}", "all", totals[0], totals[1], totals[2], totals[3]);
     if !ds.manifest.extra_columns.is_empty() {
-        let _ = writeln!(
-            s,
-            "\nmetadata columns: {}",
-            ds.manifest.extra_columns.join(", ")
-        );
+        let _ = writeln!(s, "\nmetadata columns: {}", ds.manifest.extra_columns.join(", "));
     }
-    let _ = writeln!(
-        s,
-        "\nchannels ({}): {}",
-        ds.channels.len(),
-        ds.channels.join(", ")
-    );
+    let _ = writeln!(s, "\nchannels ({}): {}", ds.channels.len(), ds.channels.join(", "));
     s
 }
 
@@ -126,23 +97,11 @@ fn describe_run(run: &checkup::data::Run) -> String {
         run.source.display(),
         run.len(),
         fmt_num(run.duration_s()),
-        run.sample_rate_hz()
-            .map(fmt_num)
-            .unwrap_or_else(|| "-".into()),
+        run.sample_rate_hz().map(fmt_num).unwrap_or_else(|| "-".into()),
         run.n_channels()
     );
-    let w = run
-        .channels
-        .iter()
-        .map(|c| c.len())
-        .max()
-        .unwrap_or(7)
-        .max(7);
-    let _ = writeln!(
-        s,
-        "{:<w$}  {:>12}  {:>12}  {:>12}",
-        "channel", "min", "mean", "max"
-    );
+    let w = run.channels.iter().map(|c| c.len()).max().unwrap_or(7).max(7);
+    let _ = writeln!(s, "{:<w$}  {:>12}  {:>12}  {:>12}", "channel", "min", "mean", "max");
     for (c, name) in run.channels.iter().enumerate() {
         let col = run.column(c);
         let (mut lo, mut hi, mut sum) = (f64::INFINITY, f64::NEG_INFINITY, 0.0);
@@ -153,13 +112,7 @@ fn describe_run(run: &checkup::data::Run) -> String {
             sum += v;
         }
         let mean = sum / col.len().max(1) as f64;
-        let _ = writeln!(
-            s,
-            "{name:<w$}  {:>12}  {:>12}  {:>12}",
-            fmt_num(lo),
-            fmt_num(mean),
-            fmt_num(hi)
-        );
+        let _ = writeln!(s, "{name:<w$}  {:>12}  {:>12}  {:>12}", fmt_num(lo), fmt_num(mean), fmt_num(hi));
     }
     s
 }

@@ -6,6 +6,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+mod bench;
 mod inspect;
 
 /// Exit code for errors (bad input, I/O). `score` uses 1 for "anomalous", so errors are 2.
@@ -45,7 +46,7 @@ enum Command {
     /// Simulate a small dataset, train, evaluate and print the metrics: the quickest tour.
     Demo,
     /// Time the numeric core on the paper's shapes (compare with the PyTorch reference).
-    Bench,
+    Bench(bench::Args),
 }
 
 pub fn main() -> ExitCode {
@@ -53,10 +54,8 @@ pub fn main() -> ExitCode {
     init_logging(cli.verbose);
     let result = match cli.command {
         Command::Inspect(a) => inspect::run(a),
-        other => Err(anyhow::anyhow!(
-            "`{}` is not available in this build yet",
-            command_name(&other)
-        )),
+        Command::Bench(a) => bench::run(a),
+        other => Err(anyhow::anyhow!("`{}` is not available in this build yet", command_name(&other))),
     };
     match result {
         Ok(code) => code,
@@ -80,19 +79,12 @@ fn init_logging(verbose: u8) {
     };
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(format!("checkup={default}")));
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .try_init();
+    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).try_init();
 }
 
 /// A path argument that must exist.
 #[allow(dead_code)]
 pub fn existing(p: &str) -> Result<PathBuf, String> {
     let p = PathBuf::from(p);
-    if p.exists() {
-        Ok(p)
-    } else {
-        Err(format!("{}: no such file or folder", p.display()))
-    }
+    if p.exists() { Ok(p) } else { Err(format!("{}: no such file or folder", p.display())) }
 }

@@ -51,22 +51,13 @@ pub(crate) fn check_time_axis(
     for (i, w) in time.windows(2).enumerate() {
         let step = w[1] - w[0];
         if step > median * IRREGULAR_FACTOR || step < median / IRREGULAR_FACTOR {
-            return Err(DataError::IrregularSampling {
-                path: path.to_path_buf(),
-                at: locate(i + 1),
-                step,
-                median,
-            });
+            return Err(DataError::IrregularSampling { path: path.to_path_buf(), at: locate(i + 1), step, median });
         }
     }
     if let Some(expected) = expected_hz {
         let found = 1.0 / median;
         if ((found - expected) / expected).abs() > RATE_TOLERANCE {
-            return Err(DataError::SampleRate {
-                path: path.to_path_buf(),
-                found,
-                expected,
-            });
+            return Err(DataError::SampleRate { path: path.to_path_buf(), found, expected });
         }
     }
     Ok(())
@@ -90,16 +81,7 @@ mod tests {
     #[test]
     fn rejects_repeated_time_with_line() {
         let err = check_time_axis(Path::new("r.csv"), &[0.0, 0.01, 0.01], &line, None).unwrap_err();
-        assert!(
-            matches!(
-                err,
-                DataError::TimeNotIncreasing {
-                    at: Location::Line(4),
-                    ..
-                }
-            ),
-            "{err}"
-        );
+        assert!(matches!(err, DataError::TimeNotIncreasing { at: Location::Line(4), .. }), "{err}");
     }
 
     #[test]

@@ -8,10 +8,7 @@ use std::path::Path;
 use super::{DataError, Location, RawTable, Run, TIME_COLUMN, select_columns};
 
 fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> DataError + '_ {
-    move |source| DataError::Io {
-        path: path.to_path_buf(),
-        source,
-    }
+    move |source| DataError::Io { path: path.to_path_buf(), source }
 }
 
 /// The delimiter that occurs most often in the header line (comma on a tie or when none occurs).
@@ -34,9 +31,7 @@ fn parse_cell(path: &Path, line: u64, column: &str, bytes: &[u8]) -> Result<f64,
         column: column.to_string(),
         value: String::from_utf8_lossy(bytes).into_owned(),
     };
-    let s = std::str::from_utf8(bytes)
-        .map_err(|_| not_numeric())?
-        .trim();
+    let s = std::str::from_utf8(bytes).map_err(|_| not_numeric())?.trim();
     let v: f64 = s.parse().map_err(|_| not_numeric())?;
     if !v.is_finite() {
         return Err(DataError::NonFinite {
@@ -52,13 +47,9 @@ fn parse_cell(path: &Path, line: u64, column: &str, bytes: &[u8]) -> Result<f64,
 pub(crate) fn read_csv(path: &Path, wanted: Option<&[String]>) -> Result<RawTable, DataError> {
     let mut file = File::open(path).map_err(io_err(path))?;
     let mut first = Vec::new();
-    BufReader::new(&mut file)
-        .read_until(b'\n', &mut first)
-        .map_err(io_err(path))?;
+    BufReader::new(&mut file).read_until(b'\n', &mut first).map_err(io_err(path))?;
     if first.iter().all(|b| b.is_ascii_whitespace()) {
-        return Err(DataError::Empty {
-            path: path.to_path_buf(),
-        });
+        return Err(DataError::Empty { path: path.to_path_buf() });
     }
     let delimiter = detect_delimiter(&first);
     file.seek(SeekFrom::Start(0)).map_err(io_err(path))?;
@@ -71,10 +62,7 @@ pub(crate) fn read_csv(path: &Path, wanted: Option<&[String]>) -> Result<RawTabl
     let malformed = |e: csv::Error| {
         let line = e.position().map(|p| p.line()).unwrap_or(1);
         match e.into_kind() {
-            csv::ErrorKind::Io(source) => DataError::Io {
-                path: path.to_path_buf(),
-                source,
-            },
+            csv::ErrorKind::Io(source) => DataError::Io { path: path.to_path_buf(), source },
             kind => DataError::Malformed {
                 path: path.to_path_buf(),
                 at: Location::Line(line),
@@ -86,12 +74,7 @@ pub(crate) fn read_csv(path: &Path, wanted: Option<&[String]>) -> Result<RawTabl
         .byte_headers()
         .map_err(malformed)?
         .iter()
-        .map(|h| {
-            String::from_utf8_lossy(h)
-                .trim()
-                .trim_start_matches('\u{feff}')
-                .to_string()
-        })
+        .map(|h| String::from_utf8_lossy(h).trim().trim_start_matches('\u{feff}').to_string())
         .collect();
     let (time_col, selected) = select_columns(path, &header, wanted)?;
     let n_fields = header.len();
@@ -130,17 +113,9 @@ pub(crate) fn read_csv(path: &Path, wanted: Option<&[String]>) -> Result<RawTabl
         row_lines.push(line);
     }
     if time.is_empty() {
-        return Err(DataError::NoRows {
-            path: path.to_path_buf(),
-        });
+        return Err(DataError::NoRows { path: path.to_path_buf() });
     }
-    Ok(RawTable {
-        header,
-        selected,
-        time,
-        values,
-        row_lines,
-    })
+    Ok(RawTable { header, selected, time, values, row_lines })
 }
 
 pub(crate) fn write_csv(path: &Path, run: &Run) -> Result<(), DataError> {
@@ -166,10 +141,7 @@ pub(crate) fn write_csv(path: &Path, run: &Run) -> Result<(), DataError> {
         }
         Ok(())
     })
-    .map_err(|source| DataError::Io {
-        path: path.to_path_buf(),
-        source,
-    })
+    .map_err(|source| DataError::Io { path: path.to_path_buf(), source })
 }
 
 #[cfg(test)]

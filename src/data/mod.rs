@@ -100,10 +100,7 @@ impl std::fmt::Display for Location {
 #[derive(Debug, thiserror::Error)]
 pub enum DataError {
     #[error("{path}: cannot read: {source}")]
-    Io {
-        path: PathBuf,
-        source: std::io::Error,
-    },
+    Io { path: PathBuf, source: std::io::Error },
     #[error("{path}: unsupported file type (expected .csv, .tsv, .txt or .parquet)")]
     UnsupportedFormat { path: PathBuf },
     #[error("{path}: the file is empty")]
@@ -113,95 +110,39 @@ pub enum DataError {
     #[error("{path}: no `time` column in the header")]
     NoTimeColumn { path: PathBuf },
     #[error("{path}: column `{column}` appears twice (columns {first} and {second})")]
-    DuplicateColumn {
-        path: PathBuf,
-        column: String,
-        first: usize,
-        second: usize,
-    },
+    DuplicateColumn { path: PathBuf, column: String, first: usize, second: usize },
     #[error("{path}: channel `{channel}` is missing (the file has: {available})")]
-    MissingChannel {
-        path: PathBuf,
-        channel: String,
-        available: String,
-    },
+    MissingChannel { path: PathBuf, channel: String, available: String },
     #[error("{path}: channel `{channel}` is requested twice")]
     DuplicateChannel { path: PathBuf, channel: String },
     #[error("{path}: the run has no channels besides `time`")]
     NoChannels { path: PathBuf },
     #[error("{path}, {at}: expected {expected} fields, found {found} (truncated or malformed row)")]
-    FieldCount {
-        path: PathBuf,
-        at: Location,
-        expected: usize,
-        found: usize,
-    },
+    FieldCount { path: PathBuf, at: Location, expected: usize, found: usize },
     #[error("{path}, {at}, column `{column}`: `{value}` is not a number")]
-    NotNumeric {
-        path: PathBuf,
-        at: Location,
-        column: String,
-        value: String,
-    },
+    NotNumeric { path: PathBuf, at: Location, column: String, value: String },
     #[error("{path}, {at}, column `{column}`: value {value} is not finite")]
-    NonFinite {
-        path: PathBuf,
-        at: Location,
-        column: String,
-        value: String,
-    },
+    NonFinite { path: PathBuf, at: Location, column: String, value: String },
     #[error("{path}, {at}, column `{column}`: missing value (null)")]
-    Null {
-        path: PathBuf,
-        at: Location,
-        column: String,
-    },
+    Null { path: PathBuf, at: Location, column: String },
     #[error(
         "{path}, {at}: time {time} s does not increase (previous {previous} s); the time axis must be strictly increasing"
     )]
-    TimeNotIncreasing {
-        path: PathBuf,
-        at: Location,
-        time: f64,
-        previous: f64,
-    },
+    TimeNotIncreasing { path: PathBuf, at: Location, time: f64, previous: f64 },
     #[error(
         "{path}, {at}: time step {step} s is irregular (the run's median step is {median} s); the run is not evenly sampled"
     )]
-    IrregularSampling {
-        path: PathBuf,
-        at: Location,
-        step: f64,
-        median: f64,
-    },
-    #[error(
-        "{path}: sample rate {found:.4} Hz differs from the expected {expected:.4} Hz by more than 1 %"
-    )]
-    SampleRate {
-        path: PathBuf,
-        found: f64,
-        expected: f64,
-    },
+    IrregularSampling { path: PathBuf, at: Location, step: f64, median: f64 },
+    #[error("{path}: sample rate {found:.4} Hz differs from the expected {expected:.4} Hz by more than 1 %")]
+    SampleRate { path: PathBuf, found: f64, expected: f64 },
     #[error("{path}: the run has {len} time steps, shorter than the window of {needed}")]
-    TooShort {
-        path: PathBuf,
-        len: usize,
-        needed: usize,
-    },
+    TooShort { path: PathBuf, len: usize, needed: usize },
     #[error("{path}, {at}: {message}")]
-    Malformed {
-        path: PathBuf,
-        at: Location,
-        message: String,
-    },
+    Malformed { path: PathBuf, at: Location, message: String },
     #[error("{path}: not a readable Parquet file: {message}")]
     Parquet { path: PathBuf, message: String },
     #[error("{path}: column `{column}` has type {dtype}, expected a numeric column")]
-    ColumnType {
-        path: PathBuf,
-        column: String,
-        dtype: String,
-    },
+    ColumnType { path: PathBuf, column: String, dtype: String },
 }
 
 impl DataError {
@@ -293,33 +234,21 @@ pub(crate) fn select_columns(
         }
         seen.insert(name.as_str(), i);
     }
-    let time_col = *seen
-        .get(TIME_COLUMN)
-        .ok_or_else(|| DataError::NoTimeColumn {
-            path: path.to_path_buf(),
-        })?;
+    let time_col = *seen.get(TIME_COLUMN).ok_or_else(|| DataError::NoTimeColumn { path: path.to_path_buf() })?;
     let selected = match wanted {
-        None => (0..header.len())
-            .filter(|&i| i != time_col)
-            .collect::<Vec<_>>(),
+        None => (0..header.len()).filter(|&i| i != time_col).collect::<Vec<_>>(),
         Some(names) => {
             let mut out = Vec::with_capacity(names.len());
             let mut asked = std::collections::HashSet::new();
             for n in names {
                 if !asked.insert(n.as_str()) {
-                    return Err(DataError::DuplicateChannel {
-                        path: path.to_path_buf(),
-                        channel: n.clone(),
-                    });
+                    return Err(DataError::DuplicateChannel { path: path.to_path_buf(), channel: n.clone() });
                 }
                 match seen.get(n.as_str()) {
                     Some(&i) if i != time_col => out.push(i),
                     _ => {
-                        let available: Vec<&str> = header
-                            .iter()
-                            .filter(|h| *h != TIME_COLUMN)
-                            .map(String::as_str)
-                            .collect();
+                        let available: Vec<&str> =
+                            header.iter().filter(|h| *h != TIME_COLUMN).map(String::as_str).collect();
                         return Err(DataError::MissingChannel {
                             path: path.to_path_buf(),
                             channel: n.clone(),
@@ -332,9 +261,7 @@ pub(crate) fn select_columns(
         }
     };
     if selected.is_empty() {
-        return Err(DataError::NoChannels {
-            path: path.to_path_buf(),
-        });
+        return Err(DataError::NoChannels { path: path.to_path_buf() });
     }
     Ok((time_col, selected))
 }
@@ -346,32 +273,17 @@ pub fn read_run(path: &Path, opts: &ReadOptions) -> Result<Run, DataError> {
         Some(Format::Csv) => csv_io::read_csv(path, wanted)?,
         Some(Format::Parquet) => parquet_io::read_parquet(path, wanted)?,
         None => {
-            return Err(DataError::UnsupportedFormat {
-                path: path.to_path_buf(),
-            });
+            return Err(DataError::UnsupportedFormat { path: path.to_path_buf() });
         }
     };
     check::check_time_axis(path, &raw.time, &|i| raw.locate(i), opts.sample_rate_hz)?;
     if let Some(min) = opts.min_len {
         if raw.time.len() < min {
-            return Err(DataError::TooShort {
-                path: path.to_path_buf(),
-                len: raw.time.len(),
-                needed: min,
-            });
+            return Err(DataError::TooShort { path: path.to_path_buf(), len: raw.time.len(), needed: min });
         }
     }
-    let channels = raw
-        .selected
-        .iter()
-        .map(|&i| raw.header[i].clone())
-        .collect();
-    Ok(Run {
-        source: path.to_path_buf(),
-        channels,
-        time: raw.time,
-        values: raw.values,
-    })
+    let channels = raw.selected.iter().map(|&i| raw.header[i].clone()).collect();
+    Ok(Run { source: path.to_path_buf(), channels, time: raw.time, values: raw.values })
 }
 
 /// Writes a run as CSV (`.csv`, comma) or Parquet (`.parquet`), atomically.
@@ -380,8 +292,6 @@ pub fn write_run(path: &Path, run: &Run) -> Result<(), DataError> {
     match Format::from_path(path) {
         Some(Format::Csv) => csv_io::write_csv(path, run),
         Some(Format::Parquet) => parquet_io::write_parquet(path, run),
-        None => Err(DataError::UnsupportedFormat {
-            path: path.to_path_buf(),
-        }),
+        None => Err(DataError::UnsupportedFormat { path: path.to_path_buf() }),
     }
 }

@@ -12,20 +12,11 @@ use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use super::{DataError, Location, RawTable, Run, TIME_COLUMN, select_columns};
 
 fn pq_err(path: &Path) -> impl Fn(parquet::errors::ParquetError) -> DataError + '_ {
-    move |e| DataError::Parquet {
-        path: path.to_path_buf(),
-        message: e.to_string(),
-    }
+    move |e| DataError::Parquet { path: path.to_path_buf(), message: e.to_string() }
 }
 
 /// Appends column `col` of a batch to `out` as f64, rejecting nulls and non-numeric types.
-fn append_f64(
-    path: &Path,
-    name: &str,
-    col: &ArrayRef,
-    row0: usize,
-    out: &mut Vec<f64>,
-) -> Result<(), DataError> {
+fn append_f64(path: &Path, name: &str, col: &ArrayRef, row0: usize, out: &mut Vec<f64>) -> Result<(), DataError> {
     if let Some(i) = (0..col.len()).find(|&i| col.is_null(i)) {
         return Err(DataError::Null {
             path: path.to_path_buf(),
@@ -61,34 +52,18 @@ fn append_f64(
 }
 
 pub(crate) fn read_parquet(path: &Path, wanted: Option<&[String]>) -> Result<RawTable, DataError> {
-    let file = File::open(path).map_err(|source| DataError::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    let file = File::open(path).map_err(|source| DataError::Io { path: path.to_path_buf(), source })?;
     if file.metadata().map(|m| m.len() == 0).unwrap_or(false) {
-        return Err(DataError::Empty {
-            path: path.to_path_buf(),
-        });
+        return Err(DataError::Empty { path: path.to_path_buf() });
     }
     let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(pq_err(path))?;
-    let header: Vec<String> = builder
-        .schema()
-        .fields()
-        .iter()
-        .map(|f| f.name().clone())
-        .collect();
+    let header: Vec<String> = builder.schema().fields().iter().map(|f| f.name().clone()).collect();
     let (time_col, selected) = select_columns(path, &header, wanted)?;
-    let reader = builder
-        .with_batch_size(8192)
-        .build()
-        .map_err(pq_err(path))?;
+    let reader = builder.with_batch_size(8192).build().map_err(pq_err(path))?;
     let mut time = Vec::new();
     let mut cols: Vec<Vec<f64>> = vec![Vec::new(); selected.len()];
     for batch in reader {
-        let batch = batch.map_err(|e| DataError::Parquet {
-            path: path.to_path_buf(),
-            message: e.to_string(),
-        })?;
+        let batch = batch.map_err(|e| DataError::Parquet { path: path.to_path_buf(), message: e.to_string() })?;
         let row0 = time.len();
         append_f64(path, TIME_COLUMN, batch.column(time_col), row0, &mut time)?;
         for (k, &c) in selected.iter().enumerate() {
@@ -96,9 +71,7 @@ pub(crate) fn read_parquet(path: &Path, wanted: Option<&[String]>) -> Result<Raw
         }
     }
     if time.is_empty() {
-        return Err(DataError::NoRows {
-            path: path.to_path_buf(),
-        });
+        return Err(DataError::NoRows { path: path.to_path_buf() });
     }
     let non_finite = |row: usize, column: &str, v: f64| DataError::NonFinite {
         path: path.to_path_buf(),
@@ -120,39 +93,24 @@ pub(crate) fn read_parquet(path: &Path, wanted: Option<&[String]>) -> Result<Raw
             values[t * f + k] = v32;
         }
     }
-    Ok(RawTable {
-        header,
-        selected,
-        time,
-        values,
-        row_lines: Vec::new(),
-    })
+    Ok(RawTable { header, selected, time, values, row_lines: Vec::new() })
 }
 
 pub(crate) fn write_parquet(path: &Path, run: &Run) -> Result<(), DataError> {
     let mut fields = vec![Field::new(TIME_COLUMN, DataType::Float64, false)];
-    fields.extend(
-        run.channels
-            .iter()
-            .map(|c| Field::new(c, DataType::Float32, false)),
-    );
+    fields.extend(run.channels.iter().map(|c| Field::new(c, DataType::Float32, false)));
     let schema = Arc::new(Schema::new(fields));
     let mut arrays: Vec<ArrayRef> = vec![Arc::new(Float64Array::from(run.time.clone()))];
     for c in 0..run.n_channels() {
         arrays.push(Arc::new(Float32Array::from(run.column(c))));
     }
-    let batch = RecordBatch::try_new(schema.clone(), arrays).map_err(|e| DataError::Parquet {
-        path: path.to_path_buf(),
-        message: e.to_string(),
-    })?;
+    let batch = RecordBatch::try_new(schema.clone(), arrays)
+        .map_err(|e| DataError::Parquet { path: path.to_path_buf(), message: e.to_string() })?;
     crate::fsutil::write_atomic(path, |w| {
         let mut writer = ArrowWriter::try_new(w, schema, None).map_err(std::io::Error::other)?;
         writer.write(&batch).map_err(std::io::Error::other)?;
         writer.close().map_err(std::io::Error::other)?;
         Ok(())
     })
-    .map_err(|source| DataError::Io {
-        path: path.to_path_buf(),
-        source,
-    })
+    .map_err(|source| DataError::Io { path: path.to_path_buf(), source })
 }

@@ -6,6 +6,7 @@
 
 use super::GruLayout;
 use super::kernels::{self, GateCache, Mat, Par};
+use super::packed::{PackedB, gemm_packed};
 
 /// A layer's parameters, borrowed from the flat buffer.
 #[derive(Clone, Copy)]
@@ -52,12 +53,7 @@ impl<'a> GruGrads<'a> {
         let (w_ih, rest) = layer.split_at_mut(h3 * l.input);
         let (w_hh, rest) = rest.split_at_mut(h3 * l.hidden);
         let (b_ih, b_hh) = rest.split_at_mut(h3);
-        GruGrads {
-            w_ih,
-            w_hh,
-            b_ih,
-            b_hh,
-        }
+        GruGrads { w_ih, w_hh, b_ih, b_hh }
     }
 }
 
@@ -77,6 +73,8 @@ pub struct LayerCache {
     pub gi: Vec<f32>,
     /// Scratch: one step's `W_hh h`, `[b, 3H]`.
     pub gh: Vec<f32>,
+    /// Scratch: the packed left operand of the step products.
+    pub apack: Vec<f32>,
 }
 
 impl LayerCache {
@@ -97,9 +95,11 @@ fn resize(v: &mut Vec<f32>, n: usize) {
 }
 
 /// Runs the layer over `x [W * b, I]` (time-major) from `h0 [b, H]` (zeros when `None`), filling
-/// `cache`.
+/// `cache`. `whh_t` is `W_hhᵀ [H, 3H]`, packed once for all steps.
+#[allow(clippy::too_many_arguments)]
 pub fn forward(
     p: &GruParams,
+    whh_t: &PackedB,
     x: &[f32],
     w: usize,
     b: usize,
@@ -120,28 +120,11 @@ pub fn forward(
         None => cache.hs[..b * h].fill(0.0),
     }
     // Input projection of every step at once: gi = x W_ihᵀ + b_ih.
-    kernels::linear(
-        &mut cache.gi,
-        3 * h,
-        Mat::dense(x, rows, i),
-        p.w_ih,
-        3 * h,
-        Some(p.b_ih),
-        false,
-        Par::Seq,
-    );
-    let whh_t = Mat::dense(p.w_hh, 3 * h, h).t();
+    kernels::linear(&mut cache.gi, 3 * h, Mat::dense(x, rows, i), p.w_ih, 3 * h, Some(p.b_ih), false, Par::Seq);
     for t in 0..w {
         let (prev, next) = cache.hs.split_at_mut((t + 1) * b * h);
         let hp = &prev[t * b * h..];
-        kernels::gemm(
-            &mut cache.gh,
-            3 * h,
-            Mat::dense(hp, b, h),
-            whh_t,
-            false,
-            Par::Seq,
-        );
+        gemm_packed(&mut cache.gh, 3 * h, Mat::dense(hp, b, h), whh_t, false, &mut cache.apack);
         let s = t * b * h..(t + 1) * b * h;
         kernels::gates_fwd(
             b,
@@ -172,16 +155,18 @@ pub struct BackwardScratch {
     /// `[b, H]` carried gradient and `[b, H]` next carried gradient.
     pub dh: Vec<f32>,
     pub dh_next: Vec<f32>,
+    pub apack: Vec<f32>,
 }
 
 /// Backpropagation through the window. `dout [W * b, H]`: gradient of the loss w.r.t. the layer's
 /// outputs (from the layer above or the head). The gradient into `h0` is dropped (the initial
 /// state is either zero or carried over, detached, from the previous window: truncated BPTT).
 /// Accumulates parameter gradients into `g`; writes the input gradient `[W * b, I]` to `dx` when
-/// given.
+/// given. `whh` is `W_hh [3H, H]`, packed once for all steps.
 #[allow(clippy::too_many_arguments)]
 pub fn backward(
     p: &GruParams,
+    whh: &PackedB,
     x: &[f32],
     w: usize,
     b: usize,
@@ -200,7 +185,6 @@ pub fn backward(
     resize(&mut s.dh, b * h);
     resize(&mut s.dh_next, b * h);
     s.dh.fill(0.0);
-    let whh = Mat::dense(p.w_hh, 3 * h, h);
     for t in (0..w).rev() {
         let st = t * b * h..(t + 1) * b * h;
         kernels::add_assign(&mut s.dh, &dout[st.clone()]);
@@ -220,14 +204,7 @@ pub fn backward(
         );
         if t > 0 {
             // dh_{t-1} = dh_t ⊙ z + dgh_t W_hh
-            kernels::gemm(
-                &mut s.dh_next,
-                h,
-                Mat::dense(&s.dgh[g3], b, 3 * h),
-                whh,
-                true,
-                Par::Seq,
-            );
+            gemm_packed(&mut s.dh_next, h, Mat::dense(&s.dgh[g3], b, 3 * h), whh, true, &mut s.apack);
         }
         std::mem::swap(&mut s.dh, &mut s.dh_next);
     }
@@ -242,25 +219,11 @@ pub fn backward(
         par,
     );
     // dW_ih += dgiᵀ [3H, W b] · x [W b, I]
-    kernels::gemm(
-        g.w_ih,
-        i,
-        Mat::dense(&s.dgi, rows, 3 * h).t(),
-        Mat::dense(x, rows, i),
-        true,
-        par,
-    );
+    kernels::gemm(g.w_ih, i, Mat::dense(&s.dgi, rows, 3 * h).t(), Mat::dense(x, rows, i), true, par);
     kernels::col_sum(g.b_ih, &s.dgi, rows, 3 * h, 3 * h);
     kernels::col_sum(g.b_hh, &s.dgh, rows, 3 * h, 3 * h);
     if let Some(dx) = dx {
         // dx = dgi [W b, 3H] · W_ih [3H, I]
-        kernels::gemm(
-            dx,
-            i,
-            Mat::dense(&s.dgi, rows, 3 * h),
-            Mat::dense(p.w_ih, 3 * h, i),
-            false,
-            par,
-        );
+        kernels::gemm(dx, i, Mat::dense(&s.dgi, rows, 3 * h), Mat::dense(p.w_ih, 3 * h, i), false, par);
     }
 }

@@ -43,13 +43,7 @@ pub struct Mat<'a> {
 impl<'a> Mat<'a> {
     /// Row-major `[rows, cols]` with rows `ld` apart.
     pub fn new(data: &'a [f32], rows: usize, cols: usize, ld: usize) -> Self {
-        Mat {
-            data,
-            rows,
-            cols,
-            rs: ld,
-            cs: 1,
-        }
+        Mat { data, rows, cols, rs: ld, cs: 1 }
     }
     /// Row-major, densely packed.
     pub fn dense(data: &'a [f32], rows: usize, cols: usize) -> Self {
@@ -57,13 +51,7 @@ impl<'a> Mat<'a> {
     }
     /// The transpose (no copy).
     pub fn t(self) -> Self {
-        Mat {
-            data: self.data,
-            rows: self.cols,
-            cols: self.rows,
-            rs: self.cs,
-            cs: self.rs,
-        }
+        Mat { data: self.data, rows: self.cols, cols: self.rows, rs: self.cs, cs: self.rs }
     }
     fn check(&self, what: &str) {
         if self.rows > 0 && self.cols > 0 {
@@ -90,11 +78,7 @@ pub fn gemm(dst: &mut [f32], ld: usize, a: Mat, b: Mat, accumulate: bool, par: P
     if m == 0 || n == 0 {
         return;
     }
-    assert!(
-        (m - 1) * ld + n <= dst.len(),
-        "gemm: dst [{m}x{n}] ld {ld} exceeds buffer of {}",
-        dst.len()
-    );
+    assert!((m - 1) * ld + n <= dst.len(), "gemm: dst [{m}x{n}] ld {ld} exceeds buffer of {}", dst.len());
     assert!(ld >= n, "gemm: dst row stride {ld} < {n} columns");
     if k == 0 {
         if !accumulate {
@@ -132,16 +116,7 @@ pub fn gemm(dst: &mut [f32], ld: usize, a: Mat, b: Mat, accumulate: bool, par: P
 }
 
 /// Linear layer forward: `dst[m, n] = (acc ? dst : 0) + x[m, k] · w[n, k]ᵀ` (+ `bias[n]` when given).
-pub fn linear(
-    dst: &mut [f32],
-    ld: usize,
-    x: Mat,
-    w: &[f32],
-    n: usize,
-    bias: Option<&[f32]>,
-    acc: bool,
-    par: Par,
-) {
+pub fn linear(dst: &mut [f32], ld: usize, x: Mat, w: &[f32], n: usize, bias: Option<&[f32]>, acc: bool, par: Par) {
     let k = x.cols;
     let m = x.rows;
     let mut acc = acc;
@@ -180,7 +155,10 @@ pub fn exp(x: f32) -> f32 {
     p = p * r + 1.666_666_5e-1;
     p = p * r + 5.000_000_1e-1;
     let er = p * r * r + r + 1.0;
-    er * f32::from_bits(((k as i32 + 127) as u32) << 23)
+    // SAFETY: x is clamped, so k is an integer in [-126, 128]: finite and in range. (A saturating
+    // `as` cast here would not vectorise.)
+    let ki = unsafe { k.to_int_unchecked::<i32>() };
+    er * f32::from_bits(((ki + 127) as u32) << 23)
 }
 
 /// Logistic sigmoid `1 / (1 + e^-x)`.
@@ -220,6 +198,53 @@ pub struct GateCache<'a> {
     pub hn: &'a mut [f32],
 }
 
+/// One row of the fused forward on gate slices (`H'` units each; the slices may be a sub-range
+/// of the hidden units, which the stateful pass uses to split a step across threads).
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn gate_row_fwd(
+    gi: [&[f32]; 3],
+    gh: [&[f32]; 3],
+    bh: [&[f32]; 3],
+    hp: &[f32],
+    ho: &mut [f32],
+    cache: Option<[&mut [f32]; 4]>,
+) {
+    let n = ho.len();
+    let (gir, giz, gin) = (&gi[0][..n], &gi[1][..n], &gi[2][..n]);
+    let (ghr, ghz, ghn) = (&gh[0][..n], &gh[1][..n], &gh[2][..n]);
+    let (bhr, bhz, bhn) = (&bh[0][..n], &bh[1][..n], &bh[2][..n]);
+    let hp = &hp[..n];
+    match cache {
+        Some([rr, zz, nn, hh]) => {
+            let (rr, zz, nn, hh) = (&mut rr[..n], &mut zz[..n], &mut nn[..n], &mut hh[..n]);
+            for j in 0..n {
+                let r = sigmoid(gir[j] + ghr[j] + bhr[j]);
+                let z = sigmoid(giz[j] + ghz[j] + bhz[j]);
+                let hn = ghn[j] + bhn[j];
+                let nv = tanh(gin[j] + r * hn);
+                ho[j] = nv + z * (hp[j] - nv);
+                rr[j] = r;
+                zz[j] = z;
+                nn[j] = nv;
+                hh[j] = hn;
+            }
+        }
+        None => {
+            for j in 0..n {
+                let r = sigmoid(gir[j] + ghr[j] + bhr[j]);
+                let z = sigmoid(giz[j] + ghz[j] + bhz[j]);
+                let nv = tanh(gin[j] + r * (ghn[j] + bhn[j]));
+                ho[j] = nv + z * (hp[j] - nv);
+            }
+        }
+    }
+}
+
+fn split3(v: &[f32], h: usize) -> [&[f32]; 3] {
+    [&v[..h], &v[h..2 * h], &v[2 * h..3 * h]]
+}
+
 /// Shapes: `gi [b, 3H]` (row stride `gi_ld`), `gh [b, 3H]`, `b_hh [3H]`, `h_prev [b, H]`,
 /// `h_out [b, H]`. With `cache`, stores r, z, n, hn for the backward pass.
 #[allow(clippy::too_many_arguments)]
@@ -235,44 +260,70 @@ fn gates_fwd_impl(
     h_out: &mut [f32],
     mut cache: Option<GateCache>,
 ) {
-    let (bhr, rest) = b_hh.split_at(hdim);
-    let (bhz, bhn) = rest.split_at(hdim);
+    let bh = split3(b_hh, hdim);
     for i in 0..b {
-        let gir = &gi[i * gi_ld..i * gi_ld + hdim];
-        let giz = &gi[i * gi_ld + hdim..i * gi_ld + 2 * hdim];
-        let gin = &gi[i * gi_ld + 2 * hdim..i * gi_ld + 3 * hdim];
-        let g = &gh[i * 3 * hdim..(i + 1) * 3 * hdim];
-        let (ghr, rest) = g.split_at(hdim);
-        let (ghz, ghn) = rest.split_at(hdim);
-        let hp = &h_prev[i * hdim..(i + 1) * hdim];
-        let ho = &mut h_out[i * hdim..(i + 1) * hdim];
-        match cache.as_mut() {
-            Some(c) => {
-                let rr = &mut c.r[i * hdim..(i + 1) * hdim];
-                let zz = &mut c.z[i * hdim..(i + 1) * hdim];
-                let nn = &mut c.n[i * hdim..(i + 1) * hdim];
-                let hh = &mut c.hn[i * hdim..(i + 1) * hdim];
-                for j in 0..hdim {
-                    let r = sigmoid(gir[j] + ghr[j] + bhr[j]);
-                    let z = sigmoid(giz[j] + ghz[j] + bhz[j]);
-                    let hn = ghn[j] + bhn[j];
-                    let n = tanh(gin[j] + r * hn);
-                    ho[j] = n + z * (hp[j] - n);
-                    rr[j] = r;
-                    zz[j] = z;
-                    nn[j] = n;
-                    hh[j] = hn;
-                }
+        let s = i * hdim..(i + 1) * hdim;
+        let c = cache
+            .as_mut()
+            .map(|c| [&mut c.r[s.clone()], &mut c.z[s.clone()], &mut c.n[s.clone()], &mut c.hn[s.clone()]]);
+        gate_row_fwd(
+            split3(&gi[i * gi_ld..i * gi_ld + 3 * hdim], hdim),
+            split3(&gh[i * 3 * hdim..(i + 1) * 3 * hdim], hdim),
+            bh,
+            &h_prev[s.clone()],
+            &mut h_out[s],
+            c,
+        );
+    }
+}
+
+#[inline(always)]
+fn gates_fwd_part_impl(gi: [&[f32]; 3], gh: [&[f32]; 3], bh: [&[f32]; 3], hp: &[f32], ho: &mut [f32]) {
+    gate_row_fwd(gi, gh, bh, hp, ho, None)
+}
+
+/// `y[j] = Σ_k w[j, k] x[k]` for the rows of `w [rows, k]` (row-major): the stateful pass's
+/// matrix-vector product. 16 lanes x 4 rows per iteration: one load of `x` feeds four rows.
+#[inline(always)]
+fn gemv_impl(w: &[f32], k: usize, x: &[f32], y: &mut [f32]) {
+    const L: usize = 16;
+    let rows = y.len();
+    assert!(w.len() >= rows * k && x.len() >= k);
+    let x = &x[..k];
+    let kv = k / L * L;
+    let mut j = 0;
+    while j + 4 <= rows {
+        let (w0, w1, w2, w3) = (
+            &w[j * k..(j + 1) * k],
+            &w[(j + 1) * k..(j + 2) * k],
+            &w[(j + 2) * k..(j + 3) * k],
+            &w[(j + 3) * k..(j + 4) * k],
+        );
+        let mut a = [[0f32; L]; 4];
+        let mut c = 0;
+        while c < kv {
+            for l in 0..L {
+                let xv = x[c + l];
+                a[0][l] += w0[c + l] * xv;
+                a[1][l] += w1[c + l] * xv;
+                a[2][l] += w2[c + l] * xv;
+                a[3][l] += w3[c + l] * xv;
             }
-            None => {
-                for j in 0..hdim {
-                    let r = sigmoid(gir[j] + ghr[j] + bhr[j]);
-                    let z = sigmoid(giz[j] + ghz[j] + bhz[j]);
-                    let n = tanh(gin[j] + r * (ghn[j] + bhn[j]));
-                    ho[j] = n + z * (hp[j] - n);
-                }
-            }
+            c += L;
         }
+        for (r, (acc, wr)) in a.iter().zip([w0, w1, w2, w3]).enumerate() {
+            let mut s: f32 = acc.iter().sum();
+            for q in kv..k {
+                s += wr[q] * x[q];
+            }
+            y[j + r] = s;
+        }
+        j += 4;
+    }
+    while j < rows {
+        let wr = &w[j * k..(j + 1) * k];
+        y[j] = wr.iter().zip(x).map(|(a, b)| a * b).sum();
+        j += 1;
     }
 }
 
@@ -296,14 +347,8 @@ fn gates_bwd_impl(
 ) {
     for i in 0..b {
         let s = i * hdim..(i + 1) * hdim;
-        let (dh, hp, r, z, n, hn) = (
-            &dh[s.clone()],
-            &h_prev[s.clone()],
-            &r[s.clone()],
-            &z[s.clone()],
-            &n[s.clone()],
-            &hn[s.clone()],
-        );
+        let (dh, hp, r, z, n, hn) =
+            (&dh[s.clone()], &h_prev[s.clone()], &r[s.clone()], &z[s.clone()], &n[s.clone()], &hn[s.clone()]);
         let dhp = &mut dh_prev[s];
         let gi = &mut dgi[i * 3 * hdim..(i + 1) * 3 * hdim];
         let (gir, rest) = gi.split_at_mut(hdim);
@@ -411,6 +456,16 @@ dispatch! {
     )
 }
 
+dispatch! {
+    /// Fused GRU forward of one row on a sub-range of hidden units (three gate slices each).
+    pub fn gates_fwd_part => gates_fwd_part_impl(gi: [&[f32]; 3], gh: [&[f32]; 3], bh: [&[f32]; 3], hp: &[f32], ho: &mut [f32])
+}
+
+dispatch! {
+    /// Matrix-vector product `y = w x`, `w [y.len(), k]` row-major.
+    pub fn gemv => gemv_impl(w: &[f32], k: usize, x: &[f32], y: &mut [f32])
+}
+
 #[inline(always)]
 fn add_assign_impl(dst: &mut [f32], src: &[f32]) {
     for (d, s) in dst.iter_mut().zip(src) {
@@ -499,8 +554,7 @@ mod tests {
         for i in 0..a.rows {
             for j in 0..b.cols {
                 for k in 0..a.cols {
-                    c[i * b.cols + j] +=
-                        a.data[i * a.rs + k * a.cs] as f64 * b.data[k * b.rs + j * b.cs] as f64;
+                    c[i * b.cols + j] += a.data[i * a.rs + k * a.cs] as f64 * b.data[k * b.rs + j * b.cs] as f64;
                 }
             }
         }
@@ -515,16 +569,10 @@ mod tests {
         let bm = Mat::dense(&b, 5, 4);
         let mut c = vec![0f32; 6 * 4];
         gemm(&mut c, 4, am, bm, false, Par::Seq);
-        assert_eq!(
-            c.iter().map(|&v| v as f64).collect::<Vec<_>>(),
-            naive(am, bm)
-        );
+        assert_eq!(c.iter().map(|&v| v as f64).collect::<Vec<_>>(), naive(am, bm));
         // Accumulate on top: doubles.
         gemm(&mut c, 4, am, bm, true, Par::Seq);
-        assert_eq!(
-            c.iter().map(|&v| v as f64 / 2.0).collect::<Vec<_>>(),
-            naive(am, bm)
-        );
+        assert_eq!(c.iter().map(|&v| v as f64 / 2.0).collect::<Vec<_>>(), naive(am, bm));
         // aᵀ·a via a transposed view, into a strided destination.
         let mut d = vec![7f32; 5 * 8];
         gemm(&mut d, 8, am.t(), am, false, Par::Threads(2));
@@ -545,16 +593,7 @@ mod tests {
         let w = [1.0f32, 0.0, 0.0, 1.0, 1.0, 1.0]; // [3, 2]
         let bias = [0.5f32, -1.0, 2.0];
         let mut y = vec![0f32; 6];
-        linear(
-            &mut y,
-            3,
-            Mat::dense(&x, 2, 2),
-            &w,
-            3,
-            Some(&bias),
-            false,
-            Par::Seq,
-        );
+        linear(&mut y, 3, Mat::dense(&x, 2, 2), &w, 3, Some(&bias), false, Par::Seq);
         assert_eq!(y, vec![1.5, 1.0, 5.0, 3.5, 3.0, 9.0]);
     }
 
@@ -571,12 +610,8 @@ mod tests {
         let dh: Vec<f32> = (0..b * h).map(|i| rnd(i + 17)).collect();
         let s = |x: f64| 1.0 / (1.0 + (-x).exp());
         let mut out = vec![0f32; b * h];
-        let (mut r, mut z, mut n, mut hn) = (
-            vec![0f32; b * h],
-            vec![0f32; b * h],
-            vec![0f32; b * h],
-            vec![0f32; b * h],
-        );
+        let (mut r, mut z, mut n, mut hn) =
+            (vec![0f32; b * h], vec![0f32; b * h], vec![0f32; b * h], vec![0f32; b * h]);
         gates_fwd(
             b,
             h,
@@ -586,23 +621,12 @@ mod tests {
             &bhh,
             &hp,
             &mut out,
-            Some(GateCache {
-                r: &mut r,
-                z: &mut z,
-                n: &mut n,
-                hn: &mut hn,
-            }),
+            Some(GateCache { r: &mut r, z: &mut z, n: &mut n, hn: &mut hn }),
         );
         let mut out2 = vec![0f32; b * h];
         gates_fwd_impl(b, h, &gi, 3 * h, &gh, &bhh, &hp, &mut out2, None);
-        let (mut dgi, mut dgh, mut dhp) = (
-            vec![0f32; b * 3 * h],
-            vec![0f32; b * 3 * h],
-            vec![0f32; b * h],
-        );
-        gates_bwd(
-            b, h, &dh, &hp, &r, &z, &n, &hn, &mut dgi, &mut dgh, &mut dhp,
-        );
+        let (mut dgi, mut dgh, mut dhp) = (vec![0f32; b * 3 * h], vec![0f32; b * 3 * h], vec![0f32; b * h]);
+        gates_bwd(b, h, &dh, &hp, &r, &z, &n, &hn, &mut dgi, &mut dgh, &mut dhp);
         for i in 0..b {
             for j in 0..h {
                 let g = |k: usize| gi[i * 3 * h + k * h + j] as f64;
@@ -613,11 +637,7 @@ mod tests {
                 let hpv = hp[i * h + j] as f64;
                 let want = (1.0 - zz) * nn + zz * hpv;
                 let k = i * h + j;
-                assert!(
-                    (out[k] as f64 - want).abs() < 1e-6,
-                    "h' {} vs {want}",
-                    out[k]
-                );
+                assert!((out[k] as f64 - want).abs() < 1e-6, "h' {} vs {want}", out[k]);
                 assert!((out2[k] as f64 - want).abs() < 1e-6);
                 // Backward by the chain rule, in f64.
                 let d = dh[k] as f64;
@@ -630,6 +650,20 @@ mod tests {
                 assert!(close(dgi[i * 3 * h + 2 * h + j], dan));
                 assert!(close(dgh[i * 3 * h + 2 * h + j], dan * rr));
                 assert!(close(dhp[k], d * zz));
+            }
+        }
+    }
+
+    #[test]
+    fn gemv_matches_naive() {
+        for (rows, k) in [(7, 3), (8, 16), (13, 37), (1, 100)] {
+            let w: Vec<f32> = (0..rows * k).map(|i| ((i * 31) % 17) as f32 - 8.0).collect();
+            let x: Vec<f32> = (0..k).map(|i| ((i * 7) % 5) as f32 - 2.0).collect();
+            let mut y = vec![0f32; rows];
+            gemv(&w, k, &x, &mut y);
+            for j in 0..rows {
+                let want: f32 = (0..k).map(|c| w[j * k + c] * x[c]).sum();
+                assert_eq!(y[j], want, "row {j} of {rows}x{k}");
             }
         }
     }

@@ -21,6 +21,7 @@
 pub mod gru;
 pub mod infer;
 pub mod kernels;
+pub mod packed;
 pub mod vae;
 
 use std::collections::HashMap;
@@ -51,10 +52,7 @@ pub enum ModelError {
     #[error("{origin}: {message}")]
     Weights { origin: String, message: String },
     #[error("{path}: {source}")]
-    Io {
-        path: String,
-        source: std::io::Error,
-    },
+    Io { path: String, source: std::io::Error },
 }
 
 impl GruVaeConfig {
@@ -143,29 +141,24 @@ impl Layout {
         let mut push = |name: String, shape: Vec<usize>| {
             let o = off;
             off += shape.iter().product::<usize>();
-            tensors.push(TensorInfo {
-                name,
-                shape,
-                offset: o,
-            });
+            tensors.push(TensorInfo { name, shape, offset: o });
             o
         };
-        let gru =
-            |prefix: &str, first_in: usize, push: &mut dyn FnMut(String, Vec<usize>) -> usize| {
-                (0..c.layers)
-                    .map(|k| {
-                        let input = if k == 0 { first_in } else { h };
-                        GruLayout {
-                            w_ih: push(format!("{prefix}.weight_ih_l{k}"), vec![3 * h, input]),
-                            w_hh: push(format!("{prefix}.weight_hh_l{k}"), vec![3 * h, h]),
-                            b_ih: push(format!("{prefix}.bias_ih_l{k}"), vec![3 * h]),
-                            b_hh: push(format!("{prefix}.bias_hh_l{k}"), vec![3 * h]),
-                            input,
-                            hidden: h,
-                        }
-                    })
-                    .collect::<Vec<_>>()
-            };
+        let gru = |prefix: &str, first_in: usize, push: &mut dyn FnMut(String, Vec<usize>) -> usize| {
+            (0..c.layers)
+                .map(|k| {
+                    let input = if k == 0 { first_in } else { h };
+                    GruLayout {
+                        w_ih: push(format!("{prefix}.weight_ih_l{k}"), vec![3 * h, input]),
+                        w_hh: push(format!("{prefix}.weight_hh_l{k}"), vec![3 * h, h]),
+                        b_ih: push(format!("{prefix}.bias_ih_l{k}"), vec![3 * h]),
+                        b_hh: push(format!("{prefix}.bias_hh_l{k}"), vec![3 * h]),
+                        input,
+                        hidden: h,
+                    }
+                })
+                .collect::<Vec<_>>()
+        };
         let enc = gru("enc", f, &mut push);
         let head_w = push("mu.weight".into(), vec![l, h]);
         push("logvar.weight".into(), vec![l, h]);
@@ -174,16 +167,7 @@ impl Layout {
         let dec = gru("dec", l, &mut push);
         let out_w = push("out.weight".into(), vec![f, h]);
         let out_b = push("out.bias".into(), vec![f]);
-        Layout {
-            enc,
-            dec,
-            head_w,
-            head_b,
-            out_w,
-            out_b,
-            total: off,
-            tensors,
-        }
+        Layout { enc, dec, head_w, head_b, out_w, out_b, total: off, tensors }
     }
 }
 
@@ -210,11 +194,7 @@ impl GruVae {
         for p in params.iter_mut() {
             *p = rng.random_range(-bound..bound);
         }
-        Ok(GruVae {
-            config,
-            layout,
-            params,
-        })
+        Ok(GruVae { config, layout, params })
     }
 
     /// Number of parameters.
@@ -224,11 +204,7 @@ impl GruVae {
 
     /// The named tensor's values.
     pub fn tensor(&self, name: &str) -> Option<&[f32]> {
-        self.layout
-            .tensors
-            .iter()
-            .find(|t| t.name == name)
-            .map(|t| &self.params[t.range()])
+        self.layout.tensors.iter().find(|t| t.name == name).map(|t| &self.params[t.range()])
     }
 
     /// Serialises the parameters as safetensors with PyTorch's names (f32, little-endian).
@@ -241,12 +217,8 @@ impl GruVae {
                 let bytes: &[u8] = bytemuck_f32(&self.params[t.range()]);
                 (
                     t.name.clone(),
-                    safetensors::tensor::TensorView::new(
-                        safetensors::Dtype::F32,
-                        t.shape.clone(),
-                        bytes,
-                    )
-                    .expect("shape matches data by construction"),
+                    safetensors::tensor::TensorView::new(safetensors::Dtype::F32, t.shape.clone(), bytes)
+                        .expect("shape matches data by construction"),
                 )
             })
             .collect();
@@ -256,46 +228,25 @@ impl GruVae {
     /// Loads parameters from safetensors bytes; `origin` names the source in errors. Every tensor
     /// of the layout must be present with its exact shape and dtype F32; extra tensors are errors
     /// too (they mean a different architecture).
-    pub fn from_safetensors(
-        config: GruVaeConfig,
-        bytes: &[u8],
-        origin: &str,
-    ) -> Result<GruVae, ModelError> {
+    pub fn from_safetensors(config: GruVaeConfig, bytes: &[u8], origin: &str) -> Result<GruVae, ModelError> {
         config.validate()?;
-        let err = |message: String| ModelError::Weights {
-            origin: origin.to_string(),
-            message,
-        };
+        let err = |message: String| ModelError::Weights { origin: origin.to_string(), message };
         let st = safetensors::SafeTensors::deserialize(bytes)
             .map_err(|e| err(format!("not a valid safetensors file: {e}")))?;
         let layout = Layout::new(&config);
         let mut params = vec![0f32; layout.total];
-        let mut expected: HashMap<&str, &TensorInfo> = layout
-            .tensors
-            .iter()
-            .map(|t| (t.name.as_str(), t))
-            .collect();
+        let mut expected: HashMap<&str, &TensorInfo> = layout.tensors.iter().map(|t| (t.name.as_str(), t)).collect();
         for (name, view) in st.tensors() {
             let info = expected
                 .remove(name.as_str())
                 .ok_or_else(|| err(format!("unexpected tensor `{name}` for this model shape")))?;
             if view.dtype() != safetensors::Dtype::F32 {
-                return Err(err(format!(
-                    "tensor `{name}` has dtype {:?}, expected F32",
-                    view.dtype()
-                )));
+                return Err(err(format!("tensor `{name}` has dtype {:?}, expected F32", view.dtype())));
             }
             if view.shape() != info.shape.as_slice() {
-                return Err(err(format!(
-                    "tensor `{name}` has shape {:?}, expected {:?}",
-                    view.shape(),
-                    info.shape
-                )));
+                return Err(err(format!("tensor `{name}` has shape {:?}, expected {:?}", view.shape(), info.shape)));
             }
-            for (p, c) in params[info.range()]
-                .iter_mut()
-                .zip(view.data().chunks_exact(4))
-            {
+            for (p, c) in params[info.range()].iter_mut().zip(view.data().chunks_exact(4)) {
                 *p = f32::from_le_bytes([c[0], c[1], c[2], c[3]]);
             }
         }
@@ -305,29 +256,19 @@ impl GruVae {
         if let Some(bad) = params.iter().position(|p| !p.is_finite()) {
             return Err(err(format!("parameter {bad} is not finite")));
         }
-        Ok(GruVae {
-            config,
-            layout,
-            params,
-        })
+        Ok(GruVae { config, layout, params })
     }
 
     /// Writes the weights as a `.safetensors` file (atomically).
     pub fn save_safetensors(&self, path: &Path) -> Result<(), ModelError> {
-        crate::fsutil::write_bytes_atomic(path, &self.to_safetensors()).map_err(|source| {
-            ModelError::Io {
-                path: path.display().to_string(),
-                source,
-            }
-        })
+        crate::fsutil::write_bytes_atomic(path, &self.to_safetensors())
+            .map_err(|source| ModelError::Io { path: path.display().to_string(), source })
     }
 
     /// Reads weights from a `.safetensors` file.
     pub fn load_safetensors(config: GruVaeConfig, path: &Path) -> Result<GruVae, ModelError> {
-        let bytes = std::fs::read(path).map_err(|source| ModelError::Io {
-            path: path.display().to_string(),
-            source,
-        })?;
+        let bytes =
+            std::fs::read(path).map_err(|source| ModelError::Io { path: path.display().to_string(), source })?;
         GruVae::from_safetensors(config, &bytes, &path.display().to_string())
     }
 }
@@ -348,27 +289,14 @@ mod tests {
     use super::*;
 
     fn cfg() -> GruVaeConfig {
-        GruVaeConfig {
-            features: 5,
-            hidden: 8,
-            latent: 3,
-            layers: 2,
-        }
+        GruVaeConfig { features: 5, hidden: 8, latent: 3, layers: 2 }
     }
 
     #[test]
     fn layout_names_shapes_and_contiguity() {
         let l = Layout::new(&cfg());
         let names: Vec<&str> = l.tensors.iter().map(|t| t.name.as_str()).collect();
-        assert_eq!(
-            names[..4],
-            [
-                "enc.weight_ih_l0",
-                "enc.weight_hh_l0",
-                "enc.bias_ih_l0",
-                "enc.bias_hh_l0"
-            ]
-        );
+        assert_eq!(names[..4], ["enc.weight_ih_l0", "enc.weight_hh_l0", "enc.bias_ih_l0", "enc.bias_hh_l0"]);
         assert!(names.contains(&"dec.weight_ih_l1") && names.contains(&"out.bias"));
         assert_eq!(l.enc[0].input, 5);
         assert_eq!(l.enc[1].input, 8);
@@ -381,11 +309,7 @@ mod tests {
         }
         assert_eq!(off, l.total);
         // Head: mu.weight then logvar.weight, adjacent.
-        let lv = l
-            .tensors
-            .iter()
-            .find(|t| t.name == "logvar.weight")
-            .unwrap();
+        let lv = l.tensors.iter().find(|t| t.name == "logvar.weight").unwrap();
         assert_eq!(lv.offset, l.head_w + 3 * 8);
     }
 
@@ -406,21 +330,12 @@ mod tests {
         let bytes = a.to_safetensors();
         let b = GruVae::from_safetensors(cfg(), &bytes, "mem").unwrap();
         assert_eq!(a, b);
-        let other = GruVaeConfig {
-            hidden: 16,
-            ..cfg()
-        };
-        let e = GruVae::from_safetensors(other, &bytes, "mem")
-            .unwrap_err()
-            .to_string();
+        let other = GruVaeConfig { hidden: 16, ..cfg() };
+        let e = GruVae::from_safetensors(other, &bytes, "mem").unwrap_err().to_string();
         assert!(e.contains("shape") && e.starts_with("mem:"), "{e}");
-        let e = GruVae::from_safetensors(GruVaeConfig { layers: 1, ..cfg() }, &bytes, "mem")
-            .unwrap_err()
-            .to_string();
+        let e = GruVae::from_safetensors(GruVaeConfig { layers: 1, ..cfg() }, &bytes, "mem").unwrap_err().to_string();
         assert!(e.contains("unexpected tensor"), "{e}");
-        let e = GruVae::from_safetensors(cfg(), &bytes[..bytes.len() / 2], "mem")
-            .unwrap_err()
-            .to_string();
+        let e = GruVae::from_safetensors(cfg(), &bytes[..bytes.len() / 2], "mem").unwrap_err().to_string();
         assert!(e.contains("not a valid safetensors"), "{e}");
         assert!(GruVaeConfig { latent: 0, ..cfg() }.validate().is_err());
     }

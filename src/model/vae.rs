@@ -6,6 +6,7 @@
 use super::GruVae;
 use super::gru::{self, BackwardScratch, GruGrads, GruParams, LayerCache};
 use super::kernels::{self, Mat, Par};
+use super::packed::PackedB;
 
 /// One block of windows. Batch-major inputs, as [`crate::windows::fill_batch`] produces them.
 #[derive(Clone, Copy)]
@@ -49,11 +50,7 @@ pub struct Norm {
 
 impl Norm {
     pub fn new(batch: usize, window: usize, features: usize, beta: f64) -> Self {
-        Norm {
-            steps: (batch * window) as f64,
-            elems: (batch * window * features) as f64,
-            beta,
-        }
+        Norm { steps: (batch * window) as f64, elems: (batch * window * features) as f64, beta }
     }
     pub fn mse(&self, s: &LossSums) -> f64 {
         s.sse / self.elems
@@ -63,6 +60,35 @@ impl Norm {
     }
     pub fn loss(&self, s: &LossSums) -> f64 {
         self.mse(s) + self.beta * self.kl(s)
+    }
+}
+
+/// The recurrent weights packed for the step products, once per training step and shared by
+/// every thread: `W_hhᵀ` for the forward and `W_hh` for the backward pass, per GRU layer
+/// (encoder layers, then decoder layers).
+#[derive(Default)]
+pub struct Packs {
+    pub fwd: Vec<PackedB>,
+    pub bwd: Vec<PackedB>,
+}
+
+impl Packs {
+    /// (Re)packs the weights of `m` (reusing allocations).
+    pub fn update(&mut self, m: &GruVae) {
+        let h = m.config.hidden;
+        let n = 2 * m.config.layers;
+        self.fwd.resize_with(n, PackedB::default);
+        self.bwd.resize_with(n, PackedB::default);
+        for (k, g) in m.layout.enc.iter().chain(&m.layout.dec).enumerate() {
+            let w = &m.params[g.w_hh..g.w_hh + 3 * h * h];
+            self.fwd[k].repack(Mat::dense(w, 3 * h, h).t());
+            self.bwd[k].repack(Mat::dense(w, 3 * h, h));
+        }
+    }
+    pub fn new(m: &GruVae) -> Self {
+        let mut p = Packs::default();
+        p.update(m);
+        p
     }
 }
 
@@ -102,7 +128,7 @@ impl Workspace {
     }
 
     /// Forward pass of `blk`, filling the caches; returns the block's loss sums.
-    pub fn forward(&mut self, m: &GruVae, blk: &Block) -> LossSums {
+    pub fn forward(&mut self, m: &GruVae, packs: &Packs, blk: &Block) -> LossSums {
         let c = m.config;
         let (f, h, l, layers) = (c.features, c.hidden, c.latent, c.layers);
         let (b, w) = (blk.b, blk.w);
@@ -117,11 +143,7 @@ impl Workspace {
             kernels::swap01(e, b, w, l, &mut self.eps);
         }
         if let Some(h0) = blk.h0 {
-            assert_eq!(
-                h0.len(),
-                2 * layers * b * h,
-                "h0 must be [2 * layers, b, H]"
-            );
+            assert_eq!(h0.len(), 2 * layers * b * h, "h0 must be [2 * layers, b, H]");
         }
         self.enc.resize_with(layers, LayerCache::default);
         self.dec.resize_with(layers, LayerCache::default);
@@ -130,12 +152,8 @@ impl Workspace {
         for k in 0..layers {
             let p = GruParams::from_flat(&m.params, &m.layout.enc[k]);
             let (below, cur) = self.enc.split_at_mut(k);
-            let input: &[f32] = if k == 0 {
-                &self.xt
-            } else {
-                below[k - 1].outputs(b, h)
-            };
-            gru::forward(&p, input, w, b, h0_of(k), &mut cur[0]);
+            let input: &[f32] = if k == 0 { &self.xt } else { below[k - 1].outputs(b, h) };
+            gru::forward(&p, &packs.fwd[k], input, w, b, h0_of(k), &mut cur[0]);
         }
         // Heads and reparameterisation.
         let he = self.enc[layers - 1].outputs(b, h);
@@ -157,11 +175,7 @@ impl Workspace {
             for j in 0..l {
                 let mu = self.ml[r * 2 * l + j];
                 let lv = self.ml[r * 2 * l + l + j];
-                self.z[r * l + j] = if self.has_eps {
-                    mu + (0.5 * lv).exp() * self.eps[r * l + j]
-                } else {
-                    mu
-                };
+                self.z[r * l + j] = if self.has_eps { mu + (0.5 * lv).exp() * self.eps[r * l + j] } else { mu };
                 kl += -0.5 * (1.0 + lv as f64 - (mu as f64).powi(2) - (lv as f64).exp());
             }
         }
@@ -169,12 +183,8 @@ impl Workspace {
         for k in 0..layers {
             let p = GruParams::from_flat(&m.params, &m.layout.dec[k]);
             let (below, cur) = self.dec.split_at_mut(k);
-            let input: &[f32] = if k == 0 {
-                &self.z
-            } else {
-                below[k - 1].outputs(b, h)
-            };
-            gru::forward(&p, input, w, b, h0_of(layers + k), &mut cur[0]);
+            let input: &[f32] = if k == 0 { &self.z } else { below[k - 1].outputs(b, h) };
+            gru::forward(&p, &packs.fwd[layers + k], input, w, b, h0_of(layers + k), &mut cur[0]);
         }
         let hd = self.dec[layers - 1].outputs(b, h);
         resize(&mut self.y, rows * f);
@@ -188,18 +198,13 @@ impl Workspace {
             false,
             Par::Seq,
         );
-        let sse = self
-            .y
-            .iter()
-            .zip(&self.xt)
-            .map(|(a, b)| ((a - b) as f64).powi(2))
-            .sum();
+        let sse = self.y.iter().zip(&self.xt).map(|(a, b)| ((a - b) as f64).powi(2)).sum();
         LossSums { sse, kl }
     }
 
     /// Backward pass of the last [`forward`](Self::forward); accumulates into `grad` (the flat
     /// layout of `m.params`).
-    pub fn backward(&mut self, m: &GruVae, blk: &Block, norm: &Norm, grad: &mut [f32], par: Par) {
+    pub fn backward(&mut self, m: &GruVae, packs: &Packs, blk: &Block, norm: &Norm, grad: &mut [f32], par: Par) {
         let c = m.config;
         let (f, h, l, layers) = (c.features, c.hidden, c.latent, c.layers);
         let (b, w) = (blk.b, blk.w);
@@ -235,15 +240,12 @@ impl Workspace {
         // Decoder, top-down; `da` holds the gradient w.r.t. the current layer's outputs.
         for k in (0..layers).rev() {
             let p = GruParams::from_flat(&m.params, &lay.dec[k]);
-            let input: &[f32] = if k == 0 {
-                &self.z
-            } else {
-                self.dec[k - 1].outputs(b, h)
-            };
+            let input: &[f32] = if k == 0 { &self.z } else { self.dec[k - 1].outputs(b, h) };
             let mut g = GruGrads::from_flat(grad, &lay.dec[k]);
             let dx_len = rows * p.input;
             gru::backward(
                 &p,
+                &packs.bwd[layers + k],
                 input,
                 w,
                 b,
@@ -282,13 +284,7 @@ impl Workspace {
             true,
             par,
         );
-        kernels::col_sum(
-            &mut grad[lay.head_b..lay.head_b + 2 * l],
-            &self.dml,
-            rows,
-            2 * l,
-            2 * l,
-        );
+        kernels::col_sum(&mut grad[lay.head_b..lay.head_b + 2 * l], &self.dml, rows, 2 * l, 2 * l);
         resize(&mut self.da, rows * h);
         kernels::gemm(
             &mut self.da,
@@ -301,29 +297,10 @@ impl Workspace {
         // Encoder, top-down. The input gradient of layer 0 is not needed.
         for k in (0..layers).rev() {
             let p = GruParams::from_flat(&m.params, &lay.enc[k]);
-            let input: &[f32] = if k == 0 {
-                &self.xt
-            } else {
-                self.enc[k - 1].outputs(b, h)
-            };
+            let input: &[f32] = if k == 0 { &self.xt } else { self.enc[k - 1].outputs(b, h) };
             let mut g = GruGrads::from_flat(grad, &lay.enc[k]);
-            let dx = if k == 0 {
-                None
-            } else {
-                Some(&mut self.db[..rows * h])
-            };
-            gru::backward(
-                &p,
-                input,
-                w,
-                b,
-                &self.enc[k],
-                &self.da,
-                &mut self.scratch,
-                &mut g,
-                dx,
-                par,
-            );
+            let dx = if k == 0 { None } else { Some(&mut self.db[..rows * h]) };
+            gru::backward(&p, &packs.bwd[k], input, w, b, &self.enc[k], &self.da, &mut self.scratch, &mut g, dx, par);
             std::mem::swap(&mut self.da, &mut self.db);
         }
     }
@@ -362,14 +339,14 @@ impl Workspace {
 
 /// One thread's share of a training step: its workspace and its gradient buffer.
 #[derive(Default)]
-pub struct Worker {
-    pub ws: Workspace,
-    pub grad: Vec<f32>,
+struct Worker {
+    ws: Workspace,
+    grad: Vec<f32>,
     h0: Vec<f32>,
     hf: Vec<f32>,
 }
 
-/// The result of [`train_step`].
+/// The result of [`Engine::step`].
 #[derive(Debug, Clone)]
 pub struct StepResult {
     pub sums: LossSums,
@@ -392,84 +369,105 @@ pub fn split_rows(batch: usize, parts: usize) -> Vec<(usize, usize)> {
     out
 }
 
-/// Forward + backward of a whole batch `x [B, W, F]` on `workers.len()` threads. On return,
-/// `grads` holds the summed gradient of `mse + beta * kl` (normalised over the whole batch).
-/// With `backward = false` only the loss is computed (hold-out evaluation) and `grads` is untouched.
-#[allow(clippy::too_many_arguments)]
-pub fn train_step(
-    m: &GruVae,
-    x: &[f32],
-    batch: usize,
-    window: usize,
-    eps: Option<&[f32]>,
-    h0: Option<&[f32]>,
-    beta: f64,
-    workers: &mut [Worker],
-    grads: &mut [f32],
-    backward: bool,
-) -> StepResult {
-    let c = m.config;
-    let (f, h, l, layers) = (c.features, c.hidden, c.latent, c.layers);
-    let norm = Norm::new(batch, window, f, beta);
-    let blocks = split_rows(batch, workers.len());
-    let per_row_x = window * f;
-    let per_row_e = window * l;
-    let mut results: Vec<LossSums> = vec![LossSums::default(); blocks.len()];
-    let run = |wk: &mut Worker, (r0, n): (usize, usize)| -> LossSums {
-        if let Some(h0) = h0 {
-            resize(&mut wk.h0, 2 * layers * n * h);
-            for k in 0..2 * layers {
-                let src = &h0[(k * batch + r0) * h..(k * batch + r0 + n) * h];
-                wk.h0[k * n * h..(k + 1) * n * h].copy_from_slice(src);
+/// The training engine: per-thread workspaces, the packed recurrent weights and the summed
+/// gradient, reused from step to step.
+pub struct Engine {
+    workers: Vec<Worker>,
+    packs: Packs,
+    /// The gradient of the last [`step`](Self::step) with `backward`, in the parameters' layout.
+    pub grads: Vec<f32>,
+}
+
+impl Engine {
+    /// An engine for `threads` threads (0 = all cores).
+    pub fn new(threads: usize) -> Engine {
+        let t = if threads == 0 { std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1) } else { threads };
+        Engine { workers: (0..t).map(|_| Worker::default()).collect(), packs: Packs::default(), grads: Vec::new() }
+    }
+
+    pub fn threads(&self) -> usize {
+        self.workers.len()
+    }
+
+    /// Forward (+ backward) of a whole batch `x [B, W, F]`. With `backward`, [`grads`](Self::grads)
+    /// holds the gradient of `mse + beta * kl` (normalised over the whole batch); without, only
+    /// the loss is computed (hold-out evaluation).
+    #[allow(clippy::too_many_arguments)]
+    pub fn step(
+        &mut self,
+        m: &GruVae,
+        x: &[f32],
+        batch: usize,
+        window: usize,
+        eps: Option<&[f32]>,
+        h0: Option<&[f32]>,
+        beta: f64,
+        backward: bool,
+    ) -> StepResult {
+        let c = m.config;
+        let (f, h, l, layers) = (c.features, c.hidden, c.latent, c.layers);
+        assert_eq!(x.len(), batch * window * f, "batch must be [B, W, F]");
+        let norm = Norm::new(batch, window, f, beta);
+        self.packs.update(m);
+        let packs = &self.packs;
+        let blocks = split_rows(batch, self.workers.len());
+        let per_row_x = window * f;
+        let per_row_e = window * l;
+        let run = |wk: &mut Worker, (r0, n): (usize, usize)| -> LossSums {
+            if let Some(h0) = h0 {
+                resize(&mut wk.h0, 2 * layers * n * h);
+                for k in 0..2 * layers {
+                    let src = &h0[(k * batch + r0) * h..(k * batch + r0 + n) * h];
+                    wk.h0[k * n * h..(k + 1) * n * h].copy_from_slice(src);
+                }
             }
-        }
-        let blk = Block {
-            x: &x[r0 * per_row_x..(r0 + n) * per_row_x],
-            b: n,
-            w: window,
-            eps: eps.map(|e| &e[r0 * per_row_e..(r0 + n) * per_row_e]),
-            h0: h0.map(|_| &wk.h0[..]),
+            let blk = Block {
+                x: &x[r0 * per_row_x..(r0 + n) * per_row_x],
+                b: n,
+                w: window,
+                eps: eps.map(|e| &e[r0 * per_row_e..(r0 + n) * per_row_e]),
+                h0: h0.map(|_| &wk.h0[..]),
+            };
+            let sums = wk.ws.forward(m, packs, &blk);
+            if backward {
+                resize(&mut wk.grad, m.layout.total);
+                wk.grad.fill(0.0);
+                wk.ws.backward(m, packs, &blk, &norm, &mut wk.grad, Par::Seq);
+            }
+            resize(&mut wk.hf, 2 * layers * n * h);
+            wk.ws.final_states(window, n, h, &mut wk.hf);
+            sums
         };
-        let sums = wk.ws.forward(m, &blk);
+        let mut results: Vec<LossSums> = vec![LossSums::default(); blocks.len()];
+        if blocks.len() == 1 {
+            results[0] = run(&mut self.workers[0], blocks[0]);
+        } else {
+            std::thread::scope(|s| {
+                let handles: Vec<_> =
+                    self.workers.iter_mut().zip(&blocks).map(|(wk, &blk)| s.spawn(move || run(wk, blk))).collect();
+                for (r, hdl) in results.iter_mut().zip(handles) {
+                    *r = hdl.join().expect("training worker panicked");
+                }
+            });
+        }
+        let mut sums = LossSums::default();
+        for r in &results {
+            sums.add(*r);
+        }
         if backward {
-            resize(&mut wk.grad, m.layout.total);
-            wk.grad.fill(0.0);
-            wk.ws.backward(m, &blk, &norm, &mut wk.grad, Par::Seq);
-        }
-        resize(&mut wk.hf, 2 * layers * n * h);
-        wk.ws.final_states(window, n, h, &mut wk.hf);
-        sums
-    };
-    if blocks.len() == 1 {
-        results[0] = run(&mut workers[0], blocks[0]);
-    } else {
-        std::thread::scope(|s| {
-            let handles: Vec<_> = workers
-                .iter_mut()
-                .zip(&blocks)
-                .map(|(wk, &blk)| s.spawn(move || run(wk, blk)))
-                .collect();
-            for (r, hdl) in results.iter_mut().zip(handles) {
-                *r = hdl.join().expect("training worker panicked");
+            resize(&mut self.grads, m.layout.total);
+            self.grads.copy_from_slice(&self.workers[0].grad);
+            for wk in &self.workers[1..blocks.len()] {
+                kernels::add_assign(&mut self.grads, &wk.grad);
             }
-        });
-    }
-    let mut sums = LossSums::default();
-    for r in &results {
-        sums.add(*r);
-    }
-    if backward {
-        grads.copy_from_slice(&workers[0].grad);
-        for wk in &workers[1..blocks.len()] {
-            kernels::add_assign(grads, &wk.grad);
         }
-    }
-    let mut h_final = vec![0f32; 2 * layers * batch * h];
-    for (wk, &(r0, n)) in workers.iter().zip(&blocks) {
-        for k in 0..2 * layers {
-            h_final[(k * batch + r0) * h..(k * batch + r0 + n) * h]
-                .copy_from_slice(&wk.hf[k * n * h..(k + 1) * n * h]);
+        let mut h_final = vec![0f32; 2 * layers * batch * h];
+        for (wk, &(r0, n)) in self.workers.iter().zip(&blocks) {
+            for k in 0..2 * layers {
+                h_final[(k * batch + r0) * h..(k * batch + r0 + n) * h]
+                    .copy_from_slice(&wk.hf[k * n * h..(k + 1) * n * h]);
+            }
         }
+        StepResult { sums, h_final }
     }
-    StepResult { sums, h_final }
 }

@@ -46,14 +46,7 @@ impl Axis {
             lo -= half;
             hi += half;
         }
-        Axis {
-            lo,
-            hi,
-            log: false,
-            reversed: false,
-            ticks: None,
-            min_step: 0.0,
-        }
+        Axis { lo, hi, log: false, reversed: false, ticks: None, min_step: 0.0 }
     }
 
     /// A log axis from the largest 1, 2 or 5 × 10^k at or below `lo` to the smallest at or
@@ -71,24 +64,13 @@ impl Axis {
             a = nice_at_or_below(a * 0.99);
             b = nice_at_or_above(b * 1.01);
         }
-        Axis {
-            lo: a,
-            hi: b,
-            log: true,
-            reversed: false,
-            ticks: None,
-            min_step: 0.0,
-        }
+        Axis { lo: a, hi: b, log: true, reversed: false, ticks: None, min_step: 0.0 }
     }
 
     /// The axis for `values` (non-finite ones ignored): log when the positive values span at
     /// least `log_span` (pass `f64::INFINITY` to never use log), else linear with 5 % padding,
     /// from zero when `from_zero` and all values are non-negative (bar charts, areas).
-    pub(crate) fn auto(
-        values: impl IntoIterator<Item = f64>,
-        log_span: f64,
-        from_zero: bool,
-    ) -> Self {
+    pub(crate) fn auto(values: impl IntoIterator<Item = f64>, log_span: f64, from_zero: bool) -> Self {
         let (mut min, mut max, mut min_pos) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY);
         for v in values.into_iter().filter(|v| v.is_finite()) {
             min = min.min(v);
@@ -105,11 +87,7 @@ impl Axis {
         }
         let lo = if from_zero && min >= 0.0 { 0.0 } else { min };
         let pad = (max - lo) * 0.05;
-        let lo = if from_zero && min >= 0.0 {
-            0.0
-        } else {
-            lo - pad
-        };
+        let lo = if from_zero && min >= 0.0 { 0.0 } else { lo - pad };
         Axis::linear(lo, max + pad)
     }
 
@@ -145,21 +123,13 @@ impl Axis {
     /// `v` brought into the drawable range: bars and areas start at the axis floor, which on
     /// a log axis is not zero.
     pub(crate) fn clamp(&self, v: f64) -> f64 {
-        if v.is_nan() {
-            self.lo
-        } else {
-            v.clamp(self.lo, self.hi)
-        }
+        if v.is_nan() { self.lo } else { v.clamp(self.lo, self.hi) }
     }
 
     /// Position of `v` as a fraction of the axis length, `lo` at 0.
     fn frac(&self, v: f64) -> f64 {
         let f = if self.log {
-            if v > 0.0 {
-                (v.log10() - self.lo.log10()) / (self.hi.log10() - self.lo.log10())
-            } else {
-                0.0
-            }
+            if v > 0.0 { (v.log10() - self.lo.log10()) / (self.hi.log10() - self.lo.log10()) } else { 0.0 }
         } else {
             (v - self.lo) / (self.hi - self.lo)
         };
@@ -184,18 +154,12 @@ impl Axis {
                 step = sub;
             }
         }
-        let (k0, k1) = (
-            (self.lo / step).ceil() as i64,
-            (self.hi / step).floor() as i64,
-        );
+        let (k0, k1) = ((self.lo / step).ceil() as i64, (self.hi / step).floor() as i64);
         (k0..=k1).map(|k| k as f64 * step).collect()
     }
 
     fn log_ticks(&self, max_points: usize, light: bool) -> Vec<f64> {
-        let (a, b) = (
-            self.lo.log10().floor() as i32,
-            self.hi.log10().ceil() as i32,
-        );
+        let (a, b) = (self.lo.log10().floor() as i32, self.hi.log10().ceil() as i32);
         let decades = (self.hi / self.lo).log10();
         let inside = |v: f64| v >= self.lo * (1.0 - 1e-9) && v <= self.hi * (1.0 + 1e-9);
         let pick = |multiples: &[f64], every: usize| -> Vec<f64> {
@@ -204,12 +168,7 @@ impl Axis {
                 if i % every != 0 {
                     continue;
                 }
-                out.extend(
-                    multiples
-                        .iter()
-                        .map(|m| m * 10f64.powi(e))
-                        .filter(|&v| inside(v)),
-                );
+                out.extend(multiples.iter().map(|m| m * 10f64.powi(e)).filter(|&v| inside(v)));
             }
             out
         };
@@ -221,41 +180,26 @@ impl Axis {
         } else {
             vec![pick(&[1.0], 1)]
         };
-        if let Some(t) = candidates
-            .into_iter()
-            .find(|t| t.len() <= max_points && !t.is_empty())
-        {
+        if let Some(t) = candidates.into_iter().find(|t| t.len() <= max_points && !t.is_empty()) {
             return t;
         }
         let n_dec = (b - a).max(1) as usize;
         let every = n_dec.div_ceil(max_points.max(2) - 1).max(1);
         let t = pick(&[1.0], every);
-        if t.is_empty() {
-            vec![self.lo, self.hi]
-        } else {
-            t
-        }
+        if t.is_empty() { vec![self.lo, self.hi] } else { t }
     }
 }
 
 /// The largest of 1, 2, 5 × 10^k at or below `v > 0`.
 fn nice_at_or_below(v: f64) -> f64 {
     let mag = 10f64.powi(v.log10().floor() as i32);
-    [5.0, 2.0, 1.0]
-        .into_iter()
-        .map(|m| m * mag)
-        .find(|&c| c <= v * (1.0 + 1e-12))
-        .unwrap_or(mag / 2.0)
+    [5.0, 2.0, 1.0].into_iter().map(|m| m * mag).find(|&c| c <= v * (1.0 + 1e-12)).unwrap_or(mag / 2.0)
 }
 
 /// The smallest of 1, 2, 5 × 10^k at or above `v > 0`.
 fn nice_at_or_above(v: f64) -> f64 {
     let mag = 10f64.powi(v.log10().floor() as i32);
-    [1.0, 2.0, 5.0, 10.0]
-        .into_iter()
-        .map(|m| m * mag)
-        .find(|&c| c >= v * (1.0 - 1e-12))
-        .unwrap_or(10.0 * mag)
+    [1.0, 2.0, 5.0, 10.0].into_iter().map(|m| m * mag).find(|&c| c >= v * (1.0 - 1e-12)).unwrap_or(10.0 * mag)
 }
 
 /// The smallest of 1, 2, 5 × 10^k that is at least `raw`.
@@ -298,11 +242,7 @@ impl Ranged for Axis {
 
     fn map(&self, v: &f64, limit: (i32, i32)) -> i32 {
         let f = self.frac(*v);
-        let f = if f.is_finite() {
-            f.clamp(-1.0, 2.0)
-        } else {
-            0.0
-        };
+        let f = if f.is_finite() { f.clamp(-1.0, 2.0) } else { 0.0 };
         (limit.0 as f64 + (limit.1 - limit.0) as f64 * f).round() as i32
     }
 
@@ -366,10 +306,7 @@ mod tests {
     fn ticks_are_round_and_inside() {
         let a = Axis::linear(0.0, 0.97);
         let t = a.key_points(BoldPoints(6));
-        assert_eq!(
-            t.iter().map(|&v| fmt_tick(v)).collect::<Vec<_>>(),
-            ["0", "0.2", "0.4", "0.6", "0.8"]
-        );
+        assert_eq!(t.iter().map(|&v| fmt_tick(v)).collect::<Vec<_>>(), ["0", "0.2", "0.4", "0.6", "0.8"]);
         let l = Axis::log(0.05, 400.0).key_points(BoldPoints(10));
         assert_eq!(l, vec![0.1, 1.0, 10.0, 100.0]);
         // Within two decades the 2 and 5 multiples are labelled too.

@@ -74,11 +74,7 @@ pub(crate) fn page(title: &str, body: &str) -> String {
 
 /// A figure: the inline SVG and its caption (plain text, escaped here).
 pub(crate) fn figure(svg: &str, caption: &str) -> String {
-    format!(
-        "<figure>\n{}<figcaption>{}</figcaption>\n</figure>\n",
-        svg,
-        escape(caption)
-    )
+    format!("<figure>\n{}<figcaption>{}</figcaption>\n</figure>\n", svg, escape(caption))
 }
 
 /// A table cell: text escaped, numeric cells right-aligned.
@@ -119,23 +115,14 @@ mod tests {
 
     #[test]
     fn escapes_markup_quotes_and_controls() {
-        assert_eq!(
-            escape(r#"<a href="x">&'b'</a>"#),
-            "&lt;a href=&quot;x&quot;&gt;&amp;&#39;b&#39;&lt;/a&gt;"
-        );
+        assert_eq!(escape(r#"<a href="x">&'b'</a>"#), "&lt;a href=&quot;x&quot;&gt;&amp;&#39;b&#39;&lt;/a&gt;");
         assert_eq!(escape("a\u{1}b\tc"), "a\u{FFFD}b\tc");
         assert_eq!(escape("Lenkwinkel °"), "Lenkwinkel °");
     }
 
     #[test]
     fn table_escapes_cells_and_marks_rows() {
-        let t = table(
-            &["run", "score"],
-            &[(
-                true,
-                vec![Cell::Text("<r>".into()), Cell::Num("1.5".into())],
-            )],
-        );
+        let t = table(&["run", "score"], &[(true, vec![Cell::Text("<r>".into()), Cell::Num("1.5".into())])]);
         assert!(t.contains("<tr class=\"hl\"><td>&lt;r&gt;</td><td class=\"num\">1.5</td></tr>"));
     }
 }

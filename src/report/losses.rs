@@ -12,15 +12,8 @@ use super::ReportError;
 use super::types::{EpochRecord, TrainingCurve};
 
 /// The header line, in this column order.
-pub const LOSSES_HEADER: [&str; 7] = [
-    "epoch",
-    "train_loss",
-    "train_recon",
-    "train_kl",
-    "holdout_loss",
-    "val_auroc",
-    "seconds",
-];
+pub const LOSSES_HEADER: [&str; 7] =
+    ["epoch", "train_loss", "train_recon", "train_kl", "holdout_loss", "val_auroc", "seconds"];
 
 fn opt(v: Option<f64>) -> String {
     v.map(|v| v.to_string()).unwrap_or_default()
@@ -44,31 +37,18 @@ pub fn write_losses_csv(path: &Path, curve: &TrainingCurve) -> Result<(), Report
         }
         out.flush()
     })
-    .map_err(|source| ReportError::Io {
-        path: path.to_path_buf(),
-        source,
-    })
+    .map_err(|source| ReportError::Io { path: path.to_path_buf(), source })
 }
 
 /// Reads a `losses.csv` written by [`write_losses_csv`]. Columns are found by name (extra
 /// columns are ignored, so a newer writer stays readable); every error names the file, the
 /// line and the column.
 pub fn read_losses_csv(path: &Path) -> Result<Vec<EpochRecord>, ReportError> {
-    let csv_err = |line: u64, message: String| ReportError::Csv {
-        path: path.to_path_buf(),
-        line,
-        message,
-    };
-    let mut rd = ::csv::ReaderBuilder::new()
-        .has_headers(true)
-        .from_path(path)
-        .map_err(|e| match e.into_kind() {
-            ::csv::ErrorKind::Io(source) => ReportError::Io {
-                path: path.to_path_buf(),
-                source,
-            },
-            other => csv_err(1, format!("{other:?}")),
-        })?;
+    let csv_err = |line: u64, message: String| ReportError::Csv { path: path.to_path_buf(), line, message };
+    let mut rd = ::csv::ReaderBuilder::new().has_headers(true).from_path(path).map_err(|e| match e.into_kind() {
+        ::csv::ErrorKind::Io(source) => ReportError::Io { path: path.to_path_buf(), source },
+        other => csv_err(1, format!("{other:?}")),
+    })?;
     let headers = rd.headers().map_err(|e| csv_err(1, e.to_string()))?.clone();
     let mut col = [0usize; 7];
     for (slot, name) in col.iter_mut().zip(LOSSES_HEADER) {
@@ -90,22 +70,16 @@ pub fn read_losses_csv(path: &Path) -> Result<Vec<EpochRecord>, ReportError> {
             if s.is_empty() {
                 return Ok(None);
             }
-            s.parse::<f64>().map(Some).map_err(|_| {
-                csv_err(
-                    line,
-                    format!("column {}: {s:?} is not a number", LOSSES_HEADER[k]),
-                )
-            })
+            s.parse::<f64>()
+                .map(Some)
+                .map_err(|_| csv_err(line, format!("column {}: {s:?} is not a number", LOSSES_HEADER[k])))
         };
         let req = |k: usize| -> Result<f64, ReportError> {
             num(k)?.ok_or_else(|| csv_err(line, format!("column {} is empty", LOSSES_HEADER[k])))
         };
-        let epoch = field(0).parse::<usize>().map_err(|_| {
-            csv_err(
-                line,
-                format!("column epoch: {:?} is not an epoch number", field(0)),
-            )
-        })?;
+        let epoch = field(0)
+            .parse::<usize>()
+            .map_err(|_| csv_err(line, format!("column epoch: {:?} is not an epoch number", field(0))))?;
         out.push(EpochRecord {
             epoch,
             train_loss: req(1)?,
@@ -141,28 +115,15 @@ mod tests {
         let p = dir.path().join("losses.csv");
         let mut epochs = vec![rec(1, Some(0.7)), rec(2, None), rec(3, Some(f64::NAN))];
         epochs[1].val_auroc = Some(0.875);
-        write_losses_csv(
-            &p,
-            &TrainingCurve {
-                epochs: epochs.clone(),
-                best_epoch: Some(1),
-            },
-        )
-        .unwrap();
+        write_losses_csv(&p, &TrainingCurve { epochs: epochs.clone(), best_epoch: Some(1) }).unwrap();
         let text = std::fs::read_to_string(&p).unwrap();
-        assert_eq!(
-            text.lines().next(),
-            Some("epoch,train_loss,train_recon,train_kl,holdout_loss,val_auroc,seconds")
-        );
+        assert_eq!(text.lines().next(), Some("epoch,train_loss,train_recon,train_kl,holdout_loss,val_auroc,seconds"));
         let back = read_losses_csv(&p).unwrap();
         assert_eq!(back.len(), 3);
         assert_eq!(back[0], epochs[0]);
         assert_eq!(back[1], epochs[1]);
         assert!(back[2].holdout_loss.unwrap().is_nan());
-        assert_eq!(
-            back[0].train_recon.to_bits(),
-            epochs[0].train_recon.to_bits()
-        );
+        assert_eq!(back[0].train_recon.to_bits(), epochs[0].train_recon.to_bits());
     }
 
     #[test]
@@ -179,18 +140,13 @@ mod tests {
 
         std::fs::write(&p, "epoch,train_loss,train_recon,train_kl,holdout_loss,val_auroc,seconds\n1,0.5,0.4,0.1,,,1\n2,abc,0.4,0.1,,,1\n").unwrap();
         let e = read_losses_csv(&p).unwrap_err().to_string();
-        assert!(
-            e.contains("l.csv") && e.contains("line 3") && e.contains("train_loss"),
-            "{e}"
-        );
+        assert!(e.contains("l.csv") && e.contains("line 3") && e.contains("train_loss"), "{e}");
 
         std::fs::write(&p, "epoch,train_loss\n1,0.5\n").unwrap();
         let e = read_losses_csv(&p).unwrap_err().to_string();
         assert!(e.contains("missing column train_recon"), "{e}");
 
-        let e = read_losses_csv(&dir.path().join("none.csv"))
-            .unwrap_err()
-            .to_string();
+        let e = read_losses_csv(&dir.path().join("none.csv")).unwrap_err().to_string();
         assert!(e.contains("none.csv"), "{e}");
     }
 }

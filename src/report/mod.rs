@@ -23,10 +23,7 @@ use crate::fsutil::write_bytes_atomic;
 
 use html::{Cell, escape, figure, page, table};
 pub use losses::{LOSSES_HEADER, read_losses_csv, write_losses_csv};
-pub use types::{
-    ChannelScore, ChannelTrace, EpochRecord, EvalReport, MetricRow, RunReport, ScoredRun,
-    TrainingCurve,
-};
+pub use types::{ChannelScore, ChannelTrace, EpochRecord, EvalReport, MetricRow, RunReport, ScoredRun, TrainingCurve};
 
 /// File name of the run report inside its folder.
 pub const RUN_REPORT_FILE: &str = "report.html";
@@ -51,11 +48,7 @@ pub enum ReportError {
     #[error("run {run:?}: top channel index {index} is out of range ({n} channels)")]
     TopIndex { run: String, index: usize, n: usize },
     #[error("{}: line {line}: {message}", .path.display())]
-    Csv {
-        path: PathBuf,
-        line: u64,
-        message: String,
-    },
+    Csv { path: PathBuf, line: u64, message: String },
 }
 
 fn num(v: f64) -> String {
@@ -70,15 +63,9 @@ fn num(v: f64) -> String {
 
 /// Writes `html` as `dir/name`, creating `dir` first.
 fn write_page(dir: &Path, name: &str, html: &str) -> Result<PathBuf, ReportError> {
-    fs::create_dir_all(dir).map_err(|source| ReportError::Io {
-        path: dir.to_path_buf(),
-        source,
-    })?;
+    fs::create_dir_all(dir).map_err(|source| ReportError::Io { path: dir.to_path_buf(), source })?;
     let path = dir.join(name);
-    write_bytes_atomic(&path, html.as_bytes()).map_err(|source| ReportError::Io {
-        path: path.clone(),
-        source,
-    })?;
+    write_bytes_atomic(&path, html.as_bytes()).map_err(|source| ReportError::Io { path: path.clone(), source })?;
     Ok(path)
 }
 
@@ -86,11 +73,7 @@ fn write_page(dir: &Path, name: &str, html: &str) -> Result<PathBuf, ReportError
 pub fn render_run_report(r: &RunReport) -> Result<String, ReportError> {
     let n = r.channels.len();
     if let Some(&index) = r.top.iter().find(|&&i| i >= n) {
-        return Err(ReportError::TopIndex {
-            run: r.run.clone(),
-            index,
-            n,
-        });
+        return Err(ReportError::TopIndex { run: r.run.clone(), index, n });
     }
     let mut b = String::new();
     let _ = writeln!(b, "<h1>Run {}</h1>", escape(&r.run));
@@ -101,11 +84,7 @@ pub fn render_run_report(r: &RunReport) -> Result<String, ReportError> {
         n,
         r.traces.len()
     );
-    let (class, word) = if r.anomalous {
-        ("anomalous", "ANOMALOUS")
-    } else {
-        ("normal", "normal")
-    };
+    let (class, word) = if r.anomalous { ("anomalous", "ANOMALOUS") } else { ("normal", "normal") };
     let cmp = if r.s_sample > r.threshold {
         "&gt;"
     } else if r.s_sample <= r.threshold {
@@ -193,21 +172,11 @@ pub fn render_eval_report(r: &EvalReport) -> Result<String, ReportError> {
     );
     // Metrics and ROC side by side: the table is narrow, the ROC square.
     b.push_str("<div class=\"row\">\n<div>\n<h2>Metrics</h2>\n");
-    let rows: Vec<(bool, Vec<Cell>)> = r
-        .metrics
-        .iter()
-        .map(|m| {
-            (
-                false,
-                vec![Cell::Text(m.name.clone()), Cell::Num(m.value.clone())],
-            )
-        })
-        .collect();
+    let rows: Vec<(bool, Vec<Cell>)> =
+        r.metrics.iter().map(|m| (false, vec![Cell::Text(m.name.clone()), Cell::Num(m.value.clone())])).collect();
     b.push_str(&table(&["metric", "value"], &rows));
     b.push_str("</div>\n<div class=\"narrow\">\n<h2>ROC</h2>\n");
-    let auroc = r
-        .auroc
-        .map_or_else(|| "n/a".to_string(), |a| format!("{a:.3}"));
+    let auroc = r.auroc.map_or_else(|| "n/a".to_string(), |a| format!("{a:.3}"));
     b.push_str(&figure(
         &plots::roc_svg(r)?,
         &format!("ROC of the labelled runs, AUROC = {auroc}; the dot is the operating point of the threshold."),
@@ -218,10 +187,7 @@ pub fn render_eval_report(r: &EvalReport) -> Result<String, ReportError> {
          a run is flagged anomalous when its score is above the dashed threshold.",
     );
     if non_finite > 0 {
-        let _ = write!(
-            cap,
-            " {non_finite} run(s) with a non-finite score are not drawn."
-        );
+        let _ = write!(cap, " {non_finite} run(s) with a non-finite score are not drawn.");
     }
     b.push_str(&figure(&plots::score_distribution_svg(r)?, &cap));
     b.push_str("<h2>Runs</h2>\n<p class=\"note\">Highest score first; misclassified runs highlighted.</p>\n");
@@ -254,10 +220,7 @@ pub fn render_eval_report(r: &EvalReport) -> Result<String, ReportError> {
             )
         })
         .collect();
-    b.push_str(&table(
-        &["run", "group", "label", "score", "predicted"],
-        &rows,
-    ));
+    b.push_str(&table(&["run", "group", "label", "score", "predicted"], &rows));
     Ok(page(&r.title, &b))
 }
 
@@ -270,21 +233,9 @@ pub fn write_eval_report(dir: &Path, r: &EvalReport) -> Result<PathBuf, ReportEr
 /// The training report as HTML text (what [`write_training_report`] writes).
 pub fn render_training_report(c: &TrainingCurve) -> Result<String, ReportError> {
     let mut b = String::from("<h1>Training</h1>\n");
-    let total: f64 = c
-        .epochs
-        .iter()
-        .map(|e| e.seconds)
-        .filter(|s| s.is_finite())
-        .sum();
-    let best = c
-        .best_epoch
-        .and_then(|k| c.epochs.iter().find(|e| e.epoch == k));
-    let _ = write!(
-        b,
-        "<p class=\"meta\">{} epochs · {:.1} s in all",
-        c.epochs.len(),
-        total
-    );
+    let total: f64 = c.epochs.iter().map(|e| e.seconds).filter(|s| s.is_finite()).sum();
+    let best = c.best_epoch.and_then(|k| c.epochs.iter().find(|e| e.epoch == k));
+    let _ = write!(b, "<p class=\"meta\">{} epochs · {:.1} s in all", c.epochs.len(), total);
     match (c.best_epoch, best) {
         (Some(k), Some(e)) => {
             let _ = write!(b, " · best epoch {k}: train loss {}", num(e.train_loss));
@@ -307,10 +258,7 @@ pub fn render_training_report(c: &TrainingCurve) -> Result<String, ReportError> 
     ));
     if let Some(svg) = plots::training_auroc_svg(c) {
         b.push_str("<h2>Validation AUROC</h2>\n");
-        b.push_str(&figure(
-            &svg?,
-            "AUROC on the validation split per epoch; 0.5 is chance.",
-        ));
+        b.push_str(&figure(&svg?, "AUROC on the validation split per epoch; 0.5 is chance."));
     }
     b.push_str("<h2>Epochs</h2>\n");
     let opt = |v: Option<f64>| v.map(num).unwrap_or_default();
@@ -332,18 +280,7 @@ pub fn render_training_report(c: &TrainingCurve) -> Result<String, ReportError> 
             )
         })
         .collect();
-    b.push_str(&table(
-        &[
-            "epoch",
-            "train loss",
-            "recon",
-            "KL",
-            "hold-out",
-            "val AUROC",
-            "seconds",
-        ],
-        &rows,
-    ));
+    b.push_str(&table(&["epoch", "train loss", "recon", "KL", "hold-out", "val AUROC", "seconds"], &rows));
     Ok(page("checkup: training", &b))
 }
 

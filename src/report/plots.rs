@@ -63,18 +63,11 @@ enum Mark {
 }
 
 fn plot_err(plot: &str) -> impl FnOnce(Box<dyn Error>) -> ReportError + '_ {
-    move |e| ReportError::Plot {
-        plot: plot.to_string(),
-        message: e.to_string(),
-    }
+    move |e| ReportError::Plot { plot: plot.to_string(), message: e.to_string() }
 }
 
 /// Draws one SVG of `size` pixels with `draw` and returns its text.
-fn render(
-    plot: &str,
-    size: (u32, u32),
-    draw: impl FnOnce(&Area<'_>) -> DrawResult,
-) -> Result<String, ReportError> {
+fn render(plot: &str, size: (u32, u32), draw: impl FnOnce(&Area<'_>) -> DrawResult) -> Result<String, ReportError> {
     let mut buf = String::new();
     {
         let root = SVGBackend::with_string(&mut buf, size).into_drawing_area();
@@ -94,11 +87,7 @@ fn text_style(size: f64, color: RGBColor, h: HPos, v: VPos) -> TextStyle<'static
 }
 
 fn text_style_of(font: FontDesc<'static>, color: RGBColor, h: HPos, v: VPos) -> TextStyle<'static> {
-    TextStyle {
-        font,
-        color: color.to_backend_color(),
-        pos: Pos::new(h, v),
-    }
+    TextStyle { font, color: color.to_backend_color(), pos: Pos::new(h, v) }
 }
 
 fn text_width(s: &str, size: f64) -> f64 {
@@ -125,11 +114,7 @@ fn layout_legend(items: &[(Mark, String)], width: u32) -> Vec<Vec<(i32, &(Mark, 
 
 /// Height of the header band for a title and `items` at `width`.
 fn header_height(items: &[(Mark, String)], width: u32) -> u32 {
-    let rows = if items.is_empty() {
-        0
-    } else {
-        layout_legend(items, width).len() as u32
-    };
+    let rows = if items.is_empty() { 0 } else { layout_legend(items, width).len() as u32 };
     34 + 22 * rows
 }
 
@@ -139,12 +124,7 @@ fn draw_header(area: &Area<'_>, title: &str, items: &[(Mark, String)]) -> DrawRe
     area.draw(&Text::new(
         title.to_string(),
         (14, 10),
-        text_style_of(
-            (FONT, TITLE_SIZE).into_font().style(FontStyle::Bold),
-            BLACK,
-            HPos::Left,
-            VPos::Top,
-        ),
+        text_style_of((FONT, TITLE_SIZE).into_font().style(FontStyle::Bold), BLACK, HPos::Left, VPos::Top),
     ))?;
     for (row, entries) in layout_legend(items, width).into_iter().enumerate() {
         let y = 44 + 22 * row as i32;
@@ -162,29 +142,12 @@ fn draw_header(area: &Area<'_>, title: &str, items: &[(Mark, String)]) -> DrawRe
 
 fn draw_mark(area: &Area<'_>, mark: Mark, x: i32, y: i32) -> DrawResult {
     match mark {
-        Mark::Line(c, w) => area.draw(&PathElement::new(
-            vec![(x, y), (x + 24, y)],
-            c.stroke_width(w),
-        ))?,
-        Mark::Dashed(c) => area.draw(&DashedPathElement::new(
-            vec![(x, y), (x + 24, y)],
-            5,
-            3,
-            c.stroke_width(2),
-        ))?,
-        Mark::Square(c) => area.draw(&Rectangle::new(
-            [(x + 4, y - 7), (x + 18, y + 7)],
-            c.filled(),
-        ))?,
+        Mark::Line(c, w) => area.draw(&PathElement::new(vec![(x, y), (x + 24, y)], c.stroke_width(w)))?,
+        Mark::Dashed(c) => area.draw(&DashedPathElement::new(vec![(x, y), (x + 24, y)], 5, 3, c.stroke_width(2)))?,
+        Mark::Square(c) => area.draw(&Rectangle::new([(x + 4, y - 7), (x + 18, y + 7)], c.filled()))?,
         Mark::Area(c) => {
-            area.draw(&Rectangle::new(
-                [(x, y - 7), (x + 24, y + 7)],
-                c.mix(0.3).filled(),
-            ))?;
-            area.draw(&PathElement::new(
-                vec![(x, y - 7), (x + 24, y - 7)],
-                c.stroke_width(1),
-            ))?;
+            area.draw(&Rectangle::new([(x, y - 7), (x + 24, y + 7)], c.mix(0.3).filled()))?;
+            area.draw(&PathElement::new(vec![(x, y - 7), (x + 24, y - 7)], c.stroke_width(1)))?;
         }
         Mark::Dot(c) => area.draw(&Circle::new((x + 12, y), 4, c.filled()))?,
         Mark::Triangle(c) => area.draw(&TriangleMarker::new((x + 12, y), 6, c.filled()))?,
@@ -260,20 +223,12 @@ pub(crate) fn segments(points: &[Option<(f64, f64)>]) -> Vec<Vec<(f64, f64)>> {
 type Chart<'a, 'b> = ChartContext<'a, SVGBackend<'b>, Cartesian2d<Axis, Axis>>;
 
 /// Draws `segments` as lines, lone points as dots.
-fn draw_lines(
-    chart: &mut Chart<'_, '_>,
-    segs: &[Vec<(f64, f64)>],
-    color: RGBColor,
-    width: u32,
-) -> DrawResult {
+fn draw_lines(chart: &mut Chart<'_, '_>, segs: &[Vec<(f64, f64)>], color: RGBColor, width: u32) -> DrawResult {
     for seg in segs {
         if seg.len() == 1 {
             chart.draw_series(std::iter::once(Circle::new(seg[0], 3, color.filled())))?;
         } else {
-            chart.draw_series(std::iter::once(PathElement::new(
-                seg.clone(),
-                color.stroke_width(width),
-            )))?;
+            chart.draw_series(std::iter::once(PathElement::new(seg.clone(), color.stroke_width(width))))?;
         }
     }
     Ok(())
@@ -301,21 +256,13 @@ fn hline(chart: &mut Chart<'_, '_>, y: f64, x: &Axis, color: RGBColor, width: u3
 
 fn fmt_score(v: f64) -> String {
     if v.is_finite() {
-        if v.abs() >= 1e5 || (v != 0.0 && v.abs() < 1e-3) {
-            format!("{v:.3e}")
-        } else {
-            format!("{v:.4}")
-        }
+        if v.abs() >= 1e5 || (v != 0.0 && v.abs() < 1e-3) { format!("{v:.3e}") } else { format!("{v:.4}") }
     } else {
         format!("{v}")
     }
 }
 
-fn chart_builder<'a, 'b>(
-    area: &'a Area<'b>,
-    x_label: u32,
-    y_label: u32,
-) -> ChartBuilder<'a, 'b, SVGBackend<'b>> {
+fn chart_builder<'a, 'b>(area: &'a Area<'b>, x_label: u32, y_label: u32) -> ChartBuilder<'a, 'b, SVGBackend<'b>> {
     let mut b = ChartBuilder::on(area);
     b.margin_left(8)
         .margin_right(24)
@@ -340,53 +287,24 @@ pub(crate) fn channel_scores_svg(r: &RunReport) -> Result<String, ReportError> {
         .iter()
         .map(|&i| {
             let c = &r.channels[i];
-            if c.subsystem.is_empty() {
-                c.name.clone()
-            } else {
-                format!("{} ({})", c.name, c.subsystem)
-            }
+            if c.subsystem.is_empty() { c.name.clone() } else { format!("{} ({})", c.name, c.subsystem) }
         })
         .collect();
-    let label_w = labels
-        .iter()
-        .map(|l| text_width(l, LABEL_SIZE))
-        .fold(60.0, f64::max)
-        .min(480.0) as u32
-        + 16;
+    let label_w = labels.iter().map(|l| text_width(l, LABEL_SIZE)).fold(60.0, f64::max).min(480.0) as u32 + 16;
     let mut legend = vec![
-        (
-            Mark::Square(TOP),
-            format!("top {} channels (enter s_sample)", r.top.len()),
-        ),
+        (Mark::Square(TOP), format!("top {} channels (enter s_sample)", r.top.len())),
         (Mark::Square(OTHER), "other channels".to_string()),
-        (
-            Mark::Dashed(REFERENCE),
-            format!("threshold τ = {}", fmt_score(r.threshold)),
-        ),
+        (Mark::Dashed(REFERENCE), format!("threshold τ = {}", fmt_score(r.threshold))),
     ];
     if r.s_sample.is_finite() {
-        legend.push((
-            Mark::Line(TOP, 2),
-            format!("s_sample = {}", fmt_score(r.s_sample)),
-        ));
+        legend.push((Mark::Line(TOP, 2), format!("s_sample = {}", fmt_score(r.s_sample))));
     }
     let head = header_height(&legend, WIDE);
     let height = head + 70 + 22 * n.max(4) as u32;
     // Headroom right of the longest bar for its value label.
-    let longest = r
-        .channels
-        .iter()
-        .map(|c| c.score)
-        .filter(|v| v.is_finite())
-        .fold(f64::NAN, f64::max);
-    let x = Axis::auto(
-        r.channels
-            .iter()
-            .map(|c| c.score)
-            .chain([r.threshold, r.s_sample, longest * 1.15]),
-        LOG_SPAN,
-        true,
-    );
+    let longest = r.channels.iter().map(|c| c.score).filter(|v| v.is_finite()).fold(f64::NAN, f64::max);
+    let x =
+        Axis::auto(r.channels.iter().map(|c| c.score).chain([r.threshold, r.s_sample, longest * 1.15]), LOG_SPAN, true);
     let y = Axis::categories(n);
     let x_desc = if x.is_log() {
         "feature score s_f (mean error ratio of the top 50 % steps; log scale)"
@@ -395,20 +313,11 @@ pub(crate) fn channel_scores_svg(r: &RunReport) -> Result<String, ReportError> {
     };
     render("channel scores", (WIDE, height), |root| {
         let (top, body) = root.split_vertically(head);
-        draw_header(
-            &top,
-            &format!("Per-channel scores of run {}", r.run),
-            &legend,
-        )?;
-        let mut chart =
-            chart_builder(&body, 52, label_w).build_cartesian_2d(x.clone(), y.clone())?;
+        draw_header(&top, &format!("Per-channel scores of run {}", r.run), &legend)?;
+        let mut chart = chart_builder(&body, 52, label_w).build_cartesian_2d(x.clone(), y.clone())?;
         let ylab = |v: &f64| {
             let i = v.round();
-            if i >= 0.0 {
-                labels.get(i as usize).cloned().unwrap_or_default()
-            } else {
-                String::new()
-            }
+            if i >= 0.0 { labels.get(i as usize).cloned().unwrap_or_default() } else { String::new() }
         };
         chart
             .configure_mesh()
@@ -441,14 +350,7 @@ pub(crate) fn channel_scores_svg(r: &RunReport) -> Result<String, ReportError> {
             }
             chart.draw_series(std::iter::once(Text::new(
                 format!(" {}", fmt_score(c.score)),
-                (
-                    if c.score.is_finite() {
-                        x.clamp(c.score)
-                    } else {
-                        x.lo()
-                    },
-                    yc,
-                ),
+                (if c.score.is_finite() { x.clamp(c.score) } else { x.lo() }, yc),
                 text_style(LABEL_SIZE - 1.0, REFERENCE, HPos::Left, VPos::Center),
             )))?;
         }
@@ -494,39 +396,20 @@ pub(crate) fn trace_svg(t: &ChannelTrace) -> Result<String, ReportError> {
     let y = Axis::auto(signal.iter().chain(&recon).copied(), f64::INFINITY, false);
     // Ratios far below 1 all mean "reconstructed as well as normal runs": floor them for the
     // log decision so that only large spikes switch the axis to log.
-    let yr = Axis::auto(
-        ratio
-            .iter()
-            .map(|&r| if r.is_finite() { r.max(0.01) } else { r })
-            .chain([1.0]),
-        LOG_SPAN,
-        true,
-    );
+    let yr =
+        Axis::auto(ratio.iter().map(|&r| if r.is_finite() { r.max(0.01) } else { r }).chain([1.0]), LOG_SPAN, true);
     let unit = t.unit.as_deref().filter(|u| !u.is_empty());
     // The y label runs along the 250 px panel: long names stay in the title only.
-    let short = if t.name.chars().count() <= 28 {
-        t.name.as_str()
-    } else {
-        "value"
-    };
+    let short = if t.name.chars().count() <= 28 { t.name.as_str() } else { "value" };
     let y_desc = match unit {
         Some(u) => format!("{short} [{u}]"),
         None => short.to_string(),
     };
     let legend = vec![
         (Mark::Line(SIGNAL, 2), "signal".to_string()),
-        (
-            Mark::Line(RECON, 2),
-            format!("reconstruction (s_f = {})", fmt_score(t.s_f)),
-        ),
-        (
-            Mark::Area(RATIO),
-            "error ratio r = e_rec / e_exp".to_string(),
-        ),
-        (
-            Mark::Dashed(REFERENCE),
-            "r = 1 (error as expected)".to_string(),
-        ),
+        (Mark::Line(RECON, 2), format!("reconstruction (s_f = {})", fmt_score(t.s_f))),
+        (Mark::Area(RATIO), "error ratio r = e_rec / e_exp".to_string()),
+        (Mark::Dashed(REFERENCE), "r = 1 (error as expected)".to_string()),
     ];
     let head = header_height(&legend, WIDE);
     let (upper_h, lower_h) = (250, 190);
@@ -534,18 +417,10 @@ pub(crate) fn trace_svg(t: &ChannelTrace) -> Result<String, ReportError> {
     render("trace", (WIDE, head + upper_h + lower_h), |root| {
         let (top, body) = root.split_vertically(head);
         let unit_txt = unit.map(|u| format!(" [{u}]")).unwrap_or_default();
-        draw_header(
-            &top,
-            &format!(
-                "{}{}: signal and reconstruction over time",
-                t.name, unit_txt
-            ),
-            &legend,
-        )?;
+        draw_header(&top, &format!("{}{}: signal and reconstruction over time", t.name, unit_txt), &legend)?;
         let (upper, lower) = body.split_vertically(upper_h);
 
-        let mut c1 =
-            chart_builder(&upper, 8, y_label_w).build_cartesian_2d(x.clone(), y.clone())?;
+        let mut c1 = chart_builder(&upper, 8, y_label_w).build_cartesian_2d(x.clone(), y.clone())?;
         c1.configure_mesh()
             .x_labels(12)
             .y_labels(6)
@@ -563,19 +438,14 @@ pub(crate) fn trace_svg(t: &ChannelTrace) -> Result<String, ReportError> {
         draw_lines(&mut c1, &sig, SIGNAL, 2)?;
         draw_lines(&mut c1, &rec, RECON, 2)?;
 
-        let mut c2 =
-            chart_builder(&lower, 48, y_label_w).build_cartesian_2d(x.clone(), yr.clone())?;
+        let mut c2 = chart_builder(&lower, 48, y_label_w).build_cartesian_2d(x.clone(), yr.clone())?;
         c2.configure_mesh()
             .x_labels(12)
             .y_labels(5)
             .x_label_formatter(&|v| fmt_tick(*v))
             .y_label_formatter(&|v| fmt_tick(*v))
             .x_desc("time [s]")
-            .y_desc(if yr.is_log() {
-                "ratio r (log)"
-            } else {
-                "ratio r"
-            })
+            .y_desc(if yr.is_log() { "ratio r (log)" } else { "ratio r" })
             .label_style((FONT, LABEL_SIZE))
             .axis_desc_style((FONT, DESC_SIZE))
             .bold_line_style(GRID_BOLD)
@@ -594,10 +464,8 @@ pub(crate) fn trace_svg(t: &ChannelTrace) -> Result<String, ReportError> {
             poly.push((seg[seg.len() - 1].0, base));
             chart_polygon(&mut c2, poly, RATIO)?;
         }
-        let rat_clamped: Vec<Vec<(f64, f64)>> = rat
-            .iter()
-            .map(|s| s.iter().map(|&(tt, r)| (tt, yr.clamp(r))).collect())
-            .collect();
+        let rat_clamped: Vec<Vec<(f64, f64)>> =
+            rat.iter().map(|s| s.iter().map(|&(tt, r)| (tt, yr.clamp(r))).collect()).collect();
         draw_lines(&mut c2, &rat_clamped, RATIO, 1)?;
         hline(&mut c2, 1.0, &x, REFERENCE, 1)?;
         Ok(())
@@ -626,30 +494,16 @@ pub(crate) fn groups(r: &EvalReport) -> Vec<(String, Vec<usize>)> {
         }
     }
     out.sort_by_key(|(g, _)| g.is_none());
-    out.into_iter()
-        .map(|(g, v)| (g.unwrap_or("(no group)").to_string(), v))
-        .collect()
+    out.into_iter().map(|(g, v)| (g.unwrap_or("(no group)").to_string(), v)).collect()
 }
 
 /// The paper's Fig. 4: one row per manifest group, each run a point at its score, coloured
 /// and shaped by label, the threshold as a dashed line; misclassified runs ringed.
 pub(crate) fn score_distribution_svg(r: &EvalReport) -> Result<String, ReportError> {
     let groups = groups(r);
-    let labels: Vec<String> = groups
-        .iter()
-        .map(|(g, v)| format!("{g} ({})", v.len()))
-        .collect();
-    let label_w = labels
-        .iter()
-        .map(|l| text_width(l, LABEL_SIZE))
-        .fold(60.0, f64::max)
-        .min(420.0) as u32
-        + 16;
-    let x = Axis::auto(
-        r.runs.iter().map(|s| s.score).chain([r.threshold]),
-        LOG_SPAN,
-        false,
-    );
+    let labels: Vec<String> = groups.iter().map(|(g, v)| format!("{g} ({})", v.len())).collect();
+    let label_w = labels.iter().map(|l| text_width(l, LABEL_SIZE)).fold(60.0, f64::max).min(420.0) as u32 + 16;
+    let x = Axis::auto(r.runs.iter().map(|s| s.score).chain([r.threshold]), LOG_SPAN, false);
     let has = |l: Option<bool>| r.runs.iter().any(|s| s.anomalous == l);
     let wrong = |s: &super::types::ScoredRun| match s.anomalous {
         Some(l) => s.score.is_finite() && (s.score > r.threshold) != l,
@@ -668,35 +522,19 @@ pub(crate) fn score_distribution_svg(r: &EvalReport) -> Result<String, ReportErr
     if r.runs.iter().any(wrong) {
         legend.push((Mark::Ring(BLACK), "misclassified".to_string()));
     }
-    legend.push((
-        Mark::Dashed(REFERENCE),
-        format!("threshold τ = {}", fmt_score(r.threshold)),
-    ));
+    legend.push((Mark::Dashed(REFERENCE), format!("threshold τ = {}", fmt_score(r.threshold))));
     let head = header_height(&legend, WIDE);
     let n = groups.len();
     let height = head + 70 + 30 * n.max(3) as u32;
     let y = Axis::categories(n);
-    let x_desc = if x.is_log() {
-        "anomaly score s_sample (log scale)"
-    } else {
-        "anomaly score s_sample"
-    };
+    let x_desc = if x.is_log() { "anomaly score s_sample (log scale)" } else { "anomaly score s_sample" };
     render("score distribution", (WIDE, height), |root| {
         let (top, body) = root.split_vertically(head);
-        draw_header(
-            &top,
-            &format!("Anomaly scores of the {} split by group", r.split),
-            &legend,
-        )?;
-        let mut chart =
-            chart_builder(&body, 52, label_w).build_cartesian_2d(x.clone(), y.clone())?;
+        draw_header(&top, &format!("Anomaly scores of the {} split by group", r.split), &legend)?;
+        let mut chart = chart_builder(&body, 52, label_w).build_cartesian_2d(x.clone(), y.clone())?;
         let ylab = |v: &f64| {
             let i = v.round();
-            if i >= 0.0 {
-                labels.get(i as usize).cloned().unwrap_or_default()
-            } else {
-                String::new()
-            }
+            if i >= 0.0 { labels.get(i as usize).cloned().unwrap_or_default() } else { String::new() }
         };
         chart
             .configure_mesh()
@@ -729,19 +567,9 @@ pub(crate) fn score_distribution_svg(r: &EvalReport) -> Result<String, ReportErr
                 }
                 let p = (x.clamp(s.score), gi as f64 + jitter(k));
                 match s.anomalous {
-                    Some(true) => chart.draw_series(std::iter::once(TriangleMarker::new(
-                        p,
-                        6,
-                        ANOMALOUS.filled(),
-                    )))?,
-                    Some(false) => {
-                        chart.draw_series(std::iter::once(Circle::new(p, 4, NORMAL.filled())))?
-                    }
-                    None => chart.draw_series(std::iter::once(Circle::new(
-                        p,
-                        4,
-                        UNLABELLED.stroke_width(2),
-                    )))?,
+                    Some(true) => chart.draw_series(std::iter::once(TriangleMarker::new(p, 6, ANOMALOUS.filled())))?,
+                    Some(false) => chart.draw_series(std::iter::once(Circle::new(p, 4, NORMAL.filled())))?,
+                    None => chart.draw_series(std::iter::once(Circle::new(p, 4, UNLABELLED.stroke_width(2))))?,
                 };
                 if wrong(s) {
                     chart.draw_series(std::iter::once(Circle::new(p, 8, BLACK.stroke_width(1))))?;
@@ -757,14 +585,9 @@ pub(crate) fn score_distribution_svg(r: &EvalReport) -> Result<String, ReportErr
 
 /// ROC of the labelled runs with the AUROC in the title and the threshold's operating point.
 pub(crate) fn roc_svg(r: &EvalReport) -> Result<String, ReportError> {
-    let auroc = r
-        .auroc
-        .map_or_else(|| "n/a".to_string(), |a| format!("{a:.3}"));
+    let auroc = r.auroc.map_or_else(|| "n/a".to_string(), |a| format!("{a:.3}"));
     let op = r.operating_point();
-    let mut legend = vec![
-        (Mark::Line(SIGNAL, 2), "ROC".to_string()),
-        (Mark::Dashed(UNLABELLED), "chance".to_string()),
-    ];
+    let mut legend = vec![(Mark::Line(SIGNAL, 2), "ROC".to_string()), (Mark::Dashed(UNLABELLED), "chance".to_string())];
     if op.is_some() {
         legend.push((Mark::Dot(TOP), "at threshold τ".to_string()));
     }
@@ -773,11 +596,7 @@ pub(crate) fn roc_svg(r: &EvalReport) -> Result<String, ReportError> {
     let (x, y) = (Axis::linear(0.0, 1.0), Axis::linear(0.0, 1.0));
     render("ROC", (size, size + head - 20), |root| {
         let (top, body) = root.split_vertically(head);
-        draw_header(
-            &top,
-            &format!("ROC ({}): AUROC = {auroc}", r.split),
-            &legend,
-        )?;
+        draw_header(&top, &format!("ROC ({}): AUROC = {auroc}", r.split), &legend)?;
         let mut chart = chart_builder(&body, 52, 62).build_cartesian_2d(x.clone(), y.clone())?;
         chart
             .configure_mesh()
@@ -819,22 +638,13 @@ pub(crate) fn roc_svg(r: &EvalReport) -> Result<String, ReportError> {
 /// the reconstruction term), the best epoch marked.
 pub(crate) fn training_loss_svg(c: &TrainingCurve) -> Result<String, ReportError> {
     let has_holdout = c.epochs.iter().any(|e| e.holdout_loss.is_some());
-    let values = c.epochs.iter().flat_map(|e| {
-        [
-            e.train_loss,
-            e.train_recon,
-            e.train_kl,
-            e.holdout_loss.unwrap_or(f64::NAN),
-        ]
-    });
+    let values =
+        c.epochs.iter().flat_map(|e| [e.train_loss, e.train_recon, e.train_kl, e.holdout_loss.unwrap_or(f64::NAN)]);
     let y = Axis::auto(values, 10.0, false);
     let x = epoch_axis(c);
     let mut legend = vec![
         (Mark::Line(SIGNAL, 3), "train loss".to_string()),
-        (
-            Mark::Line(TRAIN_RECON, 1),
-            "train reconstruction (MSE)".to_string(),
-        ),
+        (Mark::Line(TRAIN_RECON, 1), "train reconstruction (MSE)".to_string()),
         (Mark::Line(KL, 1), "train KL".to_string()),
     ];
     if has_holdout {
@@ -850,11 +660,7 @@ pub(crate) fn training_loss_svg(c: &TrainingCurve) -> Result<String, ReportError
         let pts: Vec<Option<(f64, f64)>> = c
             .epochs
             .iter()
-            .filter_map(|e| {
-                f(e).map(|v| {
-                    (v.is_finite() && (!y.is_log() || v > 0.0)).then_some((e.epoch as f64, v))
-                })
-            })
+            .filter_map(|e| f(e).map(|v| (v.is_finite() && (!y.is_log() || v > 0.0)).then_some((e.epoch as f64, v))))
             .collect();
         segments(&pts)
     };
@@ -873,11 +679,7 @@ pub(crate) fn training_loss_svg(c: &TrainingCurve) -> Result<String, ReportError
             .x_label_formatter(&|v| fmt_tick(*v))
             .y_label_formatter(&|v| fmt_tick(*v))
             .x_desc("epoch")
-            .y_desc(if y.is_log() {
-                "loss per window step (log)"
-            } else {
-                "loss per window step"
-            })
+            .y_desc(if y.is_log() { "loss per window step (log)" } else { "loss per window step" })
             .label_style((FONT, LABEL_SIZE))
             .axis_desc_style((FONT, DESC_SIZE))
             .bold_line_style(GRID_BOLD)
@@ -902,9 +704,7 @@ fn epoch_axis(c: &TrainingCurve) -> Axis {
         .epochs
         .iter()
         .map(|e| e.epoch as f64)
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
-            (a.min(v), b.max(v))
-        });
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
     if lo > hi {
         Axis::linear(0.0, 1.0).with_min_step(1.0)
     } else {
@@ -914,11 +714,7 @@ fn epoch_axis(c: &TrainingCurve) -> Axis {
 
 /// Validation AUROC per epoch, when the trainer recorded it; `None` otherwise.
 pub(crate) fn training_auroc_svg(c: &TrainingCurve) -> Option<Result<String, ReportError>> {
-    if !c
-        .epochs
-        .iter()
-        .any(|e| e.val_auroc.is_some_and(f64::is_finite))
-    {
+    if !c.epochs.iter().any(|e| e.val_auroc.is_some_and(f64::is_finite)) {
         return None;
     }
     let x = epoch_axis(c);
@@ -927,10 +723,7 @@ pub(crate) fn training_auroc_svg(c: &TrainingCurve) -> Option<Result<String, Rep
     let pts: Vec<Option<(f64, f64)>> = c
         .epochs
         .iter()
-        .filter_map(|e| {
-            e.val_auroc
-                .map(|v| v.is_finite().then_some((e.epoch as f64, v.clamp(0.0, 1.0))))
-        })
+        .filter_map(|e| e.val_auroc.map(|v| v.is_finite().then_some((e.epoch as f64, v.clamp(0.0, 1.0)))))
         .collect();
     let segs = segments(&pts);
     let mut legend = vec![(Mark::Line(TOP, 2), "validation AUROC".to_string())];
@@ -989,14 +782,7 @@ mod tests {
 
     #[test]
     fn segments_split_at_gaps() {
-        let p = [
-            Some((0.0, 1.0)),
-            None,
-            None,
-            Some((2.0, 1.0)),
-            Some((3.0, 1.0)),
-            None,
-        ];
+        let p = [Some((0.0, 1.0)), None, None, Some((2.0, 1.0)), Some((3.0, 1.0)), None];
         let s = segments(&p);
         assert_eq!(s, vec![vec![(0.0, 1.0)], vec![(2.0, 1.0), (3.0, 1.0)]]);
         assert!(segments(&[None, None]).is_empty());
@@ -1004,9 +790,7 @@ mod tests {
 
     #[test]
     fn legend_wraps_to_width() {
-        let items: Vec<(Mark, String)> = (0..12)
-            .map(|i| (Mark::Dot(TOP), format!("entry number {i}")))
-            .collect();
+        let items: Vec<(Mark, String)> = (0..12).map(|i| (Mark::Dot(TOP), format!("entry number {i}"))).collect();
         let rows = layout_legend(&items, 500);
         assert!(rows.len() > 1);
         assert_eq!(rows.iter().map(Vec::len).sum::<usize>(), 12);

@@ -83,10 +83,7 @@ pub struct MetricRow {
 
 impl MetricRow {
     pub fn new(name: impl Into<String>, value: impl Into<String>) -> Self {
-        MetricRow {
-            name: name.into(),
-            value: value.into(),
-        }
+        MetricRow { name: name.into(), value: value.into() }
     }
 
     /// The rows of the paper's Table 3 (AUROC, F1, TPR, FPR) plus precision, the threshold and
@@ -103,10 +100,7 @@ impl MetricRow {
             MetricRow::new("runs", m.n.to_string()),
             MetricRow::new(
                 "TP / FP / TN / FN",
-                format!(
-                    "{} / {} / {} / {}",
-                    m.confusion.tp, m.confusion.fp, m.confusion.tn, m.confusion.fn_
-                ),
+                format!("{} / {} / {} / {}", m.confusion.tp, m.confusion.fp, m.confusion.tn, m.confusion.fn_),
             ),
         ]
     }
@@ -131,17 +125,9 @@ impl EvalReport {
     /// Builds the report from scored runs alone: ROC, AUROC and the metrics table are computed
     /// from the labelled runs with finite scores (unlabelled runs are drawn but not counted),
     /// so callers need not repeat that bookkeeping.
-    pub fn from_runs(
-        title: impl Into<String>,
-        split: impl Into<String>,
-        runs: Vec<ScoredRun>,
-        threshold: f64,
-    ) -> Self {
-        let (scores, labels): (Vec<f64>, Vec<bool>) = runs
-            .iter()
-            .filter(|r| r.score.is_finite())
-            .filter_map(|r| r.anomalous.map(|l| (r.score, l)))
-            .unzip();
+    pub fn from_runs(title: impl Into<String>, split: impl Into<String>, runs: Vec<ScoredRun>, threshold: f64) -> Self {
+        let (scores, labels): (Vec<f64>, Vec<bool>) =
+            runs.iter().filter(|r| r.score.is_finite()).filter_map(|r| r.anomalous.map(|l| (r.score, l))).unzip();
         let m = BinaryMetrics::compute(&scores, &labels, threshold);
         EvalReport {
             title: title.into(),
@@ -157,12 +143,8 @@ impl EvalReport {
     /// The operating point (FPR, TPR) of `threshold` on the labelled runs with finite scores;
     /// `None` when a class is missing.
     pub fn operating_point(&self) -> Option<(f64, f64)> {
-        let (scores, labels): (Vec<f64>, Vec<bool>) = self
-            .runs
-            .iter()
-            .filter(|r| r.score.is_finite())
-            .filter_map(|r| r.anomalous.map(|l| (r.score, l)))
-            .unzip();
+        let (scores, labels): (Vec<f64>, Vec<bool>) =
+            self.runs.iter().filter(|r| r.score.is_finite()).filter_map(|r| r.anomalous.map(|l| (r.score, l))).unzip();
         let c = Confusion::at_threshold(&scores, &labels, self.threshold);
         (c.tp + c.fn_ > 0 && c.fp + c.tn > 0).then(|| (c.fpr(), c.tpr()))
     }
@@ -202,17 +184,10 @@ impl TrainingCurve {
     pub fn from_epochs(epochs: Vec<EpochRecord>) -> Self {
         let has_holdout = epochs.iter().any(|e| e.holdout_loss.is_some());
         let key = |e: &EpochRecord| {
-            if has_holdout {
-                e.holdout_loss.unwrap_or(f64::NAN)
-            } else {
-                e.train_loss
-            }
+            if has_holdout { e.holdout_loss.unwrap_or(f64::NAN) } else { e.train_loss }
         };
-        let best_epoch = epochs
-            .iter()
-            .filter(|e| !key(e).is_nan())
-            .min_by(|a, b| key(a).total_cmp(&key(b)))
-            .map(|e| e.epoch);
+        let best_epoch =
+            epochs.iter().filter(|e| !key(e).is_nan()).min_by(|a, b| key(a).total_cmp(&key(b))).map(|e| e.epoch);
         TrainingCurve { epochs, best_epoch }
     }
 }

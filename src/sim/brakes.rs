@@ -64,11 +64,7 @@ impl Brakes {
 
     /// Brake torque capacity of wheel `i` (`[fl, fr, rl, rr]`), N m.
     pub fn torque(&self, p: &BrakeParams, i: usize) -> f64 {
-        if i < 2 {
-            self.p_front.max(0.0) * p.gain_front
-        } else {
-            self.p_rear.max(0.0) * p.gain_rear
-        }
+        if i < 2 { self.p_front.max(0.0) * p.gain_front } else { self.p_rear.max(0.0) * p.gain_rear }
     }
 }
 

@@ -91,13 +91,7 @@ mod tests {
     fn names_unique_snake_case_and_indices_match() {
         for (i, c) in CHANNELS.iter().enumerate() {
             assert_eq!(channel_index(c.name), Some(i), "{}", c.name);
-            assert!(
-                c.name
-                    .chars()
-                    .all(|ch| ch.is_ascii_lowercase() || ch.is_ascii_digit() || ch == '_'),
-                "{}",
-                c.name
-            );
+            assert!(c.name.chars().all(|ch| ch.is_ascii_lowercase() || ch.is_ascii_digit() || ch == '_'), "{}", c.name);
             assert!(c.decimals <= 6);
         }
         assert_eq!(CHANNELS[idx::DRIVE_TORQUE_CMD].name, "drive_torque_cmd_nm");

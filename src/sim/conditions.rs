@@ -25,19 +25,10 @@ pub fn track_params(track: u8) -> TrackParams {
     let mut r = stream(0x7EAC_0000 ^ track as u64, 0);
     let slope_xy = [0.008 * gauss(&mut r), 0.012 * gauss(&mut r)];
     let roughness_gd = 16e-6 * (2.0f64).powf(uniform(&mut r, -2.5, 1.0));
-    let (joint_spacing_m, joint_depth_m) = if track % 3 == 2 {
-        (uniform(&mut r, 4.5, 6.5), uniform(&mut r, 0.0015, 0.003))
-    } else {
-        (0.0, 0.0)
-    };
+    let (joint_spacing_m, joint_depth_m) =
+        if track % 3 == 2 { (uniform(&mut r, 4.5, 6.5), uniform(&mut r, 0.0015, 0.003)) } else { (0.0, 0.0) };
     let gps_multipath = uniform(&mut r, 1.0, 2.5);
-    TrackParams {
-        slope_xy,
-        roughness_gd,
-        joint_spacing_m,
-        joint_depth_m,
-        gps_multipath,
-    }
+    TrackParams { slope_xy, roughness_gd, joint_spacing_m, joint_depth_m, gps_multipath }
 }
 
 /// Everything about the environment of one run.
@@ -146,10 +137,7 @@ impl RoadProfile {
                 })
                 .collect()
         };
-        RoadProfile {
-            left: gen_side(1),
-            right: gen_side(2),
-        }
+        RoadProfile { left: gen_side(1), right: gen_side(2) }
     }
 
     /// Height under the `left` or right track at travel distance `s` (clamped to the profile).
@@ -194,10 +182,7 @@ mod tests {
             let xs: Vec<(f64, f64)> = (0..5000)
                 .map(|k| {
                     let s = k as f64 * 0.05;
-                    (
-                        p.height(true, s) - p.height(true, s + 0.5),
-                        q.height(true, s) - q.height(true, s + 0.5),
-                    )
+                    (p.height(true, s) - p.height(true, s + 0.5), q.height(true, s) - q.height(true, s + 0.5))
                 })
                 .collect();
             let sxy: f64 = xs.iter().map(|(x, y)| x * y).sum();
@@ -210,9 +195,7 @@ mod tests {
         // Height differences over 0.5 m of a class A/B road are a fraction of a millimetre to a
         // few millimetres.
         let rms = ((0..5000)
-            .map(|k| {
-                (a.height(true, k as f64 * 0.05) - a.height(true, k as f64 * 0.05 + 0.5)).powi(2)
-            })
+            .map(|k| (a.height(true, k as f64 * 0.05) - a.height(true, k as f64 * 0.05 + 0.5)).powi(2))
             .sum::<f64>()
             / 5000.0)
             .sqrt();

@@ -58,11 +58,7 @@ pub struct SpeedController {
 
 impl Default for SpeedController {
     fn default() -> Self {
-        SpeedController {
-            integ: 0.0,
-            tcs: 1.0,
-            abs: 1.0,
-        }
+        SpeedController { integ: 0.0, tcs: 1.0, abs: 1.0 }
     }
 }
 
@@ -78,27 +74,15 @@ impl SpeedController {
         slip: &[f64; 4],
     ) -> SpeedOut {
         let rear = slip[2].max(slip[3]);
-        let tcs_target = if rear > 0.08 {
-            (1.0 - 8.0 * (rear - 0.08)).max(0.3)
-        } else {
-            1.0
-        };
+        let tcs_target = if rear > 0.08 { (1.0 - 8.0 * (rear - 0.08)).max(0.3) } else { 1.0 };
         self.tcs = tcs_target.min(self.tcs + 0.01);
         let worst = slip.iter().cloned().fold(0.0, f64::min);
-        let abs_target = if worst < -0.15 && v_est > 2.0 {
-            (1.0 - 5.0 * (-0.15 - worst)).max(0.3)
-        } else {
-            1.0
-        };
+        let abs_target = if worst < -0.15 && v_est > 2.0 { (1.0 - 5.0 * (-0.15 - worst)).max(0.3) } else { 1.0 };
         self.abs = abs_target.min(self.abs + 0.02);
         if v_ref <= 0.0 && v_est < 0.6 {
             // Standstill: hold the brake, release the integrator.
             self.integ = 0.0;
-            return SpeedOut {
-                torque_total: 0.0,
-                motor: 0.0,
-                brake: p.hold_stroke,
-            };
+            return SpeedOut { torque_total: 0.0, motor: 0.0, brake: p.hold_stroke };
         }
         let e = v_ref - v_est;
         let ff = p.mass * a_ref + p.drag * v_ref * v_ref + p.rolling * (v_ref / 0.5).min(1.0);
@@ -121,11 +105,7 @@ impl SpeedController {
         } else {
             0.0
         };
-        SpeedOut {
-            torque_total: force * p.radius,
-            motor: 0.5 * motor_force * p.radius,
-            brake,
-        }
+        SpeedOut { torque_total: force * p.radius, motor: 0.5 * motor_force * p.radius, brake }
     }
 }
 
@@ -151,25 +131,13 @@ pub struct PathFollower {
 impl PathFollower {
     /// Steering for the estimated pose `[x, y, psi]` at speed `v`; holds the last command when
     /// not `moving`.
-    pub fn update(
-        &mut self,
-        p: &ControlParams,
-        path: &Path,
-        pose: [f64; 3],
-        v: f64,
-        moving: bool,
-    ) -> SteerOut {
+    pub fn update(&mut self, p: &ControlParams, path: &Path, pose: [f64; 3], v: f64, moving: bool) -> SteerOut {
         let [x, y, psi] = pose;
         let pr: Projection = path.project(x, y, self.hint);
         self.hint = pr.seg;
         let heading_err = wrap(psi - pr.psi);
         if !moving {
-            return SteerOut {
-                cmd: self.last_cmd,
-                kappa: 0.0,
-                lateral: pr.lateral,
-                heading_err,
-            };
+            return SteerOut { cmd: self.last_cmd, kappa: 0.0, lateral: pr.lateral, heading_err };
         }
         let la = (p.la_time * v + p.la_min).clamp(p.la_min, p.la_max);
         let tgt = path.at(pr.s + la);
@@ -177,16 +145,9 @@ impl PathFollower {
         let dist = dx.hypot(dy).max(0.5);
         let eta = wrap(dy.atan2(dx) - psi);
         let kappa = 2.0 * eta.sin() / dist;
-        let cmd = (p.wheelbase * kappa)
-            .atan()
-            .clamp(-p.steer_max, p.steer_max);
+        let cmd = (p.wheelbase * kappa).atan().clamp(-p.steer_max, p.steer_max);
         self.last_cmd = cmd;
-        SteerOut {
-            cmd,
-            kappa,
-            lateral: pr.lateral,
-            heading_err,
-        }
+        SteerOut { cmd, kappa, lateral: pr.lateral, heading_err }
     }
 }
 
@@ -224,11 +185,7 @@ impl SpeedEstimator {
         let len = self.hist.len();
         self.v += accel_x * dt;
         if let Some(g) = gps {
-            let then = if self.k >= GPS_LATENCY_CFG {
-                self.hist[(self.k - GPS_LATENCY_CFG) % len]
-            } else {
-                0.0
-            };
+            let then = if self.k >= GPS_LATENCY_CFG { self.hist[(self.k - GPS_LATENCY_CFG) % len] } else { 0.0 };
             self.v += 0.35 * (g - then);
         }
         if standstill {
@@ -285,10 +242,7 @@ mod tests {
         assert!(soft.motor < 0.0 && soft.brake == 0.0, "{soft:?}");
         let mut c = SpeedController::default();
         let firm = c.update(&p, 0.01, 10.0, -5.0, 10.0, &[0.0; 4]);
-        assert!(
-            firm.brake > p.brake.dead_travel && firm.motor < 0.0,
-            "{firm:?}"
-        );
+        assert!(firm.brake > p.brake.dead_travel && firm.motor < 0.0, "{firm:?}");
         let hold = c.update(&p, 0.01, 0.0, 0.0, 0.1, &[0.0; 4]);
         assert_eq!(hold.brake, p.hold_stroke);
     }

@@ -75,11 +75,7 @@ pub(crate) enum SensorFault {
         duration: f64,
     },
     /// Loose front sensor: dropouts and spikes.
-    Loose {
-        wheel: usize,
-        looseness: f64,
-        dropout_left: usize,
-    },
+    Loose { wheel: usize, looseness: f64, dropout_left: usize },
 }
 
 impl SensorFault {
@@ -88,11 +84,7 @@ impl SensorFault {
         let d = spec.defect.as_ref()?;
         match d.kind {
             DefectKind::RearWss => {
-                let sign = if uniform(rng, 0.0, 1.0) < 0.5 {
-                    -1.0
-                } else {
-                    1.0
-                };
+                let sign = if uniform(rng, 0.0, 1.0) < 0.5 { -1.0 } else { 1.0 };
                 Some(SensorFault::Drift {
                     wheel: d.corner.index(),
                     end: sign * d.severity / 100.0,
@@ -100,32 +92,18 @@ impl SensorFault {
                     duration: spec.duration_s.max(1.0),
                 })
             }
-            DefectKind::FrontWss => Some(SensorFault::Loose {
-                wheel: d.corner.index(),
-                looseness: d.severity,
-                dropout_left: 0,
-            }),
+            DefectKind::FrontWss => {
+                Some(SensorFault::Loose { wheel: d.corner.index(), looseness: d.severity, dropout_left: 0 })
+            }
             _ => None,
         }
     }
 
     /// Applies the fault to the four measured wheel speeds at time `t`, given the vibration
     /// (unsprung acceleration, m/s^2) at each wheel and the vehicle speed.
-    pub fn apply(
-        &mut self,
-        t: f64,
-        speeds: &mut [f64; 4],
-        vib: &[f64; 4],
-        v: f64,
-        rng: &mut ChaCha8Rng,
-    ) {
+    pub fn apply(&mut self, t: f64, speeds: &mut [f64; 4], vib: &[f64; 4], v: f64, rng: &mut ChaCha8Rng) {
         match self {
-            SensorFault::Drift {
-                wheel,
-                end,
-                walk,
-                duration,
-            } => {
+            SensorFault::Drift { wheel, end, walk, duration } => {
                 // Drift grows over the run (sensor warming up, magnet gap creeping) with a
                 // wandering component; the gain and a proportional offset both move.
                 let frac = (t / *duration).clamp(0.0, 1.0);
@@ -135,11 +113,7 @@ impl SensorFault {
                 // sensor reads zero at standstill whatever its gain).
                 speeds[w] = speeds[w] * (1.0 + drift) + 2.0 * drift * (v / 2.0).clamp(0.0, 1.0);
             }
-            SensorFault::Loose {
-                wheel,
-                looseness,
-                dropout_left,
-            } => {
+            SensorFault::Loose { wheel, looseness, dropout_left } => {
                 let w = *wheel;
                 let shake = (vib[w].abs() / 15.0 + (v / 14.0).min(1.5)) * *looseness;
                 if *dropout_left > 0 {
@@ -181,11 +155,7 @@ mod tests {
         let mut s = RunSpec::checkup(1, 1);
         s.wear = 0.0;
         let base = Effects::new(&s);
-        s.defect = Some(Defect {
-            kind: DefectKind::Damper,
-            severity: 0.9,
-            corner: Corner::Rl,
-        });
+        s.defect = Some(Defect { kind: DefectKind::Damper, severity: 0.9, corner: Corner::Rl });
         let d = Effects::new(&s);
         assert!(d.damper[2] < 0.3 && d.damper[0] == base.damper[0]);
         s.defect = None;
@@ -198,11 +168,7 @@ mod tests {
     fn loose_sensor_drops_out_and_spikes_more_when_looser() {
         let count = |looseness: f64| {
             let mut s = RunSpec::checkup(1, 1);
-            s.defect = Some(Defect {
-                kind: DefectKind::FrontWss,
-                severity: looseness,
-                corner: Corner::Fr,
-            });
+            s.defect = Some(Defect { kind: DefectKind::FrontWss, severity: looseness, corner: Corner::Fr });
             let mut rng = stream(3, 3);
             let mut f = SensorFault::new(&s, &mut rng).unwrap();
             let mut bad = 0;

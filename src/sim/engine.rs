@@ -80,17 +80,10 @@ pub fn run(spec: &RunSpec) -> Result<SimRun, SimError> {
         steer_max: 25f64.to_radians(),
     };
 
-    let mut enc: Vec<WheelEncoder> = (0..4)
-        .map(|i| WheelEncoder::new(2000.0, R_NOMINAL, plant.theta[i]))
-        .collect();
+    let mut enc: Vec<WheelEncoder> = (0..4).map(|i| WheelEncoder::new(2000.0, R_NOMINAL, plant.theta[i])).collect();
     let mut r_enc = stream(spec.seed, S_ENC);
     let mut r_gps = stream(spec.seed, S_GPS);
-    let mut gps = Gps::new(
-        10,
-        (uniform(&mut r_gps, 0.0, 10.0)) as usize,
-        inst.gps_latency_steps,
-        env.gps_vel_noise,
-    );
+    let mut gps = Gps::new(10, (uniform(&mut r_gps, 0.0, 10.0)) as usize, inst.gps_latency_steps, env.gps_vel_noise);
     let mut r_imu = stream(spec.seed, S_IMU);
     let temp_drift = 0.002 * (env.ambient_c - 20.0);
     let mut imu = Imu::new(
@@ -154,27 +147,16 @@ pub fn run(spec: &RunSpec) -> Result<SimRun, SimError> {
         }
         let raw_standstill = ws.iter().all(|w| *w == 0.0);
         if let Some(f) = fault.as_mut() {
-            let vib = [
-                plant.qc[0].a_u,
-                plant.qc[1].a_u,
-                plant.qc[2].a_u,
-                plant.qc[3].a_u,
-            ];
+            let vib = [plant.qc[0].a_u, plant.qc[1].a_u, plant.qc[2].a_u, plant.qc[3].a_u];
             f.apply(t, &mut ws, &vib, plant.vx, &mut r_fault);
         }
-        let steer_meas = plant.steer.wheel
-            + inst.steer_sensor_offset_deg.to_radians()
-            + 0.01f64.to_radians() * gauss(&mut r_steer);
+        let steer_meas =
+            plant.steer.wheel + inst.steer_sensor_offset_deg.to_radians() + 0.01f64.to_radians() * gauss(&mut r_steer);
         let servo_meas = plant.steer.servo + 0.004f64.to_radians() * gauss(&mut r_steer);
         let servo_i = plant.steer.current + 0.04 * gauss(&mut r_steer);
 
         // --- Robot software ------------------------------------------------------------
-        let v_est = est.update(
-            SAMPLE_DT,
-            imu_s[0],
-            g.fresh.then_some(g.v_lon),
-            raw_standstill && plan.v_ref[k] <= 0.0,
-        );
+        let v_est = est.update(SAMPLE_DT, imu_s[0], g.fresh.then_some(g.v_lon), raw_standstill && plan.v_ref[k] <= 0.0);
         for e in &mut pose_err {
             e.step(&mut r_pose);
         }
@@ -182,32 +164,19 @@ pub fn run(spec: &RunSpec) -> Result<SimRun, SimError> {
         let st = follower.update(
             &cp,
             &plan.path,
-            [
-                plant.x + pose_err[0].x,
-                plant.y + pose_err[1].x,
-                plant.psi + pose_err[2].x,
-            ],
+            [plant.x + pose_err[0].x, plant.y + pose_err[1].x, plant.psi + pose_err[2].x],
             v_est,
             moving,
         );
         // Slip as the robot derives it: wheel speed against the kinematic reference of that
         // wheel from the speed estimate, the measured yaw rate and steering angle.
         let r_m = imu_s[3];
-        let wx = [
-            WHEELBASE / 2.0,
-            WHEELBASE / 2.0,
-            -WHEELBASE / 2.0,
-            -WHEELBASE / 2.0,
-        ];
+        let wx = [WHEELBASE / 2.0, WHEELBASE / 2.0, -WHEELBASE / 2.0, -WHEELBASE / 2.0];
         let wy = [TRACK / 2.0, -TRACK / 2.0, TRACK / 2.0, -TRACK / 2.0];
         let mut slip = [0.0; 4];
         for i in 0..4 {
             let vx_i = v_est - r_m * wy[i];
-            let v_ref_i = if i < 2 {
-                vx_i * steer_meas.cos() + r_m * wx[i] * steer_meas.sin()
-            } else {
-                vx_i
-            };
+            let v_ref_i = if i < 2 { vx_i * steer_meas.cos() + r_m * wx[i] * steer_meas.sin() } else { vx_i };
             slip[i] = if v_est > 0.05 || ws[i] != 0.0 {
                 ((ws[i] - v_ref_i) / v_ref_i.abs().max(1.0)).clamp(-1.0, 1.0)
             } else {
@@ -263,10 +232,7 @@ pub fn run(spec: &RunSpec) -> Result<SimRun, SimError> {
         let gx = gust[0].step(&mut r_wind);
         let gy = gust[1].step(&mut r_wind);
         let (sw, cw) = wind_dir.sin_cos();
-        inputs.wind_xy = [
-            env.wind_xy[0] + gx * cw - gy * sw,
-            env.wind_xy[1] + gx * sw + gy * cw,
-        ];
+        inputs.wind_xy = [env.wind_xy[0] + gx * cw - gy * sw, env.wind_xy[1] + gx * sw + gy * cw];
         inputs.steer_cmd = st.cmd;
         inputs.steer_dist = 0.9 * rough * (plant.vx / 8.0).clamp(0.0, 1.5) * kick.step(&mut r_road);
         inputs.brake_cmd = so.brake;

@@ -70,11 +70,7 @@ pub fn instance(id: u8) -> InstanceParams {
         spring_scale[i] = 1.0 + 0.05 * gauss(&mut r);
         damper_scale[i] = 1.0 + 0.08 * gauss(&mut r);
     }
-    let accel_bias = [
-        0.04 * gauss(&mut r),
-        0.04 * gauss(&mut r),
-        0.05 * gauss(&mut r),
-    ];
+    let accel_bias = [0.04 * gauss(&mut r), 0.04 * gauss(&mut r), 0.05 * gauss(&mut r)];
     let gyro_bias = 0.002 * gauss(&mut r);
     let gps_latency_steps = 5 + (uniform(&mut r, 0.0, 6.0) as usize);
     let battery_r_scale = 1.0 + 0.12 * gauss(&mut r).clamp(-2.0, 2.0);

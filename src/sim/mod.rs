@@ -99,8 +99,8 @@ mod tests;
 pub use channels::{CHANNELS, Channel, N_CHANNELS, channel_index, idx};
 pub use preset::{Preset, preset_specs};
 pub use spec::{
-    CHECKUP_DURATION_S, Corner, Defect, DefectKind, Label, N_INSTANCES, N_TRACKS, RunSpec,
-    SAMPLE_DT, Season, Split, Trajectory, Weather,
+    CHECKUP_DURATION_S, Corner, Defect, DefectKind, Label, N_INSTANCES, N_TRACKS, RunSpec, SAMPLE_DT, Season, Split,
+    Trajectory, Weather,
 };
 pub use write::{Summary, write_dataset, write_runs};
 
@@ -116,12 +116,7 @@ pub enum SimError {
     #[error(
         "simulation of instance {instance}, seed {seed} became non-finite in channel {channel} at t = {time_s:.2} s"
     )]
-    NonFinite {
-        instance: u8,
-        seed: u64,
-        channel: &'static str,
-        time_s: f64,
-    },
+    NonFinite { instance: u8, seed: u64, channel: &'static str, time_s: f64 },
     /// Writing a dataset file failed.
     #[error("{}: {source}", path.display())]
     Io {
@@ -154,12 +149,7 @@ impl SimRun {
     }
     /// The `[T]` series of channel `c`.
     pub fn channel(&self, c: usize) -> Vec<f32> {
-        self.values
-            .iter()
-            .skip(c)
-            .step_by(N_CHANNELS)
-            .copied()
-            .collect()
+        self.values.iter().skip(c).step_by(N_CHANNELS).copied().collect()
     }
 }
 

@@ -45,11 +45,7 @@ impl Ou {
     pub fn new(sigma: f64, tau: f64, dt: f64, rng: &mut ChaCha8Rng) -> Self {
         let a = (-dt / tau.max(1e-9)).exp();
         let b = sigma * (1.0 - a * a).max(0.0).sqrt();
-        Ou {
-            x: sigma * gauss(rng),
-            a,
-            b,
-        }
+        Ou { x: sigma * gauss(rng), a, b }
     }
     pub fn step(&mut self, rng: &mut ChaCha8Rng) -> f64 {
         self.x = self.a * self.x + self.b * gauss(rng);

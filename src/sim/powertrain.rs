@@ -55,11 +55,8 @@ impl Motor {
         self.current += a * (i_ref - self.current);
         let torque = self.current * p.kt;
         let p_mech = torque * omega;
-        let p_elec = if p_mech >= 0.0 {
-            p_mech / p.efficiency
-        } else {
-            p_mech * p.efficiency
-        } + self.current * self.current * p.r_winding;
+        let p_elec = if p_mech >= 0.0 { p_mech / p.efficiency } else { p_mech * p.efficiency }
+            + self.current * self.current * p.r_winding;
         (torque, p_elec)
     }
 }
@@ -96,15 +93,7 @@ pub struct Battery {
 
 impl Battery {
     pub fn new(p: &BatteryParams, soc: f64, temp_c: f64) -> Self {
-        let mut b = Battery {
-            soc,
-            v_rc: 0.0,
-            temp_c,
-            short_loss: 0.0,
-            voltage: 0.0,
-            current: 0.0,
-            power_limit: None,
-        };
+        let mut b = Battery { soc, v_rc: 0.0, temp_c, short_loss: 0.0, voltage: 0.0, current: 0.0, power_limit: None };
         b.voltage = b.ocv(p);
         b
     }
@@ -158,15 +147,7 @@ mod tests {
     use super::*;
 
     fn bp(short: f64) -> BatteryParams {
-        BatteryParams {
-            capacity_ah: 60.0,
-            r0_25: 0.012,
-            r1: 0.01,
-            tau1: 15.0,
-            c_th: 15_000.0,
-            h_th: 5.0,
-            short,
-        }
+        BatteryParams { capacity_ah: 60.0, r0_25: 0.012, r1: 0.01, tau1: 15.0, c_th: 15_000.0, h_th: 5.0, short }
     }
 
     #[test]

@@ -16,8 +16,7 @@
 use super::SimError;
 use super::noise::{mix64, stream, uniform};
 use super::spec::{
-    CHECKUP_DURATION_S, Defect, DefectKind, Label, N_TRACKS, RunSpec, Season, Split, Trajectory,
-    Weather,
+    CHECKUP_DURATION_S, Defect, DefectKind, Label, N_TRACKS, RunSpec, Season, Split, Trajectory, Weather,
 };
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -164,16 +163,7 @@ impl Builder {
         let g = self.group_label(&c, None);
         for _ in 0..n {
             let w = uniform(&mut self.rng, wear.0, wear.1);
-            self.push(
-                split,
-                Label::Normal,
-                &c,
-                Trajectory::Checkup,
-                CHECKUP_DURATION_S,
-                w,
-                None,
-                &g,
-            );
+            self.push(split, Label::Normal, &c, Trajectory::Checkup, CHECKUP_DURATION_S, w, None, &g);
         }
     }
 
@@ -182,28 +172,11 @@ impl Builder {
         let corner = self.pick(kind.corners());
         let g = self.group_label(&c, Some(kind));
         for j in 0..n {
-            let f = if n > 1 {
-                j as f64 / (n - 1) as f64
-            } else {
-                1.0
-            };
+            let f = if n > 1 { j as f64 / (n - 1) as f64 } else { 1.0 };
             let severity = round3(sev.0 + f * (sev.1 - sev.0));
             let w = uniform(&mut self.rng, 0.1, 0.5);
-            let d = Defect {
-                kind,
-                severity,
-                corner,
-            };
-            self.push(
-                split,
-                Label::Anomalous,
-                &c,
-                Trajectory::Checkup,
-                CHECKUP_DURATION_S,
-                w,
-                Some(d),
-                &g,
-            );
+            let d = Defect { kind, severity, corner };
+            self.push(split, Label::Anomalous, &c, Trajectory::Checkup, CHECKUP_DURATION_S, w, Some(d), &g);
         }
     }
 }
@@ -213,21 +186,12 @@ fn round3(x: f64) -> f64 {
 }
 
 const DRY_WET: &[(Weather, f64)] = &[(Weather::Dry, 0.7), (Weather::Wet, 0.3)];
-const ANY_WEATHER: &[(Weather, f64)] = &[
-    (Weather::Dry, 0.55),
-    (Weather::Wet, 0.3),
-    (Weather::Rain, 0.15),
-];
+const ANY_WEATHER: &[(Weather, f64)] = &[(Weather::Dry, 0.55), (Weather::Wet, 0.3), (Weather::Rain, 0.15)];
 
 /// The run specs of `preset` with dataset seed `seed`, in file order (pretrain, train, knn,
 /// val, test).
 pub fn preset_specs(preset: Preset, seed: u64) -> Vec<RunSpec> {
-    let mut b = Builder {
-        rng: stream(seed, 0x9E5E7),
-        seed,
-        specs: Vec::new(),
-        groups: BTreeMap::new(),
-    };
+    let mut b = Builder { rng: stream(seed, 0x9E5E7), seed, specs: Vec::new(), groups: BTreeMap::new() };
     let small = preset == Preset::Small;
     let n_pre = if small { 20 } else { 250 };
     for _ in 0..n_pre {
@@ -251,11 +215,7 @@ pub fn preset_specs(preset: Preset, seed: u64) -> Vec<RunSpec> {
     let n_knn = if small { 6 } else { 20 };
     let per_group = if small { 3 } else { 5 };
     for g in 0..n_knn / per_group {
-        let mut c = b.cond(
-            &[1],
-            DRY_WET,
-            &[Season::Spring, Season::Summer, Season::Autumn],
-        );
+        let mut c = b.cond(&[1], DRY_WET, &[Season::Spring, Season::Summer, Season::Autumn]);
         c.instance = [1, 3][g % 2];
         b.normal_group(Split::Knn, c, per_group, (0.25, 0.5));
     }
@@ -300,12 +260,7 @@ fn pretrain_run(b: &mut Builder, small: bool) {
     let r = &mut b.rng;
     let (traj, dur) = match kind {
         0 => (Trajectory::Checkup, CHECKUP_DURATION_S),
-        1 => (
-            Trajectory::Straight {
-                v_max_kmh: round3(uniform(r, 30.0, 100.0)),
-            },
-            dur,
-        ),
+        1 => (Trajectory::Straight { v_max_kmh: round3(uniform(r, 30.0, 100.0)) }, dur),
         2 => {
             let radius_m = round3(uniform(r, 15.0, 60.0));
             let a_y = uniform(r, 1.0, 3.5);
@@ -320,22 +275,13 @@ fn pretrain_run(b: &mut Builder, small: bool) {
             },
             dur,
         ),
-        _ => (
-            Trajectory::StopAndGo {
-                v_max_kmh: round3(uniform(r, 20.0, 60.0)),
-            },
-            dur,
-        ),
+        _ => (Trajectory::StopAndGo { v_max_kmh: round3(uniform(r, 20.0, 60.0)) }, dur),
     };
     let wear = uniform(&mut b.rng, 0.0, 0.8);
     let defect = if uniform(&mut b.rng, 0.0, 1.0) < 0.15 {
         let kind = b.pick(DefectKind::ALL);
         let (lo, hi) = kind.severity_range();
-        Some(Defect {
-            kind,
-            severity: round3(uniform(&mut b.rng, lo, hi)),
-            corner: b.pick(kind.corners()),
-        })
+        Some(Defect { kind, severity: round3(uniform(&mut b.rng, lo, hi)), corner: b.pick(kind.corners()) })
     } else {
         None
     };
@@ -344,16 +290,7 @@ fn pretrain_run(b: &mut Builder, small: bool) {
     if !c.target {
         g.push_str("-notarget");
     }
-    b.push(
-        Split::Pretrain,
-        Label::Unknown,
-        &c,
-        traj,
-        dur,
-        wear,
-        defect,
-        &g,
-    );
+    b.push(Split::Pretrain, Label::Unknown, &c, traj, dur, wear, defect, &g);
 }
 
 /// An anomalous test group: defect, severity range, instance, weather, season.
@@ -371,11 +308,7 @@ fn test_split(b: &mut Builder, small: bool) {
     };
     // Normal groups: (instance, weather, season, target).
     let normal: &[(u8, Weather, Season, bool)] = if small {
-        &[
-            (3, Dry, Summer, true),
-            (5, Rain, Autumn, true),
-            (1, Wet, Winter, false),
-        ]
+        &[(3, Dry, Summer, true), (5, Rain, Autumn, true), (1, Wet, Winter, false)]
     } else {
         &[
             (1, Dry, Summer, true),
@@ -431,10 +364,7 @@ mod tests {
     use super::*;
 
     fn count(specs: &[RunSpec], split: Split, label: Label) -> usize {
-        specs
-            .iter()
-            .filter(|s| s.split == split && s.label == label)
-            .count()
+        specs.iter().filter(|s| s.split == split && s.label == label).count()
     }
 
     #[test]
@@ -447,17 +377,10 @@ mod tests {
         assert_eq!(count(&s, Split::Val, Label::Anomalous), 15);
         assert_eq!(count(&s, Split::Test, Label::Normal), 50);
         assert_eq!(count(&s, Split::Test, Label::Anomalous), 50);
-        let pre_def = s
-            .iter()
-            .filter(|r| r.split == Split::Pretrain && r.defect.is_some())
-            .count();
+        let pre_def = s.iter().filter(|r| r.split == Split::Pretrain && r.defect.is_some()).count();
         assert!((25..=50).contains(&pre_def), "{pre_def}");
         let by = |split: Split| -> Vec<u8> {
-            let mut v: Vec<u8> = s
-                .iter()
-                .filter(|r| r.split == split)
-                .map(|r| r.instance)
-                .collect();
+            let mut v: Vec<u8> = s.iter().filter(|r| r.split == split).map(|r| r.instance).collect();
             v.sort();
             v.dedup();
             v
@@ -467,34 +390,16 @@ mod tests {
         assert_eq!(by(Split::Val), vec![1, 2, 3]);
         assert_eq!(by(Split::Test), vec![1, 2, 3, 4, 5]);
         assert_eq!(by(Split::Pretrain), vec![1, 2, 3, 4, 5, 6]);
-        for r in s
-            .iter()
-            .filter(|r| r.split == Split::Val && r.defect.is_some())
-        {
+        for r in s.iter().filter(|r| r.split == Split::Val && r.defect.is_some()) {
             let k = r.defect.unwrap().kind;
             assert!(k == DefectKind::Steering || k == DefectKind::Tire);
         }
-        let test_kinds: std::collections::BTreeSet<_> = s
-            .iter()
-            .filter_map(|r| {
-                (r.split == Split::Test)
-                    .then_some(r.defect.map(|d| d.kind))
-                    .flatten()
-            })
-            .collect();
+        let test_kinds: std::collections::BTreeSet<_> =
+            s.iter().filter_map(|r| (r.split == Split::Test).then_some(r.defect.map(|d| d.kind)).flatten()).collect();
         assert_eq!(test_kinds.len(), 6);
-        assert!(s.iter().any(|r| r.split == Split::Test
-            && r.label == Label::Normal
-            && r.weather == Weather::Rain));
-        assert!(
-            s.iter()
-                .any(|r| r.split == Split::Test && r.label == Label::Normal && !r.target)
-        );
-        assert!(
-            s.iter()
-                .filter(|r| r.split != Split::Pretrain)
-                .all(|r| r.trajectory == Trajectory::Checkup)
-        );
+        assert!(s.iter().any(|r| r.split == Split::Test && r.label == Label::Normal && r.weather == Weather::Rain));
+        assert!(s.iter().any(|r| r.split == Split::Test && r.label == Label::Normal && !r.target));
+        assert!(s.iter().filter(|r| r.split != Split::Pretrain).all(|r| r.trajectory == Trajectory::Checkup));
         assert!(s.iter().all(|r| r.validate().is_ok()));
         let trajs: std::collections::BTreeSet<_> = s.iter().map(|r| r.trajectory.name()).collect();
         assert_eq!(trajs.len(), 5);
@@ -502,14 +407,8 @@ mod tests {
         let seeds: std::collections::BTreeSet<_> = s.iter().map(|r| r.seed).collect();
         assert_eq!(seeds.len(), s.len());
         for r in &s {
-            for q in s
-                .iter()
-                .filter(|q| q.group == r.group && q.split != Split::Pretrain)
-            {
-                assert_eq!(
-                    (q.instance, q.weather, q.season, q.target),
-                    (r.instance, r.weather, r.season, r.target)
-                );
+            for q in s.iter().filter(|q| q.group == r.group && q.split != Split::Pretrain) {
+                assert_eq!((q.instance, q.weather, q.season, q.target), (r.instance, r.weather, r.season, r.target));
             }
         }
     }
@@ -519,17 +418,10 @@ mod tests {
         let s = preset_specs(Preset::Small, 1);
         assert_eq!(s.len(), 20 + 12 + 6 + 10 + 24);
         assert_eq!(count(&s, Split::Test, Label::Anomalous), 12);
-        let kinds: std::collections::BTreeSet<_> = s
-            .iter()
-            .filter(|r| r.split == Split::Test)
-            .filter_map(|r| r.defect.map(|d| d.kind))
-            .collect();
+        let kinds: std::collections::BTreeSet<_> =
+            s.iter().filter(|r| r.split == Split::Test).filter_map(|r| r.defect.map(|d| d.kind)).collect();
         assert_eq!(kinds.len(), 6);
-        assert!(
-            s.iter()
-                .filter(|r| r.split == Split::Pretrain)
-                .all(|r| r.duration_s <= 25.0)
-        );
+        assert!(s.iter().filter(|r| r.split == Split::Pretrain).all(|r| r.duration_s <= 25.0));
         assert_eq!(s, preset_specs(Preset::Small, 1));
         assert_ne!(s, preset_specs(Preset::Small, 2));
         assert!("huge".parse::<Preset>().is_err());

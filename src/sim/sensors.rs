@@ -21,11 +21,7 @@ pub struct WheelEncoder {
 
 impl WheelEncoder {
     pub fn new(cpr: f64, r_cfg: f64, theta0: f64) -> Self {
-        WheelEncoder {
-            cpr,
-            r_cfg,
-            last: (theta0 * cpr / std::f64::consts::TAU).floor() as i64,
-        }
+        WheelEncoder { cpr, r_cfg, last: (theta0 * cpr / std::f64::consts::TAU).floor() as i64 }
     }
     /// Speed over the last `dt` from the wheel's rotation angle `theta` (rad), m/s.
     pub fn measure(&mut self, theta: f64, dt: f64) -> f64 {
@@ -120,13 +116,7 @@ pub struct Imu {
 
 impl Imu {
     pub fn new(bias: [f64; 4], noise: [f64; 4], corner_hz: f64) -> Self {
-        Imu {
-            lp: [0.0; 4],
-            bias,
-            noise,
-            corner_hz,
-            init: false,
-        }
+        Imu { lp: [0.0; 4], bias, noise, corner_hz, init: false }
     }
     /// Feeds the true values at the internal (sub-step) rate.
     pub fn integrate(&mut self, dt: f64, truth: [f64; 4]) {
@@ -168,10 +158,7 @@ mod tests {
         }
         let mean = sum / 100.0;
         assert!((mean / 10.0 - 0.045 / 0.0445).abs() < 2e-3, "{mean}");
-        assert!(
-            levels.len() <= 3,
-            "quantised to the count resolution: {levels:?}"
-        );
+        assert!(levels.len() <= 3, "quantised to the count resolution: {levels:?}");
     }
 
     #[test]

@@ -146,11 +146,7 @@ pub enum Trajectory {
     /// Drive on a circle of `radius_m` at `v_kmh`.
     Circle { radius_m: f64, v_kmh: f64 },
     /// Sinusoidal slalom with half-period `spacing_m` (cone distance) and `amplitude_m`.
-    Slalom {
-        v_kmh: f64,
-        spacing_m: f64,
-        amplitude_m: f64,
-    },
+    Slalom { v_kmh: f64, spacing_m: f64, amplitude_m: f64 },
     /// Repeated accelerate / brake-to-standstill cycles up to `v_max_kmh`.
     StopAndGo { v_max_kmh: f64 },
 }
@@ -231,19 +227,12 @@ impl RunSpec {
 
     /// Checks that every field is inside the range the simulator models.
     pub fn validate(&self) -> Result<(), SimError> {
-        let bad =
-            |field: &'static str, reason: String| Err(SimError::InvalidSpec { field, reason });
+        let bad = |field: &'static str, reason: String| Err(SimError::InvalidSpec { field, reason });
         if !(1..=N_INSTANCES).contains(&self.instance) {
-            return bad(
-                "instance",
-                format!("{} is not in 1..={N_INSTANCES}", self.instance),
-            );
+            return bad("instance", format!("{} is not in 1..={N_INSTANCES}", self.instance));
         }
         if !(self.duration_s.is_finite() && (1.0..=600.0).contains(&self.duration_s)) {
-            return bad(
-                "duration_s",
-                format!("{} is not in 1..=600 s", self.duration_s),
-            );
+            return bad("duration_s", format!("{} is not in 1..=600 s", self.duration_s));
         }
         if !(self.wear.is_finite() && (0.0..=1.0).contains(&self.wear)) {
             return bad("wear", format!("{} is not in 0..=1", self.wear));
@@ -254,16 +243,10 @@ impl RunSpec {
         if let Some(d) = &self.defect {
             let lim = d.kind.severity_limit();
             if !(d.severity.is_finite() && d.severity >= 0.0 && d.severity <= lim) {
-                return bad(
-                    "severity",
-                    format!("{} for {} is not in 0..={lim}", d.severity, d.kind),
-                );
+                return bad("severity", format!("{} for {} is not in 0..={lim}", d.severity, d.kind));
             }
             if !d.kind.corners().contains(&d.corner) && d.kind.corners().len() > 1 {
-                return bad(
-                    "corner",
-                    format!("{} cannot carry a {} defect", d.corner, d.kind),
-                );
+                return bad("corner", format!("{} cannot carry a {} defect", d.corner, d.kind));
             }
         }
         let finite_pos = |v: f64| v.is_finite() && v > 0.0;
@@ -271,28 +254,18 @@ impl RunSpec {
             Trajectory::Checkup => {}
             Trajectory::Straight { v_max_kmh } | Trajectory::StopAndGo { v_max_kmh } => {
                 if !(finite_pos(v_max_kmh) && v_max_kmh <= 110.0) {
-                    return bad(
-                        "trajectory",
-                        format!("v_max_kmh {v_max_kmh} is not in (0, 110]"),
-                    );
+                    return bad("trajectory", format!("v_max_kmh {v_max_kmh} is not in (0, 110]"));
                 }
             }
             Trajectory::Circle { radius_m, v_kmh } => {
-                if !(finite_pos(v_kmh) && v_kmh <= 80.0 && radius_m.is_finite() && radius_m >= 8.0)
-                {
+                if !(finite_pos(v_kmh) && v_kmh <= 80.0 && radius_m.is_finite() && radius_m >= 8.0) {
                     return bad(
                         "trajectory",
-                        format!(
-                            "circle radius {radius_m} m / {v_kmh} km/h outside radius >= 8, 0 < v <= 80"
-                        ),
+                        format!("circle radius {radius_m} m / {v_kmh} km/h outside radius >= 8, 0 < v <= 80"),
                     );
                 }
             }
-            Trajectory::Slalom {
-                v_kmh,
-                spacing_m,
-                amplitude_m,
-            } => {
+            Trajectory::Slalom { v_kmh, spacing_m, amplitude_m } => {
                 if !(finite_pos(v_kmh)
                     && v_kmh <= 70.0
                     && spacing_m.is_finite()
@@ -341,24 +314,13 @@ mod tests {
         s.duration_s = f64::NAN;
         assert!(s.validate().is_err());
         let mut s = ok.clone();
-        s.defect = Some(Defect {
-            kind: DefectKind::Damper,
-            severity: 1.5,
-            corner: Corner::Fl,
-        });
+        s.defect = Some(Defect { kind: DefectKind::Damper, severity: 1.5, corner: Corner::Fl });
         assert!(s.validate().unwrap_err().to_string().contains("severity"));
         let mut s = ok.clone();
-        s.defect = Some(Defect {
-            kind: DefectKind::RearWss,
-            severity: 3.0,
-            corner: Corner::Fl,
-        });
+        s.defect = Some(Defect { kind: DefectKind::RearWss, severity: 3.0, corner: Corner::Fl });
         assert!(s.validate().unwrap_err().to_string().contains("corner"));
         let mut s = ok;
-        s.trajectory = Trajectory::Circle {
-            radius_m: 2.0,
-            v_kmh: 30.0,
-        };
+        s.trajectory = Trajectory::Circle { radius_m: 2.0, v_kmh: 30.0 };
         assert!(s.validate().is_err());
     }
 }

@@ -64,9 +64,8 @@ impl Steering {
         };
         self.wheel = wheel;
         let sign_v = (vel / 0.02).clamp(-1.0, 1.0);
-        self.current = -transmitted * p.amps_per_nm
-            + p.amps_friction * sign_v
-            + p.amps_per_acc * acc.clamp(-200.0, 200.0);
+        self.current =
+            -transmitted * p.amps_per_nm + p.amps_friction * sign_v + p.amps_per_acc * acc.clamp(-200.0, 200.0);
     }
 }
 
@@ -105,12 +104,7 @@ mod tests {
         for _ in 0..500 {
             s.step(&p, 0.001, 0.02, -5.0, 10.0);
         }
-        assert!(
-            (s.servo - s.wheel - 0.007).abs() < 1e-6,
-            "{} {}",
-            s.servo,
-            s.wheel
-        );
+        assert!((s.servo - s.wheel - 0.007).abs() < 1e-6, "{} {}", s.servo, s.wheel);
         // Without play the wheel follows exactly.
         let q = params(0.0);
         let mut t = Steering::default();

@@ -39,15 +39,7 @@ impl QuarterCar {
     /// Advances by `dt` (semi-implicit Euler, stable for dt well below 2/omega_wheel-hop) with
     /// road input `z_r`, `zr_dot`, static wheel load `fz_static` and extra body force `f_body`.
     /// Returns the wheel load, N (zero when the wheel lifts off).
-    pub fn step(
-        &mut self,
-        p: &QuarterCarParams,
-        dt: f64,
-        z_r: f64,
-        zr_dot: f64,
-        fz_static: f64,
-        f_body: f64,
-    ) -> f64 {
+    pub fn step(&mut self, p: &QuarterCarParams, dt: f64, z_r: f64, zr_dot: f64, fz_static: f64, f_body: f64) -> f64 {
         let f_susp = p.k_s * (self.z_s - self.z_u) + p.c_s * (self.v_s - self.v_u);
         let f_tire_dyn = (p.k_t * (z_r - self.z_u) + p.c_t * (zr_dot - self.v_u)).max(-fz_static);
         self.a_s = (-f_susp + f_body) / p.m_s;
@@ -65,14 +57,7 @@ mod tests {
     use super::*;
 
     fn params(c_s: f64) -> QuarterCarParams {
-        QuarterCarParams {
-            m_s: 88.0,
-            m_u: 5.0,
-            k_s: 60_000.0,
-            k_t: 200_000.0,
-            c_s,
-            c_t: 80.0,
-        }
+        QuarterCarParams { m_s: 88.0, m_u: 5.0, k_s: 60_000.0, k_t: 200_000.0, c_s, c_t: 80.0 }
     }
 
     /// Steps a corner after a 1 kN downward body force step and returns (settled wheel load

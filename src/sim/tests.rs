@@ -14,22 +14,13 @@ fn sim(spec: &RunSpec) -> SimRun {
 fn with_defect(base: &RunSpec, kind: DefectKind, severity: f64, corner: Corner) -> RunSpec {
     let mut s = base.clone();
     s.label = Label::Anomalous;
-    s.defect = Some(Defect {
-        kind,
-        severity,
-        corner,
-    });
+    s.defect = Some(Defect { kind, severity, corner });
     s
 }
 
 /// `[T]` channel `c` as f64 over `t0..t1` seconds.
 fn win(run: &SimRun, c: usize, t0: f64, t1: f64) -> Vec<f64> {
-    run.time
-        .iter()
-        .zip(run.channel(c))
-        .filter(|(t, _)| **t >= t0 && **t < t1)
-        .map(|(_, v)| v as f64)
-        .collect()
+    run.time.iter().zip(run.channel(c)).filter(|(t, _)| **t >= t0 && **t < t1).map(|(_, v)| v as f64).collect()
 }
 
 fn mean(x: &[f64]) -> f64 {
@@ -53,13 +44,7 @@ fn changes(a: &SimRun, b: &SimRun) -> Vec<f64> {
     (0..N_CHANNELS)
         .map(|c| {
             let (x, y) = (a.channel(c), b.channel(c));
-            let rms = (x
-                .iter()
-                .zip(&y)
-                .map(|(p, q)| ((p - q) as f64).powi(2))
-                .sum::<f64>()
-                / x.len() as f64)
-                .sqrt();
+            let rms = (x.iter().zip(&y).map(|(p, q)| ((p - q) as f64).powi(2)).sum::<f64>() / x.len() as f64).sqrt();
             let xs: Vec<f64> = x.iter().map(|v| *v as f64).collect();
             rms / (std(&xs) + 10f64.powi(-(CHANNELS[c].decimals as i32)))
         })
@@ -71,24 +56,13 @@ fn changes(a: &SimRun, b: &SimRun) -> Vec<f64> {
 /// others.
 fn assert_signature(normal: &SimRun, defect: &SimRun, named: &[usize], factor: f64, what: &str) {
     let ch = changes(normal, defect);
-    let top = (0..N_CHANNELS)
-        .max_by(|&i, &j| ch[i].total_cmp(&ch[j]))
-        .unwrap();
+    let top = (0..N_CHANNELS).max_by(|&i, &j| ch[i].total_cmp(&ch[j])).unwrap();
     let named_mean = named.iter().map(|&i| ch[i]).sum::<f64>() / named.len() as f64;
-    let mut others: Vec<f64> = (0..N_CHANNELS)
-        .filter(|i| !named.contains(i))
-        .map(|i| ch[i])
-        .collect();
+    let mut others: Vec<f64> = (0..N_CHANNELS).filter(|i| !named.contains(i)).map(|i| ch[i]).collect();
     others.sort_by(f64::total_cmp);
     let median = others[others.len() / 2];
-    let report: Vec<String> = (0..N_CHANNELS)
-        .map(|i| format!("{}={:.3}", CHANNELS[i].name, ch[i]))
-        .collect();
-    assert!(
-        named.contains(&top),
-        "{what}: top channel {} not named; {report:?}",
-        CHANNELS[top].name
-    );
+    let report: Vec<String> = (0..N_CHANNELS).map(|i| format!("{}={:.3}", CHANNELS[i].name, ch[i])).collect();
+    assert!(named.contains(&top), "{what}: top channel {} not named; {report:?}", CHANNELS[top].name);
     assert!(
         named_mean > factor * median.max(1e-3),
         "{what}: named {named_mean:.3} vs others' median {median:.3}; {report:?}"
@@ -115,11 +89,7 @@ fn steering_play_shows_in_servo_vs_wheel_and_lateral_motion() {
         let servo = win(r, idx::STEER_SERVO_POS, 2.0, 22.0);
         let wheel = win(r, idx::STEER_ANGLE, 2.0, 22.0);
         let d: Vec<f64> = servo.iter().zip(&wheel).map(|(s, w)| s - w).collect();
-        (
-            std(&d),
-            std(&win(r, idx::PATH_DEV, 2.0, 22.0)),
-            hf(&win(r, idx::YAW_RATE, 2.0, 22.0)),
-        )
+        (std(&d), std(&win(r, idx::PATH_DEV, 2.0, 22.0)), hf(&win(r, idx::YAW_RATE, 2.0, 22.0)))
     };
     let (d0, p0, _) = metric(&n);
     let mut disc = vec![d0];
@@ -179,18 +149,9 @@ fn worn_tire_ripples_that_wheel_and_vertical_acceleration() {
         slip.push(m.1);
         az.push(m.2);
         // The other front wheel is not touched.
-        assert!(
-            (m.3 - m0.3).abs() < 0.2 * m0.3,
-            "other wheel {m:?} vs {m0:?}"
-        );
+        assert!((m.3 - m0.3).abs() < 0.2 * m0.3, "other wheel {m:?} vs {m0:?}");
         if sev == 1.6 {
-            assert_signature(
-                &n,
-                &r,
-                &[idx::WHEEL_SPEED_FR, idx::SLIP_FR, idx::ACCEL_Z],
-                5.0,
-                "tire",
-            );
+            assert_signature(&n, &r, &[idx::WHEEL_SPEED_FR, idx::SLIP_FR, idx::ACCEL_Z], 5.0, "tire");
         }
     }
     assert_increasing(&wheel, "wheel speed ripple");
@@ -222,13 +183,7 @@ fn weak_damper_raises_that_wheels_slip_under_braking_and_vertical_motion() {
         if sev == 0.95 {
             // That wheel's slip moves more than its neighbour's.
             assert!(m.0 - m0.0 > 2.0 * (m.2 - m0.2).abs(), "{m:?} vs {m0:?}");
-            assert_signature(
-                &n,
-                &r,
-                &[idx::SLIP_RL, idx::ACCEL_Z, idx::WHEEL_SPEED_RL],
-                1.5,
-                "damper",
-            );
+            assert_signature(&n, &r, &[idx::SLIP_RL, idx::ACCEL_Z, idx::WHEEL_SPEED_RL], 1.5, "damper");
         }
     }
     assert_increasing(&slip, "slip under braking");
@@ -244,34 +199,18 @@ fn rear_sensor_drift_moves_only_that_sensor() {
         let r = sim(&with_defect(&b, DefectKind::RearWss, sev, Corner::Rr));
         let x = win(&n, idx::WHEEL_SPEED_RR, 12.0, 19.0);
         let y = win(&r, idx::WHEEL_SPEED_RR, 12.0, 19.0);
-        dev.push(mean(
-            &x.iter()
-                .zip(&y)
-                .map(|(a, b)| (a - b).abs())
-                .collect::<Vec<_>>(),
-        ));
+        dev.push(mean(&x.iter().zip(&y).map(|(a, b)| (a - b).abs()).collect::<Vec<_>>()));
         let ch = changes(&n, &r);
         // A sensor fault changes no physics, except that a large drift can trip the traction
         // control, which then acts on the real vehicle.
         if sev <= 4.0 {
             for c in 0..N_CHANNELS {
                 if c != idx::WHEEL_SPEED_RR && c != idx::SLIP_RR {
-                    assert!(
-                        ch[c] < 0.05,
-                        "rear_wss {sev} moved {}: {}",
-                        CHANNELS[c].name,
-                        ch[c]
-                    );
+                    assert!(ch[c] < 0.05, "rear_wss {sev} moved {}: {}", CHANNELS[c].name, ch[c]);
                 }
             }
         }
-        assert_signature(
-            &n,
-            &r,
-            &[idx::WHEEL_SPEED_RR, idx::SLIP_RR],
-            5.0,
-            "rear_wss",
-        );
+        assert_signature(&n, &r, &[idx::WHEEL_SPEED_RR, idx::SLIP_RR], 5.0, "rear_wss");
         assert!(ch[idx::SLIP_RR] > 0.3, "{}", ch[idx::SLIP_RR]);
     }
     assert_increasing(&dev, "rear sensor drift");
@@ -287,24 +226,10 @@ fn loose_front_sensor_gives_dropouts_and_spikes_on_that_sensor() {
         let r = sim(&with_defect(&b, DefectKind::FrontWss, sev, Corner::Fl));
         let x = n.channel(idx::WHEEL_SPEED_FL);
         let y = r.channel(idx::WHEEL_SPEED_FL);
-        bad.push(
-            x.iter()
-                .zip(&y)
-                .filter(|(a, b)| (*a - *b).abs() > 0.15)
-                .count(),
-        );
-        assert_signature(
-            &n,
-            &r,
-            &[idx::WHEEL_SPEED_FL, idx::SLIP_FL],
-            5.0,
-            "front_wss",
-        );
+        bad.push(x.iter().zip(&y).filter(|(a, b)| (*a - *b).abs() > 0.15).count());
+        assert_signature(&n, &r, &[idx::WHEEL_SPEED_FL, idx::SLIP_FL], 5.0, "front_wss");
         if sev == 1.0 {
-            assert!(
-                y.iter().zip(&x).any(|(a, b)| *a == 0.0 && *b > 5.0),
-                "no dropout at full looseness"
-            );
+            assert!(y.iter().zip(&x).any(|(a, b)| *a == 0.0 && *b > 5.0), "no dropout at full looseness");
         }
     }
     let bf: Vec<f64> = bad.iter().map(|&b| b as f64).collect();
@@ -329,13 +254,7 @@ fn shorted_cell_lowers_voltage_and_sags_more_under_load() {
         let (v, s) = metric(&r);
         offset.push(v0 - v);
         sag.push(s);
-        assert_signature(
-            &n,
-            &r,
-            &[idx::BATTERY_V, idx::BATTERY_I, idx::BATTERY_T],
-            5.0,
-            "battery",
-        );
+        assert_signature(&n, &r, &[idx::BATTERY_V, idx::BATTERY_I, idx::BATTERY_T], 5.0, "battery");
     }
     assert_increasing(&offset, "voltage offset");
     assert_increasing(&sag, "sag under load");
@@ -349,8 +268,7 @@ fn normal_variability_across_instances_weather_seasons_and_target() {
     // radii; it differs between robots more than between runs of one robot.
     let ratio = |inst: u8, seed: u64| {
         let r = sim(&base(inst, seed));
-        mean(&win(&r, idx::WHEEL_SPEED_FL, 14.0, 18.0))
-            / mean(&win(&r, idx::WHEEL_SPEED_RL, 14.0, 18.0))
+        mean(&win(&r, idx::WHEEL_SPEED_FL, 14.0, 18.0)) / mean(&win(&r, idx::WHEEL_SPEED_RL, 14.0, 18.0))
     };
     let between: Vec<f64> = (1..=6).map(|i| ratio(i, 21)).collect();
     let within: Vec<f64> = (0..4).map(|s| ratio(3, 30 + s)).collect();
@@ -362,12 +280,7 @@ fn normal_variability_across_instances_weather_seasons_and_target() {
         s.weather = w;
         let r = sim(&s);
         (idx::SLIP_FL..=idx::SLIP_RR)
-            .map(|c| {
-                -win(&r, c, 19.0, 22.0)
-                    .iter()
-                    .cloned()
-                    .fold(f64::MAX, f64::min)
-            })
+            .map(|c| -win(&r, c, 19.0, 22.0).iter().cloned().fold(f64::MAX, f64::min))
             .fold(0.0, f64::max)
     };
     let (dry, rain) = (brake_slip(Weather::Dry), brake_slip(Weather::Rain));
@@ -393,12 +306,7 @@ fn normal_variability_across_instances_weather_seasons_and_target() {
         s.target = target;
         mean(&win(&sim(&s), idx::MOTOR_I_RL, 14.0, 18.0))
     };
-    assert!(
-        cruise(false) < 0.6 * cruise(true),
-        "{} {}",
-        cruise(false),
-        cruise(true)
-    );
+    assert!(cruise(false) < 0.6 * cruise(true), "{} {}", cruise(false), cruise(true));
 }
 
 #[test]
@@ -408,21 +316,14 @@ fn physics_stays_finite_for_random_specs() {
         let kind = DefectKind::ALL[rng.random_range(0..6)];
         let trajectory = match rng.random_range(0..5) {
             0 => Trajectory::Checkup,
-            1 => Trajectory::Straight {
-                v_max_kmh: uniform(&mut rng, 5.0, 110.0),
-            },
-            2 => Trajectory::Circle {
-                radius_m: uniform(&mut rng, 8.0, 80.0),
-                v_kmh: uniform(&mut rng, 5.0, 80.0),
-            },
+            1 => Trajectory::Straight { v_max_kmh: uniform(&mut rng, 5.0, 110.0) },
+            2 => Trajectory::Circle { radius_m: uniform(&mut rng, 8.0, 80.0), v_kmh: uniform(&mut rng, 5.0, 80.0) },
             3 => Trajectory::Slalom {
                 v_kmh: uniform(&mut rng, 5.0, 70.0),
                 spacing_m: uniform(&mut rng, 8.0, 40.0),
                 amplitude_m: uniform(&mut rng, 0.0, 3.0),
             },
-            _ => Trajectory::StopAndGo {
-                v_max_kmh: uniform(&mut rng, 5.0, 110.0),
-            },
+            _ => Trajectory::StopAndGo { v_max_kmh: uniform(&mut rng, 5.0, 110.0) },
         };
         let spec = RunSpec {
             split: Split::Pretrain,
@@ -446,11 +347,7 @@ fn physics_stays_finite_for_random_specs() {
         let r = simulate(&spec).unwrap_or_else(|e| panic!("{spec:?}: {e}"));
         assert_eq!(r.values.len(), spec.n_steps() * N_CHANNELS);
         assert!(r.values.iter().all(|v| v.is_finite()), "{spec:?}");
-        let vmax = r
-            .channel(idx::GPS_VEL_LON)
-            .iter()
-            .cloned()
-            .fold(0.0f32, f32::max);
+        let vmax = r.channel(idx::GPS_VEL_LON).iter().cloned().fold(0.0f32, f32::max);
         assert!(vmax < 40.0, "{spec:?}: {vmax}");
     }
     let mut bad = RunSpec::checkup(1, 1);
@@ -460,11 +357,8 @@ fn physics_stays_finite_for_random_specs() {
 
 #[test]
 fn datasets_are_byte_identical_per_seed_and_files_match_memory() {
-    let specs: Vec<RunSpec> = preset_specs(Preset::Small, 5)
-        .into_iter()
-        .filter(|s| s.split == Split::Val)
-        .take(3)
-        .collect();
+    let specs: Vec<RunSpec> =
+        preset_specs(Preset::Small, 5).into_iter().filter(|s| s.split == Split::Val).take(3).collect();
     let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
     let calls = std::cell::Cell::new(0);
     let sa = write_runs(&specs, a.path(), &|d, t| {
@@ -476,25 +370,14 @@ fn datasets_are_byte_identical_per_seed_and_files_match_memory() {
     write_runs(&specs, b.path(), &|_, _| {}).unwrap();
     assert_eq!(sa.runs, 3);
     let read = |d: &std::path::Path, f: &str| std::fs::read(d.join(f)).unwrap();
-    assert_eq!(
-        read(a.path(), "manifest.csv"),
-        read(b.path(), "manifest.csv")
-    );
+    assert_eq!(read(a.path(), "manifest.csv"), read(b.path(), "manifest.csv"));
     for k in 0..3 {
         let f = format!("runs/val_{k:03}.csv");
         assert_eq!(read(a.path(), &f), read(b.path(), &f), "{f}");
     }
     let manifest = String::from_utf8(read(a.path(), "manifest.csv")).unwrap();
-    assert!(manifest.starts_with(
-        "path,split,label,instance,defect,severity,trajectory,weather,season,target,group"
-    ));
-    assert!(
-        manifest
-            .lines()
-            .nth(1)
-            .unwrap()
-            .starts_with("runs/val_000.csv,val,normal,")
-    );
+    assert!(manifest.starts_with("path,split,label,instance,defect,severity,trajectory,weather,season,target,group"));
+    assert!(manifest.lines().nth(1).unwrap().starts_with("runs/val_000.csv,val,normal,"));
     // The file holds exactly the in-memory values.
     let mem = sim(&specs[0]);
     let text = String::from_utf8(read(a.path(), "runs/val_000.csv")).unwrap();
@@ -506,11 +389,7 @@ fn datasets_are_byte_identical_per_seed_and_files_match_memory() {
         let f: Vec<&str> = line.split(',').collect();
         assert_eq!(f[0].parse::<f64>().unwrap(), mem.time[k]);
         for c in 0..N_CHANNELS {
-            assert_eq!(
-                f[c + 1].parse::<f32>().unwrap(),
-                mem.values[k * N_CHANNELS + c],
-                "row {k} col {c}"
-            );
+            assert_eq!(f[c + 1].parse::<f32>().unwrap(), mem.values[k * N_CHANNELS + c], "row {k} col {c}");
         }
     }
     assert_eq!(mem.time[1], 0.01);
@@ -535,11 +414,7 @@ fn stats_knn_baseline_is_informative_but_far_from_perfect_on_a_small_set() {
         .collect();
     let b = StatsKnn::fit(&refs, N_CHANNELS, 5).unwrap();
     let (mut scores, mut labels) = (Vec::new(), Vec::new());
-    for (s, r) in specs
-        .iter()
-        .zip(&runs)
-        .filter(|(s, _)| s.split == Split::Test)
-    {
+    for (s, r) in specs.iter().zip(&runs).filter(|(s, _)| s.split == Split::Test) {
         scores.push(b.score(&r.values).unwrap());
         labels.push(s.label == Label::Anomalous);
     }
@@ -562,11 +437,7 @@ fn paper_preset_baseline_auroc_is_below_0_9() {
         .collect();
     let b = StatsKnn::fit(&refs, N_CHANNELS, 5).unwrap();
     let (mut scores, mut labels) = (Vec::new(), Vec::new());
-    for (s, r) in specs
-        .iter()
-        .zip(&runs)
-        .filter(|(s, _)| s.split == Split::Test)
-    {
+    for (s, r) in specs.iter().zip(&runs).filter(|(s, _)| s.split == Split::Test) {
         scores.push(b.score(&r.values).unwrap());
         labels.push(s.label == Label::Anomalous);
     }

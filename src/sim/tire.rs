@@ -55,28 +55,15 @@ pub fn tire_force(p: &TireParams, vx: f64, vy: f64, v_circ: f64, fz: f64) -> Tir
     let sy = cky * tan_a / grip;
     let s = sx.hypot(sy);
     // f(s)/s, with its limit 1 at s -> 0.
-    let ratio = if s < 1e-9 {
-        1.0
-    } else {
-        (SHAPE_C * (s / SHAPE_C).atan()).sin() / s
-    };
-    TireForce {
-        fx: grip * sx * ratio,
-        fy: -grip * sy * ratio,
-        kx_secant: ckx * ratio,
-        v_den,
-    }
+    let ratio = if s < 1e-9 { 1.0 } else { (SHAPE_C * (s / SHAPE_C).atan()).sin() / s };
+    TireForce { fx: grip * sx * ratio, fy: -grip * sy * ratio, kx_secant: ckx * ratio, v_den }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    const P: TireParams = TireParams {
-        cx: 20.0,
-        cy: 12.0,
-        mu: 0.9,
-    };
+    const P: TireParams = TireParams { cx: 20.0, cy: 12.0, mu: 0.9 };
 
     #[test]
     fn linear_at_small_slip_and_saturating_at_large() {
@@ -86,15 +73,10 @@ mod tests {
         assert!((f.fx - lin).abs() / lin < 0.01, "{} vs {lin}", f.fx);
         // Locked wheel: force opposes motion and stays below the friction limit.
         let locked = tire_force(&P, 10.0, 0.0, 0.0, fz);
-        assert!(
-            locked.fx < -0.7 * 0.9 * fz && locked.fx > -0.9 * fz,
-            "{}",
-            locked.fx
-        );
+        assert!(locked.fx < -0.7 * 0.9 * fz && locked.fx > -0.9 * fz, "{}", locked.fx);
         // The peak lies between.
-        let peak = (1..100)
-            .map(|k| -tire_force(&P, 10.0, 0.0, 10.0 * (1.0 - k as f64 / 100.0), fz).fx)
-            .fold(0.0, f64::max);
+        let peak =
+            (1..100).map(|k| -tire_force(&P, 10.0, 0.0, 10.0 * (1.0 - k as f64 / 100.0), fz).fx).fold(0.0, f64::max);
         assert!(peak > -locked.fx && peak <= 0.9 * fz + 1e-9);
     }
 
@@ -110,11 +92,7 @@ mod tests {
 
     #[test]
     fn finite_at_standstill_and_zero_load() {
-        for (vx, vy, vc, fz) in [
-            (0.0, 0.0, 0.0, 900.0),
-            (0.0, 0.1, 0.0, 0.0),
-            (1e-12, 0.0, 5.0, -3.0),
-        ] {
+        for (vx, vy, vc, fz) in [(0.0, 0.0, 0.0, 900.0), (0.0, 0.1, 0.0, 0.0), (1e-12, 0.0, 5.0, -3.0)] {
             let f = tire_force(&P, vx, vy, vc, fz);
             assert!(f.fx.is_finite() && f.fy.is_finite() && f.kx_secant >= 0.0);
         }

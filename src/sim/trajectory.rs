@@ -48,12 +48,7 @@ impl Path {
             .map(|k| {
                 let (a, b) = if k + 1 < n { (k, k + 1) } else { (k - 1, k) };
                 let psi = (xy[b].1 - xy[a].1).atan2(xy[b].0 - xy[a].0);
-                PathPoint {
-                    x: xy[k].0,
-                    y: xy[k].1,
-                    psi,
-                    kappa: 0.0,
-                }
+                PathPoint { x: xy[k].0, y: xy[k].1, psi, kappa: 0.0 }
             })
             .collect();
         // Unwrap headings so that curvature is a plain difference.
@@ -113,12 +108,7 @@ impl Path {
         let psi = a.psi + t * (b.psi - a.psi);
         let (px, py) = (a.x + t * (b.x - a.x), a.y + t * (b.y - a.y));
         let lateral = -(x - px) * psi.sin() + (y - py) * psi.cos();
-        Projection {
-            s: (i as f64 + t) * self.ds,
-            lateral,
-            psi,
-            seg: i,
-        }
+        Projection { s: (i as f64 + t) * self.ds, lateral, psi, seg: i }
     }
 }
 
@@ -158,11 +148,7 @@ fn speed_profile(phases: &[Phase], n: usize) -> Vec<f64> {
                     if raw.len() >= n {
                         break 'outer;
                     }
-                    v = if to > v {
-                        (v + a * SAMPLE_DT).min(to)
-                    } else {
-                        (v - a * SAMPLE_DT).max(to)
-                    };
+                    v = if to > v { (v + a * SAMPLE_DT).min(to) } else { (v - a * SAMPLE_DT).max(to) };
                     raw.push(v);
                 }
             }
@@ -211,10 +197,7 @@ pub fn plan(traj: &Trajectory, n: usize, rng: &mut ChaCha8Rng) -> Plan {
                     Phase::Hold(start),
                     Phase::Ramp { to: v, accel: acc },
                     Phase::Hold(hold),
-                    Phase::Ramp {
-                        to: 0.0,
-                        accel: 5.0,
-                    },
+                    Phase::Ramp { to: 0.0, accel: 5.0 },
                 ],
                 Box::new(move |s: f64| {
                     let u = ((s - lc0) / lc_len).clamp(0.0, 1.0);
@@ -236,10 +219,7 @@ pub fn plan(traj: &Trajectory, n: usize, rng: &mut ChaCha8Rng) -> Plan {
                     Phase::Hold(start),
                     Phase::Ramp { to: v, accel: acc },
                     Phase::Hold(hold),
-                    Phase::Ramp {
-                        to: 0.0,
-                        accel: dec,
-                    },
+                    Phase::Ramp { to: 0.0, accel: dec },
                 ],
                 Box::new(|s: f64| (s, 0.0)),
             )
@@ -256,10 +236,7 @@ pub fn plan(traj: &Trajectory, n: usize, rng: &mut ChaCha8Rng) -> Plan {
                     Phase::Hold(start),
                     Phase::Ramp { to: v, accel: acc },
                     Phase::Hold(hold),
-                    Phase::Ramp {
-                        to: 0.0,
-                        accel: 3.0,
-                    },
+                    Phase::Ramp { to: 0.0, accel: 3.0 },
                 ],
                 Box::new(move |s: f64| {
                     // 10 m straight run-in, then the circle.
@@ -272,11 +249,7 @@ pub fn plan(traj: &Trajectory, n: usize, rng: &mut ChaCha8Rng) -> Plan {
                 }),
             )
         }
-        Trajectory::Slalom {
-            v_kmh,
-            spacing_m,
-            amplitude_m,
-        } => {
+        Trajectory::Slalom { v_kmh, spacing_m, amplitude_m } => {
             let acc = uniform(rng, 1.5, 2.5);
             let v = v_kmh * kmh;
             let start = uniform(rng, 0.5, 1.5);
@@ -287,18 +260,12 @@ pub fn plan(traj: &Trajectory, n: usize, rng: &mut ChaCha8Rng) -> Plan {
                     Phase::Hold(start),
                     Phase::Ramp { to: v, accel: acc },
                     Phase::Hold(hold),
-                    Phase::Ramp {
-                        to: 0.0,
-                        accel: 4.0,
-                    },
+                    Phase::Ramp { to: 0.0, accel: 4.0 },
                 ],
                 Box::new(move |s: f64| {
                     let u = (s - run_in).max(0.0);
                     let fade = (u / spacing_m).min(1.0);
-                    (
-                        s,
-                        fade * amplitude_m * (std::f64::consts::PI * u / spacing_m).sin(),
-                    )
+                    (s, fade * amplitude_m * (std::f64::consts::PI * u / spacing_m).sin())
                 }),
             )
         }
@@ -313,10 +280,7 @@ pub fn plan(traj: &Trajectory, n: usize, rng: &mut ChaCha8Rng) -> Plan {
                 let stand = uniform(rng, 1.0, 3.0);
                 phases.push(Phase::Ramp { to: v, accel: acc });
                 phases.push(Phase::Hold(hold));
-                phases.push(Phase::Ramp {
-                    to: 0.0,
-                    accel: dec,
-                });
+                phases.push(Phase::Ramp { to: 0.0, accel: dec });
                 phases.push(Phase::Hold(stand));
                 t += v / acc + hold + v / dec + stand;
             }
@@ -333,19 +297,11 @@ pub fn plan(traj: &Trajectory, n: usize, rng: &mut ChaCha8Rng) -> Plan {
         }
     }
     let length: f64 = v_ref.iter().sum::<f64>() * SAMPLE_DT + 150.0;
-    Plan {
-        path: Path::from_fn(length, 0.5, path_fn),
-        v_ref,
-        a_ref,
-    }
+    Plan { path: Path::from_fn(length, 0.5, path_fn), v_ref, a_ref }
 }
 
 fn rng_sign(rng: &mut ChaCha8Rng) -> f64 {
-    if uniform(rng, 0.0, 1.0) < 0.5 {
-        -1.0
-    } else {
-        1.0
-    }
+    if uniform(rng, 0.0, 1.0) < 0.5 { -1.0 } else { 1.0 }
 }
 
 #[cfg(test)]
@@ -370,27 +326,15 @@ mod tests {
 
     #[test]
     fn projection_gives_signed_deviation_and_follows_laps() {
-        let p = plan(
-            &Trajectory::Circle {
-                radius_m: 20.0,
-                v_kmh: 30.0,
-            },
-            6001,
-            &mut stream(2, 1),
-        );
+        let p = plan(&Trajectory::Circle { radius_m: 20.0, v_kmh: 30.0 }, 6001, &mut stream(2, 1));
         let q = p.path.at(60.0);
         let left = (-q.psi.sin(), q.psi.cos());
         let pr = p.path.project(q.x + 0.3 * left.0, q.y + 0.3 * left.1, 110);
-        assert!(
-            (pr.lateral - 0.3).abs() < 0.02 && (pr.s - 60.0).abs() < 0.1,
-            "{pr:?}"
-        );
+        assert!((pr.lateral - 0.3).abs() < 0.02 && (pr.s - 60.0).abs() < 0.1, "{pr:?}");
         // After a full lap the same site position projects to the later arc length.
         let lap = 2.0 * std::f64::consts::PI * 20.0;
         let q2 = p.path.at(60.0 + lap);
-        let pr2 = p
-            .path
-            .project(q2.x, q2.y, ((60.0 + lap) / 0.5) as usize - 3);
+        let pr2 = p.path.project(q2.x, q2.y, ((60.0 + lap) / 0.5) as usize - 3);
         assert!((pr2.s - 60.0 - lap).abs() < 0.5, "{pr2:?}");
     }
 }

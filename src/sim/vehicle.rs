@@ -74,11 +74,7 @@ impl PlantParams {
     #[allow(clippy::needless_range_loop)]
     pub fn new(inst: &InstanceParams, env: &Environment, spec: &RunSpec, fx: &Effects) -> Self {
         let (m_t, h_t, iz_t) = if spec.target {
-            (
-                M_TARGET,
-                0.55,
-                M_TARGET * (4.2f64.powi(2) + 1.8f64.powi(2)) / 12.0,
-            )
+            (M_TARGET, 0.55, M_TARGET * (4.2f64.powi(2) + 1.8f64.powi(2)) / 12.0)
         } else {
             (0.0, 0.0, 0.0)
         };
@@ -98,14 +94,7 @@ impl PlantParams {
         let cold = (20.0 - env.ambient_c).max(0.0);
         let tire_k = inst.tire_stiffness_scale * (1.0 + 0.006 * cold);
         let m_u = [6.0, 6.0, 9.0, 9.0];
-        let mut qc = [QuarterCarParams {
-            m_s: 1.0,
-            m_u: 1.0,
-            k_s: 0.0,
-            c_s: 0.0,
-            k_t: 0.0,
-            c_t: 0.0,
-        }; 4];
+        let mut qc = [QuarterCarParams { m_s: 1.0, m_u: 1.0, k_s: 0.0, c_s: 0.0, k_t: 0.0, c_t: 0.0 }; 4];
         for i in 0..4 {
             qc[i] = QuarterCarParams {
                 m_s: (fz_static[i] / G - m_u[i]).max(10.0),
@@ -175,11 +164,7 @@ impl PlantParams {
             wy,
             fz_static,
             qc,
-            tire: TireParams {
-                cx: 20.0 * tire_k,
-                cy: 11.0 * tire_k,
-                mu: env.mu,
-            },
+            tire: TireParams { cx: 20.0 * tire_k, cy: 11.0 * tire_k, mu: env.mu },
             radius,
             ecc,
             ecc_phase: inst.runout_phase,
@@ -296,14 +281,8 @@ impl Plant {
         let u = 0.5 + IMU_POS[0] / WHEELBASE;
         let v = 0.5 + IMU_POS[1] / TRACK;
         let q = &self.qc;
-        let az = u * (v * q[0].a_s + (1.0 - v) * q[1].a_s)
-            + (1.0 - u) * (v * q[2].a_s + (1.0 - v) * q[3].a_s);
-        [
-            self.fx_sp + G * pitch,
-            self.fy_sp + G * roll,
-            G + az,
-            self.r,
-        ]
+        let az = u * (v * q[0].a_s + (1.0 - v) * q[1].a_s) + (1.0 - u) * (v * q[2].a_s + (1.0 - v) * q[3].a_s);
+        [self.fx_sp + G * pitch, self.fy_sp + G * roll, G + az, self.r]
     }
 
     /// Rolling radius of wheel `i` at its present rotation angle.
@@ -319,8 +298,7 @@ impl Plant {
         let speed = self.vx.hypot(self.vy);
         // Steering: aligning torque of the front tires plus road kicks act on the wheels.
         let t_align = -p.trail * (self.tire_fy[0] + self.tire_fy[1]);
-        self.steer
-            .step(&p.steer, dt, u.steer_cmd, t_align + u.steer_dist, speed);
+        self.steer.step(&p.steer, dt, u.steer_cmd, t_align + u.steer_dist, speed);
         let delta = self.steer.wheel + p.align;
         self.brakes.step(&p.brake, dt, u.brake_cmd);
         let mut drive = [0.0; 4];
@@ -328,9 +306,7 @@ impl Plant {
         for j in 0..2 {
             let mut mp = p.motor[j];
             if let Some(pl) = self.battery.power_limit {
-                mp.p_max = mp
-                    .p_max
-                    .min(0.5 * (pl - p.aux_power).max(0.0) * mp.efficiency);
+                mp.p_max = mp.p_max.min(0.5 * (pl - p.aux_power).max(0.0) * mp.efficiency);
             }
             let (t, pe) = self.motors[j].step(&mp, dt, u.motor_cmd[j], self.omega[2 + j]);
             drive[2 + j] = t;
@@ -344,13 +320,8 @@ impl Plant {
         let f_body = [lon + lat_f, lon - lat_f, -lon + lat_r, -lon - lat_r];
         for i in 0..4 {
             let ph = self.theta[i] + p.ecc_phase[i];
-            let z_r = road.height(p.wy[i] > 0.0, self.dist + p.wx[i])
-                + p.ecc[i] * (ph.cos() + 0.25 * (2.0 * ph).cos());
-            let zr_dot = if self.zr_prev[i].is_nan() {
-                0.0
-            } else {
-                (z_r - self.zr_prev[i]) / dt
-            };
+            let z_r = road.height(p.wy[i] > 0.0, self.dist + p.wx[i]) + p.ecc[i] * (ph.cos() + 0.25 * (2.0 * ph).cos());
+            let zr_dot = if self.zr_prev[i].is_nan() { 0.0 } else { (z_r - self.zr_prev[i]) / dt };
             self.zr_prev[i] = z_r;
             self.fz[i] = self.qc[i].step(&p.qc[i], dt, z_r, zr_dot, p.fz_static[i], f_body[i]);
         }

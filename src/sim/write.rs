@@ -51,11 +51,7 @@ pub fn write_dataset(
 
 /// Writes an arbitrary spec list as a dataset (file names `runs/<split>_<nnn>.csv`, numbered
 /// per split in list order).
-pub fn write_runs(
-    specs: &[RunSpec],
-    out: &Path,
-    progress: &dyn Fn(usize, usize),
-) -> Result<Summary, SimError> {
+pub fn write_runs(specs: &[RunSpec], out: &Path, progress: &dyn Fn(usize, usize)) -> Result<Summary, SimError> {
     for s in specs {
         s.validate()?;
     }
@@ -73,10 +69,7 @@ pub fn write_runs(
         })
         .collect();
     let total = specs.len();
-    let threads = std::thread::available_parallelism()
-        .map(|n| n.get())
-        .unwrap_or(1)
-        .min(total.max(1));
+    let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1).min(total.max(1));
     let next = AtomicUsize::new(0);
     let stop = AtomicBool::new(false);
     let mut rows = 0u64;
@@ -145,20 +138,11 @@ pub fn write_runs(
         .map(|s| (*s, specs.iter().filter(|r| r.split == *s).count()))
         .filter(|(_, n)| *n > 0)
         .collect();
-    Ok(Summary {
-        runs: total,
-        rows,
-        bytes,
-        per_split,
-        manifest,
-    })
+    Ok(Summary { runs: total, rows, bytes, per_split, manifest })
 }
 
 fn io_err(path: &Path, source: std::io::Error) -> SimError {
-    SimError::Io {
-        path: path.to_path_buf(),
-        source,
-    }
+    SimError::Io { path: path.to_path_buf(), source }
 }
 
 /// Accepts a missing or empty folder, or an earlier dataset (one with a manifest).
@@ -167,9 +151,7 @@ fn prepare_dir(out: &Path) -> Result<(), SimError> {
         let mut entries = std::fs::read_dir(out).map_err(|e| io_err(out, e))?;
         let empty = entries.next().is_none();
         if !empty && !out.join("manifest.csv").is_file() {
-            return Err(SimError::NotADataset {
-                path: out.to_path_buf(),
-            });
+            return Err(SimError::NotADataset { path: out.to_path_buf() });
         }
     } else {
         std::fs::create_dir_all(out).map_err(|e| io_err(out, e))?;
@@ -180,10 +162,7 @@ fn prepare_dir(out: &Path) -> Result<(), SimError> {
 /// Removes run files of an earlier, larger dataset in the same folder (only files named like
 /// ours), so the folder holds exactly what the manifest lists.
 fn remove_stale(runs_dir: &Path, names: &[String]) -> Result<(), SimError> {
-    let keep: std::collections::HashSet<&str> = names
-        .iter()
-        .filter_map(|n| n.strip_prefix("runs/"))
-        .collect();
+    let keep: std::collections::HashSet<&str> = names.iter().filter_map(|n| n.strip_prefix("runs/")).collect();
     for e in std::fs::read_dir(runs_dir).map_err(|e| io_err(runs_dir, e))? {
         let e = e.map_err(|e| io_err(runs_dir, e))?;
         let name = e.file_name().to_string_lossy().into_owned();
@@ -209,11 +188,7 @@ pub fn manifest_text(specs: &[RunSpec], paths: &[String]) -> String {
     for (r, p) in specs.iter().zip(paths) {
         let (defect, sev, corner) = match &r.defect {
             Some(d) => {
-                let c = if d.kind.corners().len() > 1 {
-                    d.corner.as_str()
-                } else {
-                    ""
-                };
+                let c = if d.kind.corners().len() > 1 { d.corner.as_str() } else { "" };
                 (d.kind.as_str(), d.severity, c)
             }
             None => ("none", 0.0, ""),
@@ -234,15 +209,7 @@ pub fn manifest_text(specs: &[RunSpec], paths: &[String]) -> String {
 }
 
 fn csv_safe(s: &str) -> String {
-    s.chars()
-        .map(|c| {
-            if c == ',' || c == '"' || c == '\n' {
-                '_'
-            } else {
-                c
-            }
-        })
-        .collect()
+    s.chars().map(|c| if c == ',' || c == '"' || c == '\n' { '_' } else { c }).collect()
 }
 
 /// A run as CSV bytes.

@@ -17,15 +17,7 @@ pub struct Adam {
 
 impl Adam {
     pub fn new(n_params: usize, lr: f64) -> Adam {
-        Adam {
-            lr,
-            beta1: 0.9,
-            beta2: 0.999,
-            eps: 1e-8,
-            t: 0,
-            m: vec![0.0; n_params],
-            v: vec![0.0; n_params],
-        }
+        Adam { lr, beta1: 0.9, beta2: 0.999, eps: 1e-8, t: 0, m: vec![0.0; n_params], v: vec![0.0; n_params] }
     }
 
     /// One update of `params` with `grads` (same layout).
@@ -38,12 +30,7 @@ impl Adam {
         let step = (self.lr / bc1) as f32;
         let bc2_sqrt = bc2.sqrt() as f32;
         let (b1, b2, eps) = (self.beta1 as f32, self.beta2 as f32, self.eps as f32);
-        for (((p, &g), m), v) in params
-            .iter_mut()
-            .zip(grads)
-            .zip(&mut self.m)
-            .zip(&mut self.v)
-        {
+        for (((p, &g), m), v) in params.iter_mut().zip(grads).zip(&mut self.m).zip(&mut self.v) {
             // exp_avg.lerp_(g, 1 - b1); exp_avg_sq.mul_(b2).addcmul_(g, g, 1 - b2)
             *m += (1.0 - b1) * (g - *m);
             *v = *v * b2 + (1.0 - b2) * g * g;
@@ -76,9 +63,6 @@ mod tests {
             let g = [2.0 * (p[0] - 1.0), 2.0 * (p[1] + 0.5)];
             a.step(&mut p, &g);
         }
-        assert!(
-            (p[0] - 1.0).abs() < 1e-2 && (p[1] + 0.5).abs() < 1e-2,
-            "{p:?}"
-        );
+        assert!((p[0] - 1.0).abs() < 1e-2 && (p[1] + 0.5).abs() < 1e-2, "{p:?}");
     }
 }

@@ -35,10 +35,7 @@ pub(crate) enum Liveness {
 }
 
 fn read_trimmed(path: &str) -> Option<String> {
-    fs::read_to_string(path)
-        .ok()
-        .map(|s| s.trim().to_owned())
-        .filter(|s| !s.is_empty())
+    fs::read_to_string(path).ok().map(|s| s.trim().to_owned()).filter(|s| !s.is_empty())
 }
 
 /// The host name (kernel's, as `hostname` prints it), or "unknown".
@@ -54,9 +51,7 @@ fn boot_id() -> Option<String> {
 }
 
 fn pid_namespace() -> Option<String> {
-    fs::read_link("/proc/self/ns/pid")
-        .ok()
-        .map(|p| p.to_string_lossy().into_owned())
+    fs::read_link("/proc/self/ns/pid").ok().map(|p| p.to_string_lossy().into_owned())
 }
 
 /// (state, start time in ticks since boot) from `/proc/<pid>/stat`. The command name (field 2)
@@ -87,11 +82,7 @@ fn token_for(pid: u32) -> String {
 /// This process.
 pub(crate) fn current() -> ProcessId {
     let pid = std::process::id();
-    ProcessId {
-        host: host_name(),
-        pid,
-        token: token_for(pid),
-    }
+    ProcessId { host: host_name(), pid, token: token_for(pid) }
 }
 
 /// Splits a token into (boot id, pid namespace, start ticks).
@@ -108,9 +99,7 @@ pub(crate) fn liveness(me: &ProcessId, host: &str, pid: u32, token: &str) -> Liv
     if host != me.host {
         return Liveness::Unknown;
     }
-    let (Some((my_boot, my_ns, _)), Some((boot, ns, start))) =
-        (parse_token(&me.token), parse_token(token))
-    else {
+    let (Some((my_boot, my_ns, _)), Some((boot, ns, start))) = (parse_token(&me.token), parse_token(token)) else {
         return Liveness::Unknown;
     };
     if boot != my_boot {
@@ -154,11 +143,7 @@ mod tests {
         assert_eq!(liveness(&me, &me.host, me.pid, &reused), Liveness::Dead);
         let rebooted = format!("not-this-boot/{ns}/{start}");
         assert_eq!(liveness(&me, &me.host, me.pid, &rebooted), Liveness::Dead);
-        assert_eq!(
-            liveness(&me, "elsewhere", pid, &tok),
-            Liveness::Unknown,
-            "another host cannot be checked"
-        );
+        assert_eq!(liveness(&me, "elsewhere", pid, &tok), Liveness::Unknown, "another host cannot be checked");
         let other_ns = format!("{boot}/pid:[1]/{start}");
         assert_eq!(liveness(&me, &me.host, pid, &other_ns), Liveness::Unknown);
         assert_eq!(liveness(&me, &me.host, pid, ""), Liveness::Unknown);
@@ -166,8 +151,7 @@ mod tests {
 
     #[test]
     fn stat_parsing_survives_odd_command_names() {
-        let line =
-            "4242 (we (ird) name) S 1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16 17 18 987654 19 20";
+        let line = "4242 (we (ird) name) S 1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16 17 18 987654 19 20";
         assert_eq!(parse_stat(line), Some(('S', 987654)));
         assert_eq!(parse_stat("4242 (truncated) S 1 2"), None);
         assert!(stat_of(std::process::id()).is_some_and(|(_, start)| start > 0));

@@ -62,21 +62,13 @@ pub(crate) fn erfc(x: f64) -> f64 {
 
 /// ln(erfc(x)) for x >= 0 without underflow (erfc(40) is below the smallest f64).
 fn ln_erfc_nonneg(x: f64) -> f64 {
-    if x < 2.0 {
-        erfc(x).ln()
-    } else {
-        -x * x + erfcx_cf(x).ln()
-    }
+    if x < 2.0 { erfc(x).ln() } else { -x * x + erfcx_cf(x).ln() }
 }
 
 /// ln(Phi(z)), Phi the standard normal CDF, accurate in both tails.
 pub(crate) fn log_ndtr(z: f64) -> f64 {
     let u = z * std::f64::consts::FRAC_1_SQRT_2;
-    if z > 0.0 {
-        (-0.5 * erfc(u)).ln_1p()
-    } else {
-        ln_erfc_nonneg(-u) - std::f64::consts::LN_2
-    }
+    if z > 0.0 { (-0.5 * erfc(u)).ln_1p() } else { ln_erfc_nonneg(-u) - std::f64::consts::LN_2 }
 }
 
 /// ln(Phi(hi) - Phi(lo)) for lo < hi: the log-probability of a standard normal falling in
@@ -152,14 +144,7 @@ pub(crate) struct NumericParzen {
 impl NumericParzen {
     /// Builds the estimator from observations `obs` `[n]` (already transformed, inside the
     /// bounds) and their weights `[n]` (older trials may weigh less). Requires `low < high`.
-    pub fn new(
-        obs: &[f64],
-        obs_weights: &[f64],
-        low: f64,
-        high: f64,
-        discrete: bool,
-        s: ParzenSettings,
-    ) -> Self {
+    pub fn new(obs: &[f64], obs_weights: &[f64], low: f64, high: f64, discrete: bool, s: ParzenSettings) -> Self {
         debug_assert_eq!(obs.len(), obs_weights.len());
         let n = obs.len();
         let range = high - low;
@@ -180,18 +165,14 @@ impl NumericParzen {
                 with_prior[i - 1].0
             }
         };
-        let mut sorted_sigmas: Vec<f64> = (1..=k)
-            .map(|i| (point(i) - point(i - 1)).max(point(i + 1) - point(i)))
-            .collect();
+        let mut sorted_sigmas: Vec<f64> =
+            (1..=k).map(|i| (point(i) - point(i - 1)).max(point(i + 1) - point(i))).collect();
         if !s.consider_endpoints && k >= 2 {
             sorted_sigmas[0] = point(2) - point(1);
             sorted_sigmas[k - 1] = point(k) - point(k - 1);
         }
-        let (min_sigma, max_sigma) = if s.consider_magic_clip {
-            (range / (1.0 + n as f64 + 1.0).min(100.0), range)
-        } else {
-            (1e-12, range)
-        };
+        let (min_sigma, max_sigma) =
+            if s.consider_magic_clip { (range / (1.0 + n as f64 + 1.0).min(100.0), range) } else { (1e-12, range) };
         let mut sigmas = vec![0.0; n];
         for (rank, &(_, idx)) in with_prior.iter().enumerate() {
             if idx < n {
@@ -209,21 +190,9 @@ impl NumericParzen {
             *w /= total;
         }
         let log_weights = weights.iter().map(|w| w.ln()).collect();
-        let log_norms = mus
-            .iter()
-            .zip(&sigmas)
-            .map(|(&m, &sg)| log_diff_ndtr((low - m) / sg, (high - m) / sg))
-            .collect();
-        Self {
-            low,
-            high,
-            discrete,
-            log_weights,
-            weights,
-            mus,
-            sigmas,
-            log_norms,
-        }
+        let log_norms =
+            mus.iter().zip(&sigmas).map(|(&m, &sg)| log_diff_ndtr((low - m) / sg, (high - m) / sg)).collect();
+        Self { low, high, discrete, log_weights, weights, mus, sigmas, log_norms }
     }
 
     /// Draws a point of the transformed axis in `[low, high]` (continuous also when discrete:
@@ -309,11 +278,8 @@ mod tests {
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
-    const S: ParzenSettings = ParzenSettings {
-        prior_weight: 1.0,
-        consider_magic_clip: true,
-        consider_endpoints: false,
-    };
+    const S: ParzenSettings =
+        ParzenSettings { prior_weight: 1.0, consider_magic_clip: true, consider_endpoints: false };
 
     fn rel(a: f64, b: f64) -> f64 {
         ((a - b) / b).abs()
@@ -334,11 +300,7 @@ mod tests {
             (-1.0, 1.842_700_792_949_715),
         ];
         for (x, want) in cases {
-            assert!(
-                rel(erfc(x), want) < 1e-12,
-                "erfc({x}) = {} != {want}",
-                erfc(x)
-            );
+            assert!(rel(erfc(x), want) < 1e-12, "erfc({x}) = {} != {want}", erfc(x));
         }
     }
 
@@ -362,9 +324,7 @@ mod tests {
         let obs = [0.1, 0.15, 0.8];
         let p = NumericParzen::new(&obs, &[1.0; 3], 0.0, 1.0, false, S);
         let n = 20_000;
-        let integral: f64 = (0..n)
-            .map(|i| p.log_pdf((i as f64 + 0.5) / n as f64).exp() / n as f64)
-            .sum();
+        let integral: f64 = (0..n).map(|i| p.log_pdf((i as f64 + 0.5) / n as f64).exp() / n as f64).sum();
         assert!((integral - 1.0).abs() < 1e-6, "{integral}");
         let mut rng = ChaCha8Rng::seed_from_u64(3);
         for _ in 0..2000 {
@@ -383,10 +343,7 @@ mod tests {
         let p = NumericParzen::new(&[0.2, 0.3], &[1.0, 1.0], 0.0, 1.0, false, S);
         assert_eq!(p.sigmas, [0.25, 0.25, 1.0]);
         assert_eq!(p.mus, [0.2, 0.3, 0.5]);
-        let no_clip = ParzenSettings {
-            consider_magic_clip: false,
-            ..S
-        };
+        let no_clip = ParzenSettings { consider_magic_clip: false, ..S };
         let p = NumericParzen::new(&[0.2, 0.3], &[1.0, 1.0], 0.0, 1.0, false, no_clip);
         assert!((p.sigmas[0] - 0.1).abs() < 1e-12 && (p.sigmas[1] - 0.2).abs() < 1e-12);
         // Weights: observations 1 each, prior 1, normalised.

@@ -26,11 +26,7 @@ pub struct MedianPruner {
 
 impl Default for MedianPruner {
     fn default() -> Self {
-        Self {
-            n_startup_trials: 5,
-            n_warmup_steps: 0,
-            n_min_trials: 1,
-        }
+        Self { n_startup_trials: 5, n_warmup_steps: 0, n_min_trials: 1 }
     }
 }
 
@@ -39,11 +35,7 @@ impl Default for MedianPruner {
 fn median(v: &mut [f64]) -> f64 {
     v.sort_by(f64::total_cmp);
     let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
-    }
+    if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) }
 }
 
 impl MedianPruner {
@@ -72,11 +64,8 @@ impl MedianPruner {
         if best.is_nan() {
             return true;
         }
-        let mut at_step: Vec<f64> = completed
-            .iter()
-            .filter_map(|c| c.get(&step).copied())
-            .filter(|v| !v.is_nan())
-            .collect();
+        let mut at_step: Vec<f64> =
+            completed.iter().filter_map(|c| c.get(&step).copied()).filter(|v| !v.is_nan()).collect();
         if at_step.is_empty() || at_step.len() < self.n_min_trials {
             return false;
         }
@@ -95,10 +84,7 @@ mod tests {
 
     fn completed() -> Vec<BTreeMap<u64, f64>> {
         // At step 2 the completed values are 0.5, 0.6, 0.7, 0.8, 0.9: median 0.7.
-        [0.5, 0.6, 0.7, 0.8, 0.9]
-            .iter()
-            .map(|&end| curve(&[0.1, end - 0.1, end, end]))
-            .collect()
+        [0.5, 0.6, 0.7, 0.8, 0.9].iter().map(|&end| curve(&[0.1, end - 0.1, end, end])).collect()
     }
 
     #[test]
@@ -116,10 +102,7 @@ mod tests {
 
     #[test]
     fn minimising_flips_the_comparison_and_even_counts_interpolate() {
-        let c: Vec<_> = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]
-            .iter()
-            .map(|&x| curve(&[x]))
-            .collect();
+        let c: Vec<_> = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0].iter().map(|&x| curve(&[x])).collect();
         let refs: Vec<&BTreeMap<u64, f64>> = c.iter().collect();
         let p = MedianPruner::default();
         // Median of 1..=6 is 3.5.
@@ -135,25 +118,13 @@ mod tests {
         let bad = curve(&[0.0, 0.0, 0.0]);
         let p = MedianPruner::default();
         assert!(p.should_prune(Direction::Maximize, &bad, &refs));
-        assert!(
-            !p.should_prune(Direction::Maximize, &bad, &refs[..4]),
-            "startup"
-        );
-        let warm = MedianPruner {
-            n_warmup_steps: 3,
-            ..p
-        };
-        assert!(
-            !warm.should_prune(Direction::Maximize, &bad, &refs),
-            "warm-up"
-        );
+        assert!(!p.should_prune(Direction::Maximize, &bad, &refs[..4]), "startup");
+        let warm = MedianPruner { n_warmup_steps: 3, ..p };
+        assert!(!warm.should_prune(Direction::Maximize, &bad, &refs), "warm-up");
         // No completed trial reached step 9.
         let long = curve(&[0.0; 10]);
         assert!(!p.should_prune(Direction::Maximize, &long, &refs));
-        let strict = MedianPruner {
-            n_min_trials: 6,
-            ..p
-        };
+        let strict = MedianPruner { n_min_trials: 6, ..p };
         assert!(!strict.should_prune(Direction::Maximize, &bad, &refs));
         assert!(!p.should_prune(Direction::Maximize, &BTreeMap::new(), &refs));
     }

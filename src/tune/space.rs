@@ -71,12 +71,7 @@ pub enum ParamError {
     #[error("parameter '{name}' is missing")]
     Missing { name: String },
     #[error("parameter '{name}' is {found} {value}, expected {expected}")]
-    WrongType {
-        name: String,
-        expected: &'static str,
-        found: &'static str,
-        value: String,
-    },
+    WrongType { name: String, expected: &'static str, found: &'static str, value: String },
 }
 
 /// Typed access to [`Params`], so the objective reads `params.get_i64("window")?` instead of
@@ -92,18 +87,11 @@ pub trait ParamsExt {
 }
 
 fn lookup<'a>(p: &'a Params, name: &str) -> Result<&'a ParamValue, ParamError> {
-    p.get(name).ok_or_else(|| ParamError::Missing {
-        name: name.to_owned(),
-    })
+    p.get(name).ok_or_else(|| ParamError::Missing { name: name.to_owned() })
 }
 
 fn wrong(name: &str, expected: &'static str, v: &ParamValue) -> ParamError {
-    ParamError::WrongType {
-        name: name.to_owned(),
-        expected,
-        found: v.kind(),
-        value: v.to_string(),
-    }
+    ParamError::WrongType { name: name.to_owned(), expected, found: v.kind(), value: v.to_string() }
 }
 
 impl ParamsExt for Params {
@@ -148,12 +136,7 @@ impl Distribution {
     /// Checks the bounds: finite, `low <= high`, `low > 0` for log, categorical choices
     /// non-empty, finite and distinct.
     pub fn validate(&self, name: &str) -> Result<(), SpaceError> {
-        let bad = |reason: String| {
-            Err(SpaceError::Invalid {
-                name: name.to_owned(),
-                reason,
-            })
-        };
+        let bad = |reason: String| Err(SpaceError::Invalid { name: name.to_owned(), reason });
         match self {
             Distribution::Categorical { choices } => {
                 if choices.is_empty() {
@@ -199,9 +182,7 @@ impl Distribution {
         match (self, v) {
             (Distribution::Categorical { choices }, v) => choices.contains(v),
             (Distribution::Int { low, high, .. }, ParamValue::Int(x)) => low <= x && x <= high,
-            (Distribution::Float { low, high, .. }, ParamValue::Float(x)) => {
-                *low <= *x && *x <= *high
-            }
+            (Distribution::Float { low, high, .. }, ParamValue::Float(x)) => *low <= *x && *x <= *high,
             _ => false,
         }
     }
@@ -255,34 +236,10 @@ impl SearchSpace {
     pub fn paper() -> Self {
         let ints = |v: &[i64]| v.iter().map(|&x| ParamValue::Int(x)).collect::<Vec<_>>();
         let mut params = BTreeMap::new();
-        params.insert(
-            "window".to_owned(),
-            Distribution::Categorical {
-                choices: ints(&[20, 50, 100]),
-            },
-        );
-        params.insert(
-            "hidden".to_owned(),
-            Distribution::Categorical {
-                choices: ints(&[128, 256, 384, 512]),
-            },
-        );
-        params.insert(
-            "kl_weight".to_owned(),
-            Distribution::Float {
-                low: 0.01,
-                high: 1.0,
-                log: false,
-            },
-        );
-        params.insert(
-            "lr".to_owned(),
-            Distribution::Float {
-                low: 1e-5,
-                high: 1e-3,
-                log: true,
-            },
-        );
+        params.insert("window".to_owned(), Distribution::Categorical { choices: ints(&[20, 50, 100]) });
+        params.insert("hidden".to_owned(), Distribution::Categorical { choices: ints(&[128, 256, 384, 512]) });
+        params.insert("kl_weight".to_owned(), Distribution::Float { low: 0.01, high: 1.0, log: false });
+        params.insert("lr".to_owned(), Distribution::Float { low: 1e-5, high: 1e-3, log: true });
         Self { params }
     }
 
@@ -292,9 +249,7 @@ impl SearchSpace {
             return Err(SpaceError::EmptyName);
         }
         if self.params.contains_key(name) {
-            return Err(SpaceError::Duplicate {
-                name: name.to_owned(),
-            });
+            return Err(SpaceError::Duplicate { name: name.to_owned() });
         }
         dist.validate(name)?;
         self.params.insert(name.to_owned(), dist);
@@ -358,11 +313,7 @@ impl SearchSpace {
     /// Whether `p` has exactly this space's parameters, each a value its distribution can
     /// produce.
     pub fn contains(&self, p: &Params) -> bool {
-        p.len() == self.params.len()
-            && self
-                .params
-                .iter()
-                .all(|(k, d)| p.get(k).is_some_and(|v| d.contains(v)))
+        p.len() == self.params.len() && self.params.iter().all(|(k, d)| p.get(k).is_some_and(|v| d.contains(v)))
     }
 
     /// A human-readable list of how `other` differs from `self` (for the mismatch error).
@@ -395,18 +346,9 @@ mod tests {
         assert_eq!(s.len(), 4);
         assert_eq!(
             s.get("window"),
-            Some(&Distribution::Categorical {
-                choices: vec![20.into(), 50.into(), 100.into()]
-            })
+            Some(&Distribution::Categorical { choices: vec![20.into(), 50.into(), 100.into()] })
         );
-        assert_eq!(
-            s.get("lr"),
-            Some(&Distribution::Float {
-                low: 1e-5,
-                high: 1e-3,
-                log: true
-            })
-        );
+        assert_eq!(s.get("lr"), Some(&Distribution::Float { low: 1e-5, high: 1e-3, log: true }));
         let names: Vec<&str> = s.iter().map(|(n, _)| n).collect();
         assert_eq!(names, ["hidden", "kl_weight", "lr", "window"]);
     }
@@ -414,40 +356,14 @@ mod tests {
     #[test]
     fn builder_rejects_bad_definitions() {
         let s = SearchSpace::new();
-        assert_eq!(
-            s.clone().float("", 0.0, 1.0, false),
-            Err(SpaceError::EmptyName)
-        );
-        assert!(matches!(
-            s.clone().float("x", 1.0, 0.0, false),
-            Err(SpaceError::Invalid { .. })
-        ));
-        assert!(matches!(
-            s.clone().float("x", 0.0, 1.0, true),
-            Err(SpaceError::Invalid { .. })
-        ));
-        assert!(matches!(
-            s.clone().float("x", 0.0, f64::INFINITY, false),
-            Err(SpaceError::Invalid { .. })
-        ));
-        assert!(matches!(
-            s.clone().int("n", 0, 10, true),
-            Err(SpaceError::Invalid { .. })
-        ));
-        assert!(matches!(
-            s.clone().categorical::<i64>("c", []),
-            Err(SpaceError::Invalid { .. })
-        ));
-        assert!(matches!(
-            s.clone().categorical("c", [1i64, 2, 1]),
-            Err(SpaceError::Invalid { .. })
-        ));
-        let e = s
-            .clone()
-            .int("n", 0, 3, false)
-            .unwrap()
-            .int("n", 0, 3, false)
-            .unwrap_err();
+        assert_eq!(s.clone().float("", 0.0, 1.0, false), Err(SpaceError::EmptyName));
+        assert!(matches!(s.clone().float("x", 1.0, 0.0, false), Err(SpaceError::Invalid { .. })));
+        assert!(matches!(s.clone().float("x", 0.0, 1.0, true), Err(SpaceError::Invalid { .. })));
+        assert!(matches!(s.clone().float("x", 0.0, f64::INFINITY, false), Err(SpaceError::Invalid { .. })));
+        assert!(matches!(s.clone().int("n", 0, 10, true), Err(SpaceError::Invalid { .. })));
+        assert!(matches!(s.clone().categorical::<i64>("c", []), Err(SpaceError::Invalid { .. })));
+        assert!(matches!(s.clone().categorical("c", [1i64, 2, 1]), Err(SpaceError::Invalid { .. })));
+        let e = s.clone().int("n", 0, 3, false).unwrap().int("n", 0, 3, false).unwrap_err();
         assert_eq!(e, SpaceError::Duplicate { name: "n".into() });
         assert!(e.to_string().contains("'n'"));
         assert_eq!(SearchSpace::new().validate(), Err(SpaceError::Empty));
@@ -456,10 +372,7 @@ mod tests {
     #[test]
     fn serde_round_trip_keeps_int_float_and_string_apart() {
         let s = SearchSpace::new()
-            .categorical(
-                "c",
-                [ParamValue::Int(1), ParamValue::Float(1.0), "1".into()],
-            )
+            .categorical("c", [ParamValue::Int(1), ParamValue::Float(1.0), "1".into()])
             .unwrap()
             .float("lr", 1e-5, 1e-3, true)
             .unwrap()
@@ -486,12 +399,7 @@ mod tests {
         let e = p.get_i64("lr").unwrap_err();
         assert!(e.to_string().contains("'lr'") && e.to_string().contains("float"));
         assert!(p.get_f64("opt").is_err());
-        assert_eq!(
-            p.get_str("nope"),
-            Err(ParamError::Missing {
-                name: "nope".into()
-            })
-        );
+        assert_eq!(p.get_str("nope"), Err(ParamError::Missing { name: "nope".into() }));
     }
 
     #[test]
@@ -523,10 +431,7 @@ mod tests {
             .float("dropout", 0.0, 0.5, false)
             .unwrap();
         let d = a.diff(&b);
-        assert!(
-            d.contains("'window' stored as {20, 50, 100}, given as {20, 50}"),
-            "{d}"
-        );
+        assert!(d.contains("'window' stored as {20, 50, 100}, given as {20, 50}"), "{d}");
         assert!(d.contains("'hidden' only in the stored space"), "{d}");
         assert!(d.contains("'dropout' only in the given space"), "{d}");
         assert!(!d.contains("'lr'"), "{d}");

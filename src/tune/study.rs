@@ -105,46 +105,19 @@ pub enum StudyError {
         "study '{name}' in {path} was created with a different search space ({diff}); \
          use a new study name or file to search another space"
     )]
-    SpaceMismatch {
-        path: PathBuf,
-        name: String,
-        diff: String,
-    },
+    SpaceMismatch { path: PathBuf, name: String, diff: String },
     #[error("study '{name}' in {path} was created to {stored}, not to {given}")]
-    DirectionMismatch {
-        path: PathBuf,
-        name: String,
-        stored: Direction,
-        given: Direction,
-    },
+    DirectionMismatch { path: PathBuf, name: String, stored: Direction, given: Direction },
     #[error("study file {path} has schema version {found}; this checkup reads version {known}")]
-    SchemaVersion {
-        path: PathBuf,
-        found: String,
-        known: i64,
-    },
+    SchemaVersion { path: PathBuf, found: String, known: i64 },
     #[error("study '{name}' in {path} has no trial #{number}")]
-    UnknownTrial {
-        path: PathBuf,
-        name: String,
-        number: u64,
-    },
+    UnknownTrial { path: PathBuf, name: String, number: u64 },
     #[error("trial #{number} of study '{name}' in {path} is {state}, not RUNNING")]
-    NotRunning {
-        path: PathBuf,
-        name: String,
-        number: u64,
-        state: TrialState,
-    },
+    NotRunning { path: PathBuf, name: String, number: u64, state: TrialState },
     #[error("trial #{number}: attributes must be a JSON object or null, got {found}")]
     AttrsNotObject { number: u64, found: String },
     #[error("study file {path}: trial #{number}: corrupt {what}: {detail}")]
-    Corrupt {
-        path: PathBuf,
-        number: i64,
-        what: &'static str,
-        detail: String,
-    },
+    Corrupt { path: PathBuf, number: i64, what: &'static str, detail: String },
     #[error("{0}")]
     Space(#[from] SpaceError),
     #[error("{0}")]
@@ -155,15 +128,8 @@ pub enum StudyError {
         #[source]
         source: std::io::Error,
     },
-    #[error(
-        "study '{name}': {failures} trials failed in this run (limit {limit}); last error: {last}"
-    )]
-    TooManyFailures {
-        name: String,
-        failures: usize,
-        limit: usize,
-        last: String,
-    },
+    #[error("study '{name}': {failures} trials failed in this run (limit {limit}); last error: {last}")]
+    TooManyFailures { name: String, failures: usize, limit: usize, last: String },
 }
 
 type Result<T, E = StudyError> = std::result::Result<T, E>;
@@ -175,17 +141,12 @@ trait AtPath<T> {
 
 impl<T> AtPath<T> for rusqlite::Result<T> {
     fn at(self, path: &Path) -> Result<T> {
-        self.map_err(|source| StudyError::Sqlite {
-            path: path.to_owned(),
-            source,
-        })
+        self.map_err(|source| StudyError::Sqlite { path: path.to_owned(), source })
     }
 }
 
 fn now_unix() -> f64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map_or(0.0, |d| d.as_secs_f64())
+    SystemTime::now().duration_since(UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64())
 }
 
 /// Trial numbers are `u64` in the API and `INTEGER` (i64) in SQLite; no study gets near 2^63.
@@ -288,25 +249,15 @@ impl Study {
             )
             .at(&s.path)?;
             let version: String = tx
-                .query_row(
-                    "SELECT value FROM checkup_meta WHERE key = 'schema_version'",
-                    [],
-                    |r| r.get(0),
-                )
+                .query_row("SELECT value FROM checkup_meta WHERE key = 'schema_version'", [], |r| r.get(0))
                 .at(&s.path)?;
             if version != SCHEMA_VERSION.to_string() {
-                return Err(StudyError::SchemaVersion {
-                    path: s.path.clone(),
-                    found: version,
-                    known: SCHEMA_VERSION,
-                });
+                return Err(StudyError::SchemaVersion { path: s.path.clone(), found: version, known: SCHEMA_VERSION });
             }
             let existing: Option<(i64, String, String)> = tx
-                .query_row(
-                    "SELECT study_id, direction, space FROM studies WHERE name = ?1",
-                    [name],
-                    |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)),
-                )
+                .query_row("SELECT study_id, direction, space FROM studies WHERE name = ?1", [name], |r| {
+                    Ok((r.get(0)?, r.get(1)?, r.get(2)?))
+                })
                 .optional()
                 .at(&s.path)?;
             let id = match existing {
@@ -332,15 +283,8 @@ impl Study {
 
     /// Compares the stored direction and space with the ones given to `open`.
     fn check_same(&self, stored_dir: &str, stored_space: &str, given_space: &str) -> Result<()> {
-        let corrupt = |what, detail: String| StudyError::Corrupt {
-            path: self.path.clone(),
-            number: -1,
-            what,
-            detail,
-        };
-        let stored: Direction = stored_dir
-            .parse()
-            .map_err(|e| corrupt("study direction", format!("{e}")))?;
+        let corrupt = |what, detail: String| StudyError::Corrupt { path: self.path.clone(), number: -1, what, detail };
+        let stored: Direction = stored_dir.parse().map_err(|e| corrupt("study direction", format!("{e}")))?;
         if stored != self.direction {
             return Err(StudyError::DirectionMismatch {
                 path: self.path.clone(),
@@ -353,8 +297,8 @@ impl Study {
             return Ok(());
         }
         // Not byte-identical: parse, in case only the formatting differs.
-        let parsed: SearchSpace = serde_json::from_str(stored_space)
-            .map_err(|e| corrupt("search space", e.to_string()))?;
+        let parsed: SearchSpace =
+            serde_json::from_str(stored_space).map_err(|e| corrupt("search space", e.to_string()))?;
         if parsed == self.space {
             return Ok(());
         }
@@ -367,8 +311,7 @@ impl Study {
 
     /// Runs `f` in one `BEGIN IMMEDIATE` transaction, committed if `f` succeeds.
     fn write<T>(&self, f: impl FnOnce(&Study, &Transaction<'_>) -> Result<T>) -> Result<T> {
-        let tx =
-            Transaction::new_unchecked(&self.conn, TransactionBehavior::Immediate).at(&self.path)?;
+        let tx = Transaction::new_unchecked(&self.conn, TransactionBehavior::Immediate).at(&self.path)?;
         let out = f(self, &tx)?;
         tx.commit().at(&self.path)?;
         Ok(out)
@@ -376,8 +319,7 @@ impl Study {
 
     /// Runs `f` in one read transaction, so it sees one consistent state of the file.
     fn read<T>(&self, f: impl FnOnce(&Study, &Transaction<'_>) -> Result<T>) -> Result<T> {
-        let tx =
-            Transaction::new_unchecked(&self.conn, TransactionBehavior::Deferred).at(&self.path)?;
+        let tx = Transaction::new_unchecked(&self.conn, TransactionBehavior::Deferred).at(&self.path)?;
         let out = f(self, &tx)?;
         tx.commit().at(&self.path)?;
         Ok(out)
@@ -392,12 +334,10 @@ impl Study {
                      WHERE study_id = ?1 AND state = 'RUNNING' ORDER BY number",
                 )
                 .at(&self.path)?;
-            st.query_map([self.study_id], |r| {
-                Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?, r.get(4)?))
-            })
-            .at(&self.path)?
-            .collect::<rusqlite::Result<_>>()
-            .at(&self.path)?
+            st.query_map([self.study_id], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?, r.get(4)?)))
+                .at(&self.path)?
+                .collect::<rusqlite::Result<_>>()
+                .at(&self.path)?
         };
         let mut reaped = Vec::new();
         let now = now_unix();
@@ -444,11 +384,9 @@ impl Study {
                 }
             }
             let next: i64 = tx
-                .query_row(
-                    "SELECT COALESCE(MAX(number) + 1, 0) FROM trials WHERE study_id = ?1",
-                    [s.study_id],
-                    |r| r.get(0),
-                )
+                .query_row("SELECT COALESCE(MAX(number) + 1, 0) FROM trials WHERE study_id = ?1", [s.study_id], |r| {
+                    r.get(0)
+                })
                 .at(&s.path)?;
             let number = next as u64;
             let history = s.load(tx, None, false)?;
@@ -458,14 +396,7 @@ impl Study {
                 "INSERT INTO trials (study_id, number, state, started_unix, heartbeat_unix,
                                      owner_host, owner_pid, owner_token)
                  VALUES (?1, ?2, 'RUNNING', ?3, ?3, ?4, ?5, ?6)",
-                params![
-                    s.study_id,
-                    next,
-                    now,
-                    s.me.host,
-                    i64::from(s.me.pid),
-                    s.me.token
-                ],
+                params![s.study_id, next, now, s.me.host, i64::from(s.me.pid), s.me.token],
             )
             .at(&s.path)?;
             for (name, v) in &params {
@@ -491,10 +422,7 @@ impl Study {
                 started_unix: now,
                 finished_unix: None,
                 duration_s: None,
-                owner: Owner {
-                    host: s.me.host.clone(),
-                    pid: s.me.pid,
-                },
+                owner: Owner { host: s.me.host.clone(), pid: s.me.pid },
                 message: None,
             }))
         })
@@ -504,12 +432,7 @@ impl Study {
     fn running(&self, tx: &Transaction<'_>, number: u64) -> Result<(f64, Value)> {
         let (state, started, attrs) = self.state_of(tx, number)?;
         if state != TrialState::Running {
-            return Err(StudyError::NotRunning {
-                path: self.path.clone(),
-                name: self.name.clone(),
-                number,
-                state,
-            });
+            return Err(StudyError::NotRunning { path: self.path.clone(), name: self.name.clone(), number, state });
         }
         Ok((started, attrs))
     }
@@ -524,11 +447,7 @@ impl Study {
             .optional()
             .at(&self.path)?;
         let Some((state, started, attrs)) = row else {
-            return Err(StudyError::UnknownTrial {
-                path: self.path.clone(),
-                name: self.name.clone(),
-                number,
-            });
+            return Err(StudyError::UnknownTrial { path: self.path.clone(), name: self.name.clone(), number });
         };
         let corrupt = |what, detail: String| StudyError::Corrupt {
             path: self.path.clone(),
@@ -536,9 +455,7 @@ impl Study {
             what,
             detail,
         };
-        let state = state
-            .parse()
-            .map_err(|e| corrupt("state", format!("{e}")))?;
+        let state = state.parse().map_err(|e| corrupt("state", format!("{e}")))?;
         let attrs = serde_json::from_str(&attrs).map_err(|e| corrupt("attrs", e.to_string()))?;
         Ok((state, started, attrs))
     }
@@ -553,10 +470,7 @@ impl Study {
             Value::Null => {}
             Value::Object(m) => old.extend(m),
             other => {
-                return Err(StudyError::AttrsNotObject {
-                    number,
-                    found: other.to_string(),
-                });
+                return Err(StudyError::AttrsNotObject { number, found: other.to_string() });
             }
         }
         Ok(Value::Object(old).to_string())
@@ -574,26 +488,13 @@ impl Study {
             let (state, val, msg) = if value.is_finite() {
                 (TrialState::Complete, Some(value), None)
             } else {
-                (
-                    TrialState::Failed,
-                    None,
-                    Some(format!("objective value {value} is not finite")),
-                )
+                (TrialState::Failed, None, Some(format!("objective value {value} is not finite")))
             };
             tx.execute(
                 "UPDATE trials SET state = ?3, value = ?4, attrs = ?5, finished_unix = ?6,
                  duration_s = ?7, heartbeat_unix = ?6, message = ?8
                  WHERE study_id = ?1 AND number = ?2",
-                params![
-                    s.study_id,
-                    sql_num(number),
-                    state.as_str(),
-                    val,
-                    attrs,
-                    now,
-                    now - started,
-                    msg
-                ],
+                params![s.study_id, sql_num(number), state.as_str(), val, attrs, now, now - started, msg],
             )
             .at(&s.path)?;
             Ok(state)
@@ -610,12 +511,7 @@ impl Study {
         self.finish_without_value(number, TrialState::Pruned, None)
     }
 
-    fn finish_without_value(
-        &self,
-        number: u64,
-        state: TrialState,
-        msg: Option<&str>,
-    ) -> Result<()> {
+    fn finish_without_value(&self, number: u64, state: TrialState, msg: Option<&str>) -> Result<()> {
         self.write(|s, tx| {
             let (started, _) = s.running(tx, number)?;
             let last: Option<f64> = if state == TrialState::Pruned {
@@ -635,15 +531,7 @@ impl Study {
             tx.execute(
                 "UPDATE trials SET state = ?3, value = ?4, finished_unix = ?5, duration_s = ?6,
                  heartbeat_unix = ?5, message = ?7 WHERE study_id = ?1 AND number = ?2",
-                params![
-                    s.study_id,
-                    sql_num(number),
-                    state.as_str(),
-                    last,
-                    now,
-                    now - started,
-                    msg
-                ],
+                params![s.study_id, sql_num(number), state.as_str(), last, now, now - started, msg],
             )
             .at(&s.path)?;
             Ok(())
@@ -714,18 +602,14 @@ impl Study {
                          WHERE study_id = ?1 AND state = 'RUNNING' AND heartbeat_unix < ?2",
                     )
                     .at(&s.path)?;
-                st.query_map(params![s.study_id, limit], |r| {
-                    Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?))
-                })
-                .at(&s.path)?
-                .collect::<rusqlite::Result<_>>()
-                .at(&s.path)?
+                st.query_map(params![s.study_id, limit], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?)))
+                    .at(&s.path)?
+                    .collect::<rusqlite::Result<_>>()
+                    .at(&s.path)?
             };
             for (number, started, host, pid) in &stale {
-                let msg = format!(
-                    "no heartbeat from process {pid} on {host} for over {:.0} s",
-                    older_than.as_secs_f64()
-                );
+                let msg =
+                    format!("no heartbeat from process {pid} on {host} for over {:.0} s", older_than.as_secs_f64());
                 tx.execute(
                     "UPDATE trials SET state = 'FAILED', finished_unix = ?3, duration_s = ?4,
                      message = ?5 WHERE study_id = ?1 AND number = ?2",
@@ -744,11 +628,8 @@ impl Study {
             let all = s.load(tx, Some(&[TrialState::Complete]), true)?;
             let current = s.load_intermediate(tx, Some(number))?;
             let current = current.get(&number).cloned().unwrap_or_default();
-            let completed: Vec<&BTreeMap<u64, f64>> = all
-                .iter()
-                .filter(|t| t.number != number)
-                .map(|t| &t.intermediate)
-                .collect();
+            let completed: Vec<&BTreeMap<u64, f64>> =
+                all.iter().filter(|t| t.number != number).map(|t| &t.intermediate).collect();
             Ok(pruner.should_prune(s.direction, &current, &completed))
         })
     }
@@ -760,14 +641,11 @@ impl Study {
 
     /// One trial.
     pub fn trial(&self, number: u64) -> Result<Trial> {
-        self.trials()?
-            .into_iter()
-            .find(|t| t.number == number)
-            .ok_or_else(|| StudyError::UnknownTrial {
-                path: self.path.clone(),
-                name: self.name.clone(),
-                number,
-            })
+        self.trials()?.into_iter().find(|t| t.number == number).ok_or_else(|| StudyError::UnknownTrial {
+            path: self.path.clone(),
+            name: self.name.clone(),
+            number,
+        })
     }
 
     /// The best COMPLETE trial (the earliest among equals), if any.
@@ -776,10 +654,7 @@ impl Study {
         let mut best: Option<Trial> = None;
         for t in trials {
             let Some(v) = t.value else { continue };
-            if best
-                .as_ref()
-                .is_none_or(|b| b.value.is_none_or(|bv| self.direction.better(v, bv)))
-            {
+            if best.as_ref().is_none_or(|b| b.value.is_none_or(|bv| self.direction.better(v, bv))) {
                 best = Some(t);
             }
         }
@@ -789,9 +664,8 @@ impl Study {
     /// Trials per state.
     pub fn counts(&self) -> Result<StateCounts> {
         self.read(|s, tx| {
-            let mut st = tx
-                .prepare("SELECT state, COUNT(*) FROM trials WHERE study_id = ?1 GROUP BY state")
-                .at(&s.path)?;
+            let mut st =
+                tx.prepare("SELECT state, COUNT(*) FROM trials WHERE study_id = ?1 GROUP BY state").at(&s.path)?;
             let rows: Vec<(String, i64)> = st
                 .query_map([s.study_id], |r| Ok((r.get(0)?, r.get(1)?)))
                 .at(&s.path)?
@@ -820,31 +694,11 @@ impl Study {
     }
 
     /// Loads the trials (all, or those in `states`) in number order.
-    fn load(
-        &self,
-        tx: &Transaction<'_>,
-        states: Option<&[TrialState]>,
-        with_intermediate: bool,
-    ) -> Result<Vec<Trial>> {
+    fn load(&self, tx: &Transaction<'_>, states: Option<&[TrialState]>, with_intermediate: bool) -> Result<Vec<Trial>> {
         let path = &self.path;
-        let corrupt = |number: i64, what, detail: String| StudyError::Corrupt {
-            path: path.clone(),
-            number,
-            what,
-            detail,
-        };
-        type Row = (
-            i64,
-            String,
-            Option<f64>,
-            String,
-            f64,
-            Option<f64>,
-            Option<f64>,
-            String,
-            i64,
-            Option<String>,
-        );
+        let corrupt =
+            |number: i64, what, detail: String| StudyError::Corrupt { path: path.clone(), number, what, detail };
+        type Row = (i64, String, Option<f64>, String, f64, Option<f64>, Option<f64>, String, i64, Option<String>);
         let rows: Vec<Row> = {
             let mut st = tx
                 .prepare_cached(
@@ -872,21 +726,14 @@ impl Study {
             .at(path)?
         };
         let mut params = self.load_params(tx)?;
-        let mut inter = if with_intermediate {
-            self.load_intermediate(tx, None)?
-        } else {
-            BTreeMap::new()
-        };
+        let mut inter = if with_intermediate { self.load_intermediate(tx, None)? } else { BTreeMap::new() };
         let mut out = Vec::with_capacity(rows.len());
         for (number, state, value, attrs, started, finished, duration, host, pid, message) in rows {
-            let state: TrialState = state
-                .parse()
-                .map_err(|e| corrupt(number, "state", format!("{e}")))?;
+            let state: TrialState = state.parse().map_err(|e| corrupt(number, "state", format!("{e}")))?;
             if states.is_some_and(|s| !s.contains(&state)) {
                 continue;
             }
-            let attrs: Value = serde_json::from_str(&attrs)
-                .map_err(|e| corrupt(number, "attrs", e.to_string()))?;
+            let attrs: Value = serde_json::from_str(&attrs).map_err(|e| corrupt(number, "attrs", e.to_string()))?;
             let n = number as u64;
             out.push(Trial {
                 number: n,
@@ -898,10 +745,7 @@ impl Study {
                 started_unix: started,
                 finished_unix: finished,
                 duration_s: duration,
-                owner: Owner {
-                    host,
-                    pid: u32::try_from(pid).unwrap_or(u32::MAX),
-                },
+                owner: Owner { host, pid: u32::try_from(pid).unwrap_or(u32::MAX) },
                 message,
             });
         }
@@ -938,11 +782,7 @@ impl Study {
         Ok(out)
     }
 
-    fn load_intermediate(
-        &self,
-        tx: &Transaction<'_>,
-        only: Option<u64>,
-    ) -> Result<BTreeMap<u64, BTreeMap<u64, f64>>> {
+    fn load_intermediate(&self, tx: &Transaction<'_>, only: Option<u64>) -> Result<BTreeMap<u64, BTreeMap<u64, f64>>> {
         let mut st = tx
             .prepare_cached(
                 "SELECT number, step, value FROM trial_intermediate
@@ -950,17 +790,13 @@ impl Study {
             )
             .at(&self.path)?;
         let rows: Vec<(i64, i64, Option<f64>)> = st
-            .query_map(params![self.study_id, only.map(sql_num)], |r| {
-                Ok((r.get(0)?, r.get(1)?, r.get(2)?))
-            })
+            .query_map(params![self.study_id, only.map(sql_num)], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)))
             .at(&self.path)?
             .collect::<rusqlite::Result<_>>()
             .at(&self.path)?;
         let mut out: BTreeMap<u64, BTreeMap<u64, f64>> = BTreeMap::new();
         for (number, step, v) in rows {
-            out.entry(number as u64)
-                .or_default()
-                .insert(step as u64, v.unwrap_or(f64::NAN));
+            out.entry(number as u64).or_default().insert(step as u64, v.unwrap_or(f64::NAN));
         }
         Ok(out)
     }
@@ -973,12 +809,7 @@ impl Study {
     /// The objective may call [`Study::report`], [`Study::should_prune`] and
     /// [`Study::set_attrs`] on the study it is given, and returns [`Outcome::Pruned`] to prune;
     /// it must not end the trial itself.
-    pub fn optimize<F, E>(
-        &self,
-        max_trials: usize,
-        max_failures: usize,
-        mut objective: F,
-    ) -> Result<OptimizeSummary>
+    pub fn optimize<F, E>(&self, max_trials: usize, max_failures: usize, mut objective: F) -> Result<OptimizeSummary>
     where
         F: FnMut(&Study, &Trial) -> Result<Outcome, E>,
         E: Display,
@@ -1021,38 +852,19 @@ impl Study {
     pub fn export_csv(&self, path: &Path) -> Result<()> {
         let trials = self.trials()?;
         let names: Vec<&str> = self.space.iter().map(|(n, _)| n).collect();
-        let io_err = |source| StudyError::Io {
-            path: path.to_owned(),
-            source,
-        };
+        let io_err = |source| StudyError::Io { path: path.to_owned(), source };
         crate::fsutil::write_atomic(path, |w| {
             let mut csv = csv::Writer::from_writer(w);
             let mut header: Vec<String> = ["number", "state", "value"].map(String::from).to_vec();
             header.extend(names.iter().map(|n| format!("param_{n}")));
             header.extend(
-                [
-                    "steps",
-                    "started_utc",
-                    "duration_s",
-                    "owner_host",
-                    "owner_pid",
-                    "message",
-                    "attrs",
-                ]
-                .map(String::from),
+                ["steps", "started_utc", "duration_s", "owner_host", "owner_pid", "message", "attrs"].map(String::from),
             );
             csv.write_record(&header)?;
             for t in &trials {
-                let mut row = vec![
-                    t.number.to_string(),
-                    t.state.to_string(),
-                    t.value.map(|v| v.to_string()).unwrap_or_default(),
-                ];
-                row.extend(
-                    names
-                        .iter()
-                        .map(|n| t.params.get(*n).map(|v| v.to_string()).unwrap_or_default()),
-                );
+                let mut row =
+                    vec![t.number.to_string(), t.state.to_string(), t.value.map(|v| v.to_string()).unwrap_or_default()];
+                row.extend(names.iter().map(|n| t.params.get(*n).map(|v| v.to_string()).unwrap_or_default()));
                 row.push(t.intermediate.len().to_string());
                 row.push(format_unix_utc(t.started_unix));
                 row.push(t.duration_s.map(|d| format!("{d:.3}")).unwrap_or_default());
@@ -1100,14 +912,7 @@ mod tests {
     }
 
     fn open(path: &Path) -> Study {
-        Study::open(
-            path,
-            "s",
-            &SearchSpace::paper(),
-            Direction::Maximize,
-            TpeSettings::with_seed(11),
-        )
-        .unwrap()
+        Study::open(path, "s", &SearchSpace::paper(), Direction::Maximize, TpeSettings::with_seed(11)).unwrap()
     }
 
     #[test]
@@ -1121,10 +926,7 @@ mod tests {
             let c = s.ask(None).unwrap().unwrap();
             s.report(a.number, 0, 0.5).unwrap();
             s.report(a.number, 1, 0.75).unwrap();
-            assert_eq!(
-                s.tell(a.number, 0.8, json!({"epochs": 2})).unwrap(),
-                TrialState::Complete
-            );
+            assert_eq!(s.tell(a.number, 0.8, json!({"epochs": 2})).unwrap(), TrialState::Complete);
             s.fail(b.number, "out of memory").unwrap();
             (a, b, c)
         };
@@ -1136,10 +938,7 @@ mod tests {
         assert_eq!(t[0].value, Some(0.8));
         assert_eq!(t[0].params, a.params);
         assert_eq!(t[0].attrs, json!({"epochs": 2}));
-        assert_eq!(
-            t[0].intermediate,
-            [(0, 0.5), (1, 0.75)].into_iter().collect()
-        );
+        assert_eq!(t[0].intermediate, [(0, 0.5), (1, 0.75)].into_iter().collect());
         assert!(t[0].duration_s.unwrap() >= 0.0 && t[0].finished_unix.is_some());
         assert_eq!(t[1].state, TrialState::Failed);
         assert_eq!(t[1].message.as_deref(), Some("out of memory"));
@@ -1148,15 +947,7 @@ mod tests {
         assert_eq!(t[2].owner.pid, std::process::id());
         assert_eq!(s.ask(None).unwrap().unwrap().number, 3);
         assert_eq!(s.best().unwrap().unwrap().number, 0);
-        assert_eq!(
-            s.counts().unwrap(),
-            StateCounts {
-                running: 2,
-                complete: 1,
-                failed: 1,
-                pruned: 0
-            }
-        );
+        assert_eq!(s.counts().unwrap(), StateCounts { running: 2, complete: 1, failed: 1, pruned: 0 });
     }
 
     #[test]
@@ -1164,10 +955,7 @@ mod tests {
         // The history read back from SQLite must be exactly what was sampled, or a resumed
         // study would drift from an uninterrupted one.
         let space = SearchSpace::new()
-            .categorical(
-                "c",
-                [ParamValue::Float(5.0), ParamValue::Int(5), "5".into()],
-            )
+            .categorical("c", [ParamValue::Float(5.0), ParamValue::Int(5), "5".into()])
             .unwrap()
             .float("lr", 1e-6, 1e-1, true)
             .unwrap()
@@ -1181,40 +969,20 @@ mod tests {
             };
             c + (p.get_f64("lr").unwrap().log10() + 3.0).powi(2) + p.get_f64("n").unwrap() / 10.0
         };
-        let mem = crate::tune::tpe::tests::run(
-            &space,
-            TpeSettings::with_seed(4),
-            Direction::Minimize,
-            16,
-            f,
-        );
+        let mem = crate::tune::tpe::tests::run(&space, TpeSettings::with_seed(4), Direction::Minimize, 16, f);
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("s.db");
         let mut seen = Vec::new();
         for _ in 0..16 {
             // Reopen every trial: resuming must not change the sequence.
-            let s = Study::open(
-                &path,
-                "x",
-                &space,
-                Direction::Minimize,
-                TpeSettings::with_seed(4),
-            )
-            .unwrap();
+            let s = Study::open(&path, "x", &space, Direction::Minimize, TpeSettings::with_seed(4)).unwrap();
             let t = s.ask(None).unwrap().unwrap();
             s.tell(t.number, f(&t.params), Value::Null).unwrap();
             seen.push(t.params);
         }
         let mem_params: Vec<Params> = mem.into_iter().map(|t| t.params).collect();
         assert_eq!(seen, mem_params);
-        let s = Study::open(
-            &path,
-            "x",
-            &space,
-            Direction::Minimize,
-            TpeSettings::default(),
-        )
-        .unwrap();
+        let s = Study::open(&path, "x", &space, Direction::Minimize, TpeSettings::default()).unwrap();
         let stored: Vec<Params> = s.trials().unwrap().into_iter().map(|t| t.params).collect();
         assert_eq!(stored, mem_params);
         assert!(stored.iter().any(|p| p["c"] == ParamValue::Float(5.0)));
@@ -1256,18 +1024,10 @@ mod tests {
         use TrialState::*;
         assert_eq!(states, [Failed, Failed, Running, Running]);
         let msg = t[0].message.as_deref().unwrap();
-        assert!(
-            msg.contains(&format!("owner process {dead_pid}")) && msg.contains("gone"),
-            "{msg}"
-        );
+        assert!(msg.contains(&format!("owner process {dead_pid}")) && msg.contains("gone"), "{msg}");
         assert!(t[0].finished_unix.is_some());
         // The other host's trial can still be cleared by its missing heartbeat.
-        s.conn
-            .execute(
-                "UPDATE trials SET heartbeat_unix = heartbeat_unix - 3600 WHERE number IN (2, 3)",
-                [],
-            )
-            .unwrap();
+        s.conn.execute("UPDATE trials SET heartbeat_unix = heartbeat_unix - 3600 WHERE number IN (2, 3)", []).unwrap();
         s.heartbeat(3).unwrap();
         assert_eq!(s.fail_stale(Duration::from_secs(600)).unwrap(), [2]);
         assert_eq!(s.trial(2).unwrap().state, Failed);
@@ -1279,49 +1039,17 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("study.sqlite");
         open(&path);
-        let other = SearchSpace::paper()
-            .float("dropout", 0.0, 0.5, false)
-            .unwrap();
-        let e = Study::open(
-            &path,
-            "s",
-            &other,
-            Direction::Maximize,
-            TpeSettings::default(),
-        )
-        .unwrap_err();
+        let other = SearchSpace::paper().float("dropout", 0.0, 0.5, false).unwrap();
+        let e = Study::open(&path, "s", &other, Direction::Maximize, TpeSettings::default()).unwrap_err();
         assert!(matches!(e, StudyError::SpaceMismatch { .. }), "{e}");
         let msg = e.to_string();
-        assert!(
-            msg.contains("'dropout' only in the given space") && msg.contains("study.sqlite"),
-            "{msg}"
-        );
-        let e = Study::open(
-            &path,
-            "s",
-            &SearchSpace::paper(),
-            Direction::Minimize,
-            TpeSettings::default(),
-        )
-        .unwrap_err();
+        assert!(msg.contains("'dropout' only in the given space") && msg.contains("study.sqlite"), "{msg}");
+        let e =
+            Study::open(&path, "s", &SearchSpace::paper(), Direction::Minimize, TpeSettings::default()).unwrap_err();
         assert!(matches!(e, StudyError::DirectionMismatch { .. }), "{e}");
         // Another study name in the same file may use another space; sampler settings may change.
-        Study::open(
-            &path,
-            "t",
-            &other,
-            Direction::Minimize,
-            TpeSettings::default(),
-        )
-        .unwrap();
-        Study::open(
-            &path,
-            "s",
-            &SearchSpace::paper(),
-            Direction::Maximize,
-            TpeSettings::with_seed(99),
-        )
-        .unwrap();
+        Study::open(&path, "t", &other, Direction::Minimize, TpeSettings::default()).unwrap();
+        Study::open(&path, "s", &SearchSpace::paper(), Direction::Maximize, TpeSettings::with_seed(99)).unwrap();
         let e = Study::open(
             &dir.path().join("no/such/dir.sqlite"),
             "s",
@@ -1338,36 +1066,16 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let junk = dir.path().join("notes.txt");
         std::fs::write(&junk, "window,hidden\n".repeat(200)).unwrap();
-        let e = Study::open(
-            &junk,
-            "s",
-            &SearchSpace::paper(),
-            Direction::Maximize,
-            TpeSettings::default(),
-        )
-        .unwrap_err();
-        assert!(
-            matches!(e, StudyError::Sqlite { .. }) && e.to_string().contains("notes.txt"),
-            "{e}"
-        );
+        let e =
+            Study::open(&junk, "s", &SearchSpace::paper(), Direction::Maximize, TpeSettings::default()).unwrap_err();
+        assert!(matches!(e, StudyError::Sqlite { .. }) && e.to_string().contains("notes.txt"), "{e}");
 
         let path = dir.path().join("s.db");
         let s = open(&path);
-        s.conn
-            .execute(
-                "UPDATE checkup_meta SET value = '2' WHERE key = 'schema_version'",
-                [],
-            )
-            .unwrap();
+        s.conn.execute("UPDATE checkup_meta SET value = '2' WHERE key = 'schema_version'", []).unwrap();
         drop(s);
-        let e = Study::open(
-            &path,
-            "s",
-            &SearchSpace::paper(),
-            Direction::Maximize,
-            TpeSettings::default(),
-        )
-        .unwrap_err();
+        let e =
+            Study::open(&path, "s", &SearchSpace::paper(), Direction::Maximize, TpeSettings::default()).unwrap_err();
         assert!(matches!(e, StudyError::SchemaVersion { .. }), "{e}");
         assert!(e.to_string().contains("schema version 2"), "{e}");
     }
@@ -1379,45 +1087,17 @@ mod tests {
         let a = s.ask(None).unwrap().unwrap();
         s.tell(a.number, 0.5, Value::Null).unwrap();
         let e = s.tell(a.number, 0.6, Value::Null).unwrap_err();
-        assert!(
-            matches!(
-                e,
-                StudyError::NotRunning {
-                    number: 0,
-                    state: TrialState::Complete,
-                    ..
-                }
-            ),
-            "{e}"
-        );
-        assert!(matches!(
-            s.report(a.number, 3, 0.1),
-            Err(StudyError::NotRunning { .. })
-        ));
-        assert!(matches!(
-            s.fail(a.number, "x"),
-            Err(StudyError::NotRunning { .. })
-        ));
-        assert!(matches!(
-            s.tell(42, 0.1, Value::Null),
-            Err(StudyError::UnknownTrial { number: 42, .. })
-        ));
+        assert!(matches!(e, StudyError::NotRunning { number: 0, state: TrialState::Complete, .. }), "{e}");
+        assert!(matches!(s.report(a.number, 3, 0.1), Err(StudyError::NotRunning { .. })));
+        assert!(matches!(s.fail(a.number, "x"), Err(StudyError::NotRunning { .. })));
+        assert!(matches!(s.tell(42, 0.1, Value::Null), Err(StudyError::UnknownTrial { number: 42, .. })));
         // Attributes may be added after the end, but must be an object.
         s.set_attrs(a.number, json!({"note": "baseline"})).unwrap();
-        assert!(matches!(
-            s.set_attrs(a.number, json!([1])),
-            Err(StudyError::AttrsNotObject { .. })
-        ));
-        assert_eq!(
-            s.trial(a.number).unwrap().attrs,
-            json!({"note": "baseline"})
-        );
+        assert!(matches!(s.set_attrs(a.number, json!([1])), Err(StudyError::AttrsNotObject { .. })));
+        assert_eq!(s.trial(a.number).unwrap().attrs, json!({"note": "baseline"}));
 
         let b = s.ask(None).unwrap().unwrap();
-        assert_eq!(
-            s.tell(b.number, f64::NAN, Value::Null).unwrap(),
-            TrialState::Failed
-        );
+        assert_eq!(s.tell(b.number, f64::NAN, Value::Null).unwrap(), TrialState::Failed);
         let tb = s.trial(b.number).unwrap();
         assert_eq!(tb.value, None);
         assert!(tb.message.unwrap().contains("not finite"));
@@ -1446,21 +1126,12 @@ mod tests {
         let a = s.ask(Some(3)).unwrap().unwrap();
         let b = s.ask(Some(3)).unwrap().unwrap();
         let c = s.ask(Some(3)).unwrap().unwrap();
-        assert!(
-            s.ask(Some(3)).unwrap().is_none(),
-            "3 RUNNING use the budget"
-        );
+        assert!(s.ask(Some(3)).unwrap().is_none(), "3 RUNNING use the budget");
         s.tell(a.number, 0.1, Value::Null).unwrap();
         s.prune(b.number).unwrap();
-        assert!(
-            s.ask(Some(3)).unwrap().is_none(),
-            "COMPLETE and PRUNED still count"
-        );
+        assert!(s.ask(Some(3)).unwrap().is_none(), "COMPLETE and PRUNED still count");
         s.fail(c.number, "boom").unwrap();
-        let d = s
-            .ask(Some(3))
-            .unwrap()
-            .expect("a failed trial frees its slot");
+        let d = s.ask(Some(3)).unwrap().expect("a failed trial frees its slot");
         assert_eq!(d.number, 3);
         assert!(s.ask(Some(3)).unwrap().is_none());
         assert!(s.ask(Some(5)).unwrap().is_some(), "a larger budget goes on");
@@ -1487,10 +1158,7 @@ mod tests {
                 })
             })
             .collect();
-        let mut all: Vec<u64> = handles
-            .into_iter()
-            .flat_map(|h| h.join().unwrap())
-            .collect();
+        let mut all: Vec<u64> = handles.into_iter().flat_map(|h| h.join().unwrap()).collect();
         all.sort_unstable();
         assert_eq!(all, (0..N as u64).collect::<Vec<_>>());
         let s = open(&path);
@@ -1506,10 +1174,7 @@ mod tests {
         let Ok(db) = std::env::var("CHECKUP_TUNE_WORKER_DB") else {
             return;
         };
-        let n: usize = std::env::var("CHECKUP_TUNE_WORKER_N")
-            .unwrap()
-            .parse()
-            .unwrap();
+        let n: usize = std::env::var("CHECKUP_TUNE_WORKER_N").unwrap().parse().unwrap();
         let s = open(Path::new(&db));
         if std::env::var_os("CHECKUP_TUNE_WORKER_CRASH").is_some() {
             // Take a trial and die without a word, like a killed trainer.
@@ -1517,12 +1182,7 @@ mod tests {
             std::process::exit(0);
         }
         while let Some(t) = s.ask(Some(n)).unwrap() {
-            s.tell(
-                t.number,
-                objective(&t.params),
-                json!({"pid": std::process::id()}),
-            )
-            .unwrap();
+            s.tell(t.number, objective(&t.params), json!({"pid": std::process::id()})).unwrap();
         }
     }
 
@@ -1534,15 +1194,10 @@ mod tests {
         let exe = std::env::current_exe().unwrap();
         let worker = |crash: bool| {
             let mut cmd = std::process::Command::new(&exe);
-            cmd.args([
-                "--exact",
-                "tune::study::tests::worker_process",
-                "--ignored",
-                "--test-threads=1",
-            ])
-            .env("CHECKUP_TUNE_WORKER_DB", &path)
-            .env("CHECKUP_TUNE_WORKER_N", N.to_string())
-            .stdout(std::process::Stdio::null());
+            cmd.args(["--exact", "tune::study::tests::worker_process", "--ignored", "--test-threads=1"])
+                .env("CHECKUP_TUNE_WORKER_DB", &path)
+                .env("CHECKUP_TUNE_WORKER_N", N.to_string())
+                .stdout(std::process::Stdio::null());
             if crash {
                 cmd.env("CHECKUP_TUNE_WORKER_CRASH", "1");
             }
@@ -1562,10 +1217,7 @@ mod tests {
         assert!(t.iter().enumerate().all(|(i, t)| t.number == i as u64));
         assert_eq!(t[0].state, TrialState::Failed, "the crashed worker's trial");
         assert!(t[0].message.as_deref().unwrap().contains("gone"));
-        let pids: std::collections::BTreeSet<u64> = t[1..]
-            .iter()
-            .map(|t| t.attrs["pid"].as_u64().unwrap())
-            .collect();
+        let pids: std::collections::BTreeSet<u64> = t[1..].iter().map(|t| t.attrs["pid"].as_u64().unwrap()).collect();
         assert!(!pids.is_empty() && pids.len() <= 3);
     }
 
@@ -1585,10 +1237,7 @@ mod tests {
         s.prune(p.number).unwrap();
         let pruner = MedianPruner::default();
         let t = s.ask(None).unwrap().unwrap();
-        assert!(
-            !s.should_prune(t.number, &pruner).unwrap(),
-            "nothing reported yet"
-        );
+        assert!(!s.should_prune(t.number, &pruner).unwrap(), "nothing reported yet");
         s.report(t.number, 0, 0.4).unwrap(); // median at step 0 is 0.35
         assert!(!s.should_prune(t.number, &pruner).unwrap());
         s.report(t.number, 1, 0.65).unwrap(); // best so far 0.65 < median 0.7
@@ -1607,21 +1256,11 @@ mod tests {
                 match calls {
                     2 | 4 => Err(format!("crash {calls}")),
                     3 => Ok(Outcome::Pruned),
-                    _ => Ok(Outcome::Complete {
-                        value: objective(&trial.params),
-                        attrs: json!({"call": calls}),
-                    }),
+                    _ => Ok(Outcome::Complete { value: objective(&trial.params), attrs: json!({"call": calls}) }),
                 }
             })
             .unwrap();
-        assert_eq!(
-            sum,
-            OptimizeSummary {
-                complete: 5,
-                pruned: 1,
-                failed: 2
-            }
-        );
+        assert_eq!(sum, OptimizeSummary { complete: 5, pruned: 1, failed: 2 });
         assert_eq!(s.counts().unwrap().finished(), 6);
         assert_eq!(s.trial(1).unwrap().message.as_deref(), Some("crash 2"));
 
@@ -1633,20 +1272,8 @@ mod tests {
             TpeSettings::default(),
         )
         .unwrap();
-        let e = s2
-            .optimize(10, 2, |_, _| Err::<Outcome, _>("always"))
-            .unwrap_err();
-        assert!(
-            matches!(
-                e,
-                StudyError::TooManyFailures {
-                    failures: 3,
-                    limit: 2,
-                    ..
-                }
-            ),
-            "{e}"
-        );
+        let e = s2.optimize(10, 2, |_, _| Err::<Outcome, _>("always")).unwrap_err();
+        assert!(matches!(e, StudyError::TooManyFailures { failures: 3, limit: 2, .. }), "{e}");
         assert_eq!(s2.counts().unwrap().failed, 3);
         assert_eq!(s2.counts().unwrap().running, 0);
     }
@@ -1655,14 +1282,7 @@ mod tests {
     fn best_follows_direction_and_exports_are_complete() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("s.db");
-        let s = Study::open(
-            &path,
-            "m",
-            &SearchSpace::paper(),
-            Direction::Minimize,
-            TpeSettings::default(),
-        )
-        .unwrap();
+        let s = Study::open(&path, "m", &SearchSpace::paper(), Direction::Minimize, TpeSettings::default()).unwrap();
         assert!(s.best().unwrap().is_none());
         for v in [0.3, 0.1, 0.2, 0.1] {
             let t = s.ask(None).unwrap().unwrap();
@@ -1670,19 +1290,11 @@ mod tests {
         }
         let failed = s.ask(None).unwrap().unwrap();
         s.fail(failed.number, "a, \"quoted\" message").unwrap();
-        assert_eq!(
-            s.best().unwrap().unwrap().number,
-            1,
-            "earliest of the tied best"
-        );
+        assert_eq!(s.best().unwrap().unwrap().number, 1, "earliest of the tied best");
 
         let lines = s.summary_lines().unwrap();
         assert_eq!(lines.len(), 5);
-        assert!(
-            lines[1].starts_with("#1 COMPLETE value=0.100000 hidden="),
-            "{}",
-            lines[1]
-        );
+        assert!(lines[1].starts_with("#1 COMPLETE value=0.100000 hidden="), "{}", lines[1]);
         assert!(lines[4].contains("FAILED") && lines[4].contains("quoted"));
 
         let csv_path = dir.path().join("trials.csv");

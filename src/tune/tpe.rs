@@ -81,19 +81,12 @@ impl Default for TpeSettings {
 impl TpeSettings {
     /// Defaults with the given seed.
     pub fn with_seed(seed: u64) -> Self {
-        Self {
-            seed,
-            ..Self::default()
-        }
+        Self { seed, ..Self::default() }
     }
 
     /// A pure random search (the start-up phase never ends): the baseline TPE must beat.
     pub fn random(seed: u64) -> Self {
-        Self {
-            seed,
-            n_startup_trials: usize::MAX,
-            ..Self::default()
-        }
+        Self { seed, n_startup_trials: usize::MAX, ..Self::default() }
     }
 
     fn validate(&self) -> Result<(), TpeError> {
@@ -104,10 +97,7 @@ impl TpeSettings {
             });
         }
         if self.n_ei_candidates == 0 {
-            return Err(TpeError::InvalidSettings {
-                name: "n_ei_candidates",
-                reason: "must be at least 1".into(),
-            });
+            return Err(TpeError::InvalidSettings { name: "n_ei_candidates", reason: "must be at least 1".into() });
         }
         Ok(())
     }
@@ -128,13 +118,7 @@ pub fn observation_weights(n: usize) -> Vec<f64> {
     let ramp = n - 25;
     let start = 1.0 / n as f64;
     let mut w: Vec<f64> = (0..ramp)
-        .map(|i| {
-            if ramp == 1 {
-                start
-            } else {
-                start + (1.0 - start) * i as f64 / (ramp - 1) as f64
-            }
-        })
+        .map(|i| if ramp == 1 { start } else { start + (1.0 - start) * i as f64 / (ramp - 1) as f64 })
         .collect();
     w.extend(std::iter::repeat_n(1.0, 25));
     w
@@ -200,20 +184,12 @@ impl TpeSampler {
         if considered.len() < self.settings.n_startup_trials {
             return Ok(space
                 .iter()
-                .map(|(name, d)| {
-                    (
-                        name.to_owned(),
-                        sample_random(d, &mut self.rng(name, number)),
-                    )
-                })
+                .map(|(name, d)| (name.to_owned(), sample_random(d, &mut self.rng(name, number))))
                 .collect());
         }
 
-        let mut complete: Vec<&Trial> = considered
-            .iter()
-            .copied()
-            .filter(|t| t.state == TrialState::Complete)
-            .collect();
+        let mut complete: Vec<&Trial> =
+            considered.iter().copied().filter(|t| t.state == TrialState::Complete).collect();
         complete.sort_by(|a, b| {
             direction
                 .cmp_best_first(a.value.unwrap_or(f64::NAN), b.value.unwrap_or(f64::NAN))
@@ -222,11 +198,8 @@ impl TpeSampler {
         let n_below = gamma(considered.len()).min(complete.len());
         let mut below: Vec<&Trial> = complete[..n_below].to_vec();
         below.sort_by_key(|t| t.number);
-        let above: Vec<&Trial> = considered
-            .iter()
-            .copied()
-            .filter(|t| !below.iter().any(|b| b.number == t.number))
-            .collect();
+        let above: Vec<&Trial> =
+            considered.iter().copied().filter(|t| !below.iter().any(|b| b.number == t.number)).collect();
 
         let ps = ParzenSettings {
             prior_weight: self.settings.prior_weight,
@@ -236,17 +209,8 @@ impl TpeSampler {
         let mut out = Params::new();
         for (name, d) in space.iter() {
             let mut rng = self.rng(name, number);
-            let values = |set: &[&Trial]| -> Vec<ParamValue> {
-                set.iter().map(|t| t.params[name].clone()).collect()
-            };
-            let v = sample_tpe(
-                d,
-                &values(&below),
-                &values(&above),
-                self.settings.n_ei_candidates,
-                ps,
-                &mut rng,
-            );
+            let values = |set: &[&Trial]| -> Vec<ParamValue> { set.iter().map(|t| t.params[name].clone()).collect() };
+            let v = sample_tpe(d, &values(&below), &values(&above), self.settings.n_ei_candidates, ps, &mut rng);
             out.insert(name.to_owned(), v);
         }
         Ok(out)
@@ -302,9 +266,7 @@ impl Axis {
         let x = if self.log { y.exp() } else { y };
         match (self.int, d) {
             (Some((lo, hi)), _) => ParamValue::Int((x.round() as i64).clamp(lo, hi)),
-            (None, Distribution::Float { low, high, .. }) => {
-                ParamValue::Float(x.clamp(*low, *high))
-            }
+            (None, Distribution::Float { low, high, .. }) => ParamValue::Float(x.clamp(*low, *high)),
             _ => ParamValue::Float(x),
         }
     }
@@ -326,14 +288,8 @@ fn sample_random(d: &Distribution, rng: &mut ChaCha8Rng) -> ParamValue {
         return v;
     }
     match d {
-        Distribution::Categorical { choices } => {
-            choices[rng.random_range(0..choices.len())].clone()
-        }
-        Distribution::Int {
-            low,
-            high,
-            log: false,
-        } => ParamValue::Int(rng.random_range(*low..=*high)),
+        Distribution::Categorical { choices } => choices[rng.random_range(0..choices.len())].clone(),
+        Distribution::Int { low, high, log: false } => ParamValue::Int(rng.random_range(*low..=*high)),
         _ => {
             let axis = Axis::of(d).expect("numeric distribution");
             let y = rng.random_range(axis.low..=axis.high);
@@ -360,9 +316,7 @@ fn sample_tpe(
     match d {
         Distribution::Categorical { choices } => {
             let idx = |vals: &[ParamValue]| -> Vec<usize> {
-                vals.iter()
-                    .map(|v| choices.iter().position(|c| c == v).unwrap_or(0))
-                    .collect()
+                vals.iter().map(|v| choices.iter().position(|c| c == v).unwrap_or(0)).collect()
             };
             let l = CategoricalParzen::new(&idx(below), &wb, choices.len(), ps);
             let g = CategoricalParzen::new(&idx(above), &wa, choices.len(), ps);
@@ -374,9 +328,7 @@ fn sample_tpe(
         }
         _ => {
             let axis = Axis::of(d).expect("numeric distribution");
-            let obs = |vals: &[ParamValue]| -> Vec<f64> {
-                vals.iter().map(|v| axis.axis_of(v)).collect()
-            };
+            let obs = |vals: &[ParamValue]| -> Vec<f64> { vals.iter().map(|v| axis.axis_of(v)).collect() };
             let l = NumericParzen::new(&obs(below), &wb, axis.low, axis.high, axis.discrete, ps);
             let g = NumericParzen::new(&obs(above), &wa, axis.low, axis.high, axis.discrete, ps);
             best_of(n_cand, rng, |r| {
@@ -413,12 +365,7 @@ pub(crate) mod tests {
     use crate::tune::trial::Owner;
 
     /// A finished trial for in-memory histories.
-    pub(crate) fn finished(
-        number: u64,
-        params: Params,
-        state: TrialState,
-        value: Option<f64>,
-    ) -> Trial {
+    pub(crate) fn finished(number: u64, params: Params, state: TrialState, value: Option<f64>) -> Trial {
         Trial {
             number,
             state,
@@ -429,10 +376,7 @@ pub(crate) mod tests {
             started_unix: 0.0,
             finished_unix: None,
             duration_s: None,
-            owner: Owner {
-                host: "test".into(),
-                pid: 0,
-            },
+            owner: Owner { host: "test".into(), pid: 0 },
             message: None,
         }
     }
@@ -457,18 +401,12 @@ pub(crate) mod tests {
     }
 
     fn best(h: &[Trial], dir: Direction) -> f64 {
-        h.iter()
-            .map(|t| t.value.unwrap())
-            .reduce(|a, b| if dir.better(b, a) { b } else { a })
-            .unwrap()
+        h.iter().map(|t| t.value.unwrap()).reduce(|a, b| if dir.better(b, a) { b } else { a }).unwrap()
     }
 
     #[test]
     fn gamma_and_weights_follow_optuna_defaults() {
-        assert_eq!(
-            [0, 1, 10, 11, 50, 240, 250, 1000].map(gamma),
-            [0, 1, 1, 2, 5, 24, 25, 25]
-        );
+        assert_eq!([0, 1, 10, 11, 50, 240, 250, 1000].map(gamma), [0, 1, 1, 2, 5, 24, 25, 25]);
         assert_eq!(observation_weights(3), [1.0; 3]);
         let w = observation_weights(30);
         assert_eq!(w.len(), 30);
@@ -493,39 +431,23 @@ pub(crate) mod tests {
     /// A shifted, rotated quadratic with a narrow valley: optimum 0 at (1.3, -2.1), the valley
     /// 20 times narrower across than along, at 30 degrees to the axes. Maximised (negated).
     pub(crate) fn neg_narrow_quadratic(p: &Params) -> f64 {
-        let (dx, dy) = (
-            p.get_f64("x1").unwrap() - 1.3,
-            p.get_f64("x2").unwrap() + 2.1,
-        );
+        let (dx, dy) = (p.get_f64("x1").unwrap() - 1.3, p.get_f64("x2").unwrap() + 2.1);
         let (s, c) = 30f64.to_radians().sin_cos();
         let (u, v) = (c * dx + s * dy, -s * dx + c * dy);
         -(u * u + 400.0 * v * v)
     }
 
     fn square_space() -> SearchSpace {
-        SearchSpace::new()
-            .float("x1", -5.0, 5.0, false)
-            .unwrap()
-            .float("x2", -5.0, 5.0, false)
-            .unwrap()
+        SearchSpace::new().float("x1", -5.0, 5.0, false).unwrap().float("x2", -5.0, 5.0, false).unwrap()
     }
 
     fn branin_space() -> SearchSpace {
-        SearchSpace::new()
-            .float("x1", -5.0, 10.0, false)
-            .unwrap()
-            .float("x2", 0.0, 15.0, false)
-            .unwrap()
+        SearchSpace::new().float("x1", -5.0, 10.0, false).unwrap().float("x2", 0.0, 15.0, false).unwrap()
     }
 
     /// Mean best value of TPE and of random search over `seeds` seeds (40 trials each), and on
     /// how many seeds TPE found the better optimum.
-    fn compare(
-        space: &SearchSpace,
-        dir: Direction,
-        f: fn(&Params) -> f64,
-        seeds: u64,
-    ) -> (f64, f64, usize) {
+    fn compare(space: &SearchSpace, dir: Direction, f: fn(&Params) -> f64, seeds: u64) -> (f64, f64, usize) {
         let (mut t, mut r, mut wins) = (0.0, 0.0, 0);
         for seed in 0..seeds {
             let a = best(&run(space, TpeSettings::with_seed(seed), dir, 40, f), dir);
@@ -535,10 +457,7 @@ pub(crate) mod tests {
             wins += usize::from(dir.better(a, b));
         }
         let out = (t / seeds as f64, r / seeds as f64, wins);
-        println!(
-            "TPE mean best {:.4}, random {:.4}, TPE better in {}/{seeds}",
-            out.0, out.1, out.2
-        );
+        println!("TPE mean best {:.4}, random {:.4}, TPE better in {}/{seeds}", out.0, out.1, out.2);
         out
     }
 
@@ -548,24 +467,13 @@ pub(crate) mod tests {
     #[test]
     fn tpe_beats_random_search_on_branin() {
         let (tpe, rnd, wins) = compare(&branin_space(), Direction::Maximize, neg_branin, 20);
-        assert!(
-            tpe > rnd && wins >= 12,
-            "TPE mean best {tpe:.4}, random {rnd:.4}, TPE better in {wins}/20"
-        );
+        assert!(tpe > rnd && wins >= 12, "TPE mean best {tpe:.4}, random {rnd:.4}, TPE better in {wins}/20");
     }
 
     #[test]
     fn tpe_beats_random_search_on_narrow_rotated_quadratic() {
-        let (tpe, rnd, wins) = compare(
-            &square_space(),
-            Direction::Maximize,
-            neg_narrow_quadratic,
-            20,
-        );
-        assert!(
-            tpe > rnd && wins >= 12,
-            "TPE mean best {tpe:.4}, random {rnd:.4}, TPE better in {wins}/20"
-        );
+        let (tpe, rnd, wins) = compare(&square_space(), Direction::Maximize, neg_narrow_quadratic, 20);
+        assert!(tpe > rnd && wins >= 12, "TPE mean best {tpe:.4}, random {rnd:.4}, TPE better in {wins}/20");
     }
 
     /// A mixed space: a categorical (only "b" is good), a log float with its optimum at 1e-3 on
@@ -595,30 +503,15 @@ pub(crate) mod tests {
     fn tpe_beats_random_search_on_mixed_categorical_log_int_space() {
         let space = mixed_space();
         let (tpe, rnd, wins) = compare(&space, Direction::Minimize, mixed, 20);
-        assert!(
-            tpe < rnd && wins >= 13,
-            "TPE mean best {tpe:.4}, random {rnd:.4}, TPE better in {wins}/20"
-        );
+        assert!(tpe < rnd && wins >= 13, "TPE mean best {tpe:.4}, random {rnd:.4}, TPE better in {wins}/20");
         // After start-up, TPE mostly proposes the good category; random would pick "b" a
         // quarter of the time (50 of 200 late trials).
         let mut good_cat = 0;
         for seed in 0..10 {
-            let h = run(
-                &space,
-                TpeSettings::with_seed(seed),
-                Direction::Minimize,
-                40,
-                mixed,
-            );
-            good_cat += h[20..]
-                .iter()
-                .filter(|t| t.params.get_str("opt").unwrap() == "b")
-                .count();
+            let h = run(&space, TpeSettings::with_seed(seed), Direction::Minimize, 40, mixed);
+            good_cat += h[20..].iter().filter(|t| t.params.get_str("opt").unwrap() == "b").count();
         }
-        assert!(
-            good_cat > 100,
-            "good category in {good_cat}/200 late trials"
-        );
+        assert!(good_cat > 100, "good category in {good_cat}/200 late trials");
     }
 
     /// The figures behind the two comparisons above, over 100 seeds (run with `--ignored`).
@@ -627,28 +520,15 @@ pub(crate) mod tests {
     fn tpe_vs_random_over_100_seeds() {
         type Objective = fn(&Params) -> f64;
         let cases: [(&str, SearchSpace, Direction, Objective); 3] = [
-            (
-                "neg_branin",
-                branin_space(),
-                Direction::Maximize,
-                neg_branin,
-            ),
-            (
-                "narrow_quadratic",
-                square_space(),
-                Direction::Maximize,
-                neg_narrow_quadratic,
-            ),
+            ("neg_branin", branin_space(), Direction::Maximize, neg_branin),
+            ("narrow_quadratic", square_space(), Direction::Maximize, neg_narrow_quadratic),
             ("mixed", mixed_space(), Direction::Minimize, mixed),
         ];
         for (name, space, dir, f) in cases {
             for budget in [40, 60] {
                 let (mut t, mut r, mut wins) = (0.0, 0.0, 0);
                 for seed in 0..100 {
-                    let a = best(
-                        &run(&space, TpeSettings::with_seed(seed), dir, budget, f),
-                        dir,
-                    );
+                    let a = best(&run(&space, TpeSettings::with_seed(seed), dir, budget, f), dir);
                     let b = best(&run(&space, TpeSettings::random(seed), dir, budget, f), dir);
                     t += a;
                     r += b;
@@ -667,27 +547,9 @@ pub(crate) mod tests {
     fn same_seed_same_sequence_other_seed_differs() {
         let space = SearchSpace::paper();
         let f = |p: &Params| p.get_f64("kl_weight").unwrap() - p.get_f64("lr").unwrap().log10();
-        let a = run(
-            &space,
-            TpeSettings::with_seed(7),
-            Direction::Maximize,
-            25,
-            f,
-        );
-        let b = run(
-            &space,
-            TpeSettings::with_seed(7),
-            Direction::Maximize,
-            25,
-            f,
-        );
-        let c = run(
-            &space,
-            TpeSettings::with_seed(8),
-            Direction::Maximize,
-            25,
-            f,
-        );
+        let a = run(&space, TpeSettings::with_seed(7), Direction::Maximize, 25, f);
+        let b = run(&space, TpeSettings::with_seed(7), Direction::Maximize, 25, f);
+        let c = run(&space, TpeSettings::with_seed(8), Direction::Maximize, 25, f);
         let params = |h: &[Trial]| h.iter().map(|t| t.params.clone()).collect::<Vec<_>>();
         assert_eq!(params(&a), params(&b));
         assert_ne!(params(&a)[..10], params(&c)[..10]);
@@ -698,52 +560,27 @@ pub(crate) mod tests {
                 assert_ne!(start[i], start[j]);
             }
         }
-        let windows: std::collections::BTreeSet<i64> =
-            start.iter().map(|p| p.get_i64("window").unwrap()).collect();
+        let windows: std::collections::BTreeSet<i64> = start.iter().map(|p| p.get_i64("window").unwrap()).collect();
         assert!(windows.len() >= 2);
     }
 
     #[test]
     fn sample_depends_on_history_not_on_its_order_or_failed_trials() {
         let space = branin_space();
-        let h = run(
-            &space,
-            TpeSettings::with_seed(1),
-            Direction::Maximize,
-            15,
-            neg_branin,
-        );
+        let h = run(&space, TpeSettings::with_seed(1), Direction::Maximize, 15, neg_branin);
         let s = TpeSampler::new(TpeSettings::with_seed(1)).unwrap();
         let p = s.sample(&space, &h, 15, Direction::Maximize).unwrap();
         let mut shuffled = h.clone();
         shuffled.reverse();
-        assert_eq!(
-            s.sample(&space, &shuffled, 15, Direction::Maximize)
-                .unwrap(),
-            p
-        );
+        assert_eq!(s.sample(&space, &shuffled, 15, Direction::Maximize).unwrap(), p);
         // A failed trial (even with a value) and a running one change nothing.
         let mut with_failed = h.clone();
-        with_failed.push(finished(
-            16,
-            h[0].params.clone(),
-            TrialState::Failed,
-            Some(99.0),
-        ));
+        with_failed.push(finished(16, h[0].params.clone(), TrialState::Failed, Some(99.0)));
         with_failed.push(finished(17, h[1].params.clone(), TrialState::Running, None));
-        assert_eq!(
-            s.sample(&space, &with_failed, 15, Direction::Maximize)
-                .unwrap(),
-            p
-        );
+        assert_eq!(s.sample(&space, &with_failed, 15, Direction::Maximize).unwrap(), p);
         // ...but a new best complete trial (it enters the good set, so l(x) changes) does.
         let mut more = h.clone();
-        more.push(finished(
-            16,
-            h[0].params.clone(),
-            TrialState::Complete,
-            Some(100.0),
-        ));
+        more.push(finished(16, h[0].params.clone(), TrialState::Complete, Some(100.0)));
         assert_ne!(s.sample(&space, &more, 15, Direction::Maximize).unwrap(), p);
     }
 
@@ -766,10 +603,7 @@ pub(crate) mod tests {
         }
         let s = TpeSampler::new(TpeSettings::with_seed(3)).unwrap();
         let mean = |dir: Direction| -> f64 {
-            (30..60)
-                .map(|n| s.sample(&space, &h, n, dir).unwrap().get_f64("x").unwrap())
-                .sum::<f64>()
-                / 30.0
+            (30..60).map(|n| s.sample(&space, &h, n, dir).unwrap().get_f64("x").unwrap()).sum::<f64>() / 30.0
         };
         let up = mean(Direction::Maximize);
         let down = mean(Direction::Minimize);
@@ -787,45 +621,23 @@ pub(crate) mod tests {
             .unwrap()
             .categorical("only", ["x"])
             .unwrap();
-        let h = run(
-            &space,
-            TpeSettings::with_seed(5),
-            Direction::Maximize,
-            30,
-            |p| -(p.get_i64("units").unwrap() as f64 / 10.0).ln().abs(),
-        );
+        let h = run(&space, TpeSettings::with_seed(5), Direction::Maximize, 30, |p| {
+            -(p.get_i64("units").unwrap() as f64 / 10.0).ln().abs()
+        });
         assert!(h.iter().all(|t| t.params.get_f64("fixed") == Ok(2.0)));
         // The log-int optimum at 10 attracts the later trials.
-        let late: Vec<i64> = h[15..]
-            .iter()
-            .map(|t| t.params.get_i64("units").unwrap())
-            .collect();
+        let late: Vec<i64> = h[15..].iter().map(|t| t.params.get_i64("units").unwrap()).collect();
         let near = late.iter().filter(|&&u| (3..=30).contains(&u)).count();
         assert!(near >= 8, "{late:?}");
     }
 
     #[test]
     fn invalid_settings_are_rejected() {
-        let bad = TpeSettings {
-            prior_weight: 0.0,
-            ..TpeSettings::default()
-        };
-        assert!(matches!(
-            TpeSampler::new(bad),
-            Err(TpeError::InvalidSettings {
-                name: "prior_weight",
-                ..
-            })
-        ));
-        let bad = TpeSettings {
-            n_ei_candidates: 0,
-            ..TpeSettings::default()
-        };
+        let bad = TpeSettings { prior_weight: 0.0, ..TpeSettings::default() };
+        assert!(matches!(TpeSampler::new(bad), Err(TpeError::InvalidSettings { name: "prior_weight", .. })));
+        let bad = TpeSettings { n_ei_candidates: 0, ..TpeSettings::default() };
         assert!(TpeSampler::new(bad).is_err());
         let s = TpeSampler::new(TpeSettings::default()).unwrap();
-        assert_eq!(
-            s.sample(&SearchSpace::new(), &[], 0, Direction::Maximize),
-            Err(TpeError::Space(SpaceError::Empty))
-        );
+        assert_eq!(s.sample(&SearchSpace::new(), &[], 0, Direction::Maximize), Err(TpeError::Space(SpaceError::Empty)));
     }
 }

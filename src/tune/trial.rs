@@ -63,10 +63,7 @@ impl FromStr for Direction {
         match s {
             "maximize" => Ok(Direction::Maximize),
             "minimize" => Ok(Direction::Minimize),
-            _ => Err(ParseNameError {
-                what: "direction",
-                found: s.to_owned(),
-            }),
+            _ => Err(ParseNameError { what: "direction", found: s.to_owned() }),
         }
     }
 }
@@ -113,10 +110,7 @@ impl FromStr for TrialState {
             "COMPLETE" => Ok(TrialState::Complete),
             "FAILED" => Ok(TrialState::Failed),
             "PRUNED" => Ok(TrialState::Pruned),
-            _ => Err(ParseNameError {
-                what: "trial state",
-                found: s.to_owned(),
-            }),
+            _ => Err(ParseNameError { what: "trial state", found: s.to_owned() }),
         }
     }
 }
@@ -212,12 +206,7 @@ pub fn format_unix_utc(t: f64) -> String {
     let d = doy - (153 * mp + 2) / 5 + 1;
     let m = if mp < 10 { mp + 3 } else { mp - 9 };
     let y = yoe + era * 400 + i64::from(m <= 2);
-    format!(
-        "{y:04}-{m:02}-{d:02}T{:02}:{:02}:{:02}Z",
-        rem / 3600,
-        rem % 3600 / 60,
-        rem % 60
-    )
+    format!("{y:04}-{m:02}-{d:02}T{:02}:{:02}:{:02}Z", rem / 3600, rem % 3600 / 60, rem % 60)
 }
 
 #[cfg(test)]
@@ -227,12 +216,7 @@ mod tests {
 
     #[test]
     fn names_round_trip() {
-        for s in [
-            TrialState::Running,
-            TrialState::Complete,
-            TrialState::Failed,
-            TrialState::Pruned,
-        ] {
+        for s in [TrialState::Running, TrialState::Complete, TrialState::Failed, TrialState::Pruned] {
             assert_eq!(s.as_str().parse::<TrialState>(), Ok(s));
         }
         for d in [Direction::Maximize, Direction::Minimize] {
@@ -277,10 +261,7 @@ mod tests {
             started_unix: 10.0,
             finished_unix: Some(22.34),
             duration_s: Some(12.34),
-            owner: Owner {
-                host: "h".into(),
-                pid: 1,
-            },
+            owner: Owner { host: "h".into(), pid: 1 },
             message: None,
         };
         assert_eq!(
