@@ -11,12 +11,13 @@
 
 use super::kernels::Mat;
 
-/// Columns per packed panel (two AVX-512 registers).
-pub const NR: usize = 32;
+/// Columns per packed panel (three AVX-512 registers; 8 x 48 measured best of 8x32, 12x32, 6x64,
+/// 4x96 and 8x48 on this machine: ~140 GFLOP/s per core, against ~195 peak).
+pub const NR: usize = 48;
 /// Rows per register tile.
 pub const MR: usize = 8;
-/// K block: a `[KC][NR]` panel slice (32 KB) stays in L1 while the row tiles stream past it.
-const KC: usize = 256;
+/// K block: a `[KC][NR]` panel slice (24 KB) stays in L1 while the row tiles stream past it.
+const KC: usize = 128;
 
 /// The right-hand operand `B [K, N]`, packed into `ceil(N / NR)` panels of `[K][NR]`.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -187,34 +188,41 @@ unsafe fn kernel_avx512(
 ) {
     use std::arch::x86_64::*;
     unsafe {
-        let mut t = [[_mm512_setzero_ps(); 2]; MR];
+        const V: usize = NR / 16;
+        let mut t = [[_mm512_setzero_ps(); V]; MR];
         for kk in 0..k {
-            let b0 = _mm512_loadu_ps(b.add(kk * NR));
-            let b1 = _mm512_loadu_ps(b.add(kk * NR + 16));
+            let mut bv = [_mm512_setzero_ps(); V];
+            for (v, x) in bv.iter_mut().enumerate() {
+                *x = _mm512_loadu_ps(b.add(kk * NR + 16 * v));
+            }
             let ak = a.add(kk * MR);
             for (i, ti) in t.iter_mut().enumerate() {
                 let ai = _mm512_set1_ps(*ak.add(i));
-                ti[0] = _mm512_fmadd_ps(ai, b0, ti[0]);
-                ti[1] = _mm512_fmadd_ps(ai, b1, ti[1]);
+                for v in 0..V {
+                    ti[v] = _mm512_fmadd_ps(ai, bv[v], ti[v]);
+                }
             }
         }
-        let m0: __mmask16 = if cols >= 16 { 0xFFFF } else { ((1u32 << cols) - 1) as u16 };
-        let m1: __mmask16 = if cols >= 32 {
-            0xFFFF
-        } else if cols > 16 {
-            ((1u32 << (cols - 16)) - 1) as u16
-        } else {
-            0
-        };
+        let mut masks = [0u16; V];
+        for (v, mk) in masks.iter_mut().enumerate() {
+            let lo = 16 * v;
+            *mk = if cols >= lo + 16 {
+                0xFFFF
+            } else if cols > lo {
+                ((1u32 << (cols - lo)) - 1) as u16
+            } else {
+                0
+            };
+        }
         for (i, ti) in t.iter().enumerate().take(rows) {
             let p = c.add(i * ld);
-            let (mut v0, mut v1) = (ti[0], ti[1]);
-            if acc {
-                v0 = _mm512_add_ps(v0, _mm512_maskz_loadu_ps(m0, p));
-                v1 = _mm512_add_ps(v1, _mm512_maskz_loadu_ps(m1, p.add(16)));
+            for v in 0..V {
+                let mut x = ti[v];
+                if acc {
+                    x = _mm512_add_ps(x, _mm512_maskz_loadu_ps(masks[v], p.add(16 * v)));
+                }
+                _mm512_mask_storeu_ps(p.add(16 * v), masks[v], x);
             }
-            _mm512_mask_storeu_ps(p, m0, v0);
-            _mm512_mask_storeu_ps(p.add(16), m1, v1);
         }
     }
 }
@@ -268,7 +276,7 @@ mod tests {
 
     #[test]
     fn portable_kernel_agrees_with_dispatched() {
-        let (k, m, n) = (37, 8, 32);
+        let (k, m, n) = (37, MR, NR);
         let a = data(m * k, 4);
         let bm = data(k * n, 5);
         let packed = PackedB::new(Mat::dense(&bm, k, n));
