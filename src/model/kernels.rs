@@ -283,48 +283,71 @@ fn gates_fwd_part_impl(gi: [&[f32]; 3], gh: [&[f32]; 3], bh: [&[f32]; 3], hp: &[
 }
 
 /// `y[j] = Σ_k w[j, k] x[k]` for the rows of `w [rows, k]` (row-major): the stateful pass's
-/// matrix-vector product. 16 lanes x 4 rows per iteration: one load of `x` feeds four rows.
-#[inline(always)]
-fn gemv_impl(w: &[f32], k: usize, x: &[f32], y: &mut [f32]) {
-    const L: usize = 16;
+/// matrix-vector product. Portable version (sequential over k).
+fn gemv_portable(w: &[f32], k: usize, x: &[f32], y: &mut [f32]) {
+    let x = &x[..k];
+    for (j, yj) in y.iter_mut().enumerate() {
+        let wr = &w[j * k..(j + 1) * k];
+        *yj = wr.iter().zip(x).map(|(a, b)| a * b).sum();
+    }
+}
+
+/// AVX-512 matrix-vector product: 4 rows at a time, two 16-lane accumulators per row, so one load
+/// of `x` feeds eight FMAs.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn gemv_avx512(w: &[f32], k: usize, x: &[f32], y: &mut [f32]) {
+    use std::arch::x86_64::*;
     let rows = y.len();
     assert!(w.len() >= rows * k && x.len() >= k);
-    let x = &x[..k];
-    let kv = k / L * L;
-    let mut j = 0;
-    while j + 4 <= rows {
-        let (w0, w1, w2, w3) = (
-            &w[j * k..(j + 1) * k],
-            &w[(j + 1) * k..(j + 2) * k],
-            &w[(j + 2) * k..(j + 3) * k],
-            &w[(j + 3) * k..(j + 4) * k],
-        );
-        let mut a = [[0f32; L]; 4];
-        let mut c = 0;
-        while c < kv {
-            for l in 0..L {
-                let xv = x[c + l];
-                a[0][l] += w0[c + l] * xv;
-                a[1][l] += w1[c + l] * xv;
-                a[2][l] += w2[c + l] * xv;
-                a[3][l] += w3[c + l] * xv;
-            }
-            c += L;
-        }
-        for (r, (acc, wr)) in a.iter().zip([w0, w1, w2, w3]).enumerate() {
-            let mut s: f32 = acc.iter().sum();
-            for q in kv..k {
-                s += wr[q] * x[q];
-            }
-            y[j + r] = s;
-        }
-        j += 4;
+    if rows == 0 {
+        return;
     }
-    while j < rows {
-        let wr = &w[j * k..(j + 1) * k];
-        y[j] = wr.iter().zip(x).map(|(a, b)| a * b).sum();
-        j += 1;
+    let k32 = k / 32 * 32;
+    let tail: u16 = if k % 16 == 0 { 0xFFFF } else { ((1u32 << (k % 16)) - 1) as u16 };
+    // SAFETY: every load is within `w[..rows * k]` and `x[..k]` (checked above): row pointers are
+    // clamped to the last valid row, and the tail uses masked loads.
+    unsafe {
+        let xp = x.as_ptr();
+        let mut j = 0;
+        while j < rows {
+            let nr = (rows - j).min(4);
+            let wp: [*const f32; 4] = std::array::from_fn(|r| w.as_ptr().add((j + r.min(nr - 1)) * k));
+            let mut acc = [[_mm512_setzero_ps(); 2]; 4];
+            let mut c = 0;
+            while c < k32 {
+                let x0 = _mm512_loadu_ps(xp.add(c));
+                let x1 = _mm512_loadu_ps(xp.add(c + 16));
+                for r in 0..4 {
+                    acc[r][0] = _mm512_fmadd_ps(_mm512_loadu_ps(wp[r].add(c)), x0, acc[r][0]);
+                    acc[r][1] = _mm512_fmadd_ps(_mm512_loadu_ps(wp[r].add(c + 16)), x1, acc[r][1]);
+                }
+                c += 32;
+            }
+            while c < k {
+                let m: u16 = if k - c >= 16 { 0xFFFF } else { tail };
+                let xv = _mm512_maskz_loadu_ps(m, xp.add(c));
+                for r in 0..4 {
+                    acc[r][0] = _mm512_fmadd_ps(_mm512_maskz_loadu_ps(m, wp[r].add(c)), xv, acc[r][0]);
+                }
+                c += 16;
+            }
+            for r in 0..nr {
+                y[j + r] = _mm512_reduce_add_ps(_mm512_add_ps(acc[r][0], acc[r][1]));
+            }
+            j += 4;
+        }
     }
+}
+
+/// Matrix-vector product `y = w x`, `w [y.len(), k]` row-major.
+pub fn gemv(w: &[f32], k: usize, x: &[f32], y: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if level() == Level::Avx512 {
+        // SAFETY: AVX-512F detected at run time.
+        return unsafe { gemv_avx512(w, k, x, y) };
+    }
+    gemv_portable(w, k, x, y)
 }
 
 /// Backward of one step. Inputs `dh [b, H]` (gradient w.r.t. h'), `h_prev`, and the step's
@@ -459,11 +482,6 @@ dispatch! {
 dispatch! {
     /// Fused GRU forward of one row on a sub-range of hidden units (three gate slices each).
     pub fn gates_fwd_part => gates_fwd_part_impl(gi: [&[f32]; 3], gh: [&[f32]; 3], bh: [&[f32]; 3], hp: &[f32], ho: &mut [f32])
-}
-
-dispatch! {
-    /// Matrix-vector product `y = w x`, `w [y.len(), k]` row-major.
-    pub fn gemv => gemv_impl(w: &[f32], k: usize, x: &[f32], y: &mut [f32])
 }
 
 #[inline(always)]
@@ -656,14 +674,18 @@ mod tests {
 
     #[test]
     fn gemv_matches_naive() {
-        for (rows, k) in [(7, 3), (8, 16), (13, 37), (1, 100)] {
+        for (rows, k) in [(7, 3), (8, 16), (13, 37), (1, 100), (6, 512), (5, 47)] {
             let w: Vec<f32> = (0..rows * k).map(|i| ((i * 31) % 17) as f32 - 8.0).collect();
             let x: Vec<f32> = (0..k).map(|i| ((i * 7) % 5) as f32 - 2.0).collect();
             let mut y = vec![0f32; rows];
             gemv(&w, k, &x, &mut y);
+            let mut want = vec![0f32; rows];
+            gemv_portable(&w, k, &x, &mut want);
             for j in 0..rows {
-                let want: f32 = (0..k).map(|c| w[j * k + c] * x[c]).sum();
-                assert_eq!(y[j], want, "row {j} of {rows}x{k}");
+                let exact: f64 = (0..k).map(|c| w[j * k + c] as f64 * x[c] as f64).sum();
+                // Small integers: every summation order is exact.
+                assert_eq!(y[j] as f64, exact, "row {j} of {rows}x{k}");
+                assert_eq!(want[j] as f64, exact);
             }
         }
     }
