@@ -9,9 +9,12 @@
 
 pub mod baseline;
 pub mod bench;
+pub mod bundle;
 pub mod config;
 pub mod data;
 pub mod dataset;
+pub mod detector;
+pub mod evaluate;
 pub mod fsutil;
 pub mod knn;
 pub mod metrics;

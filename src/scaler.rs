@@ -38,7 +38,7 @@ impl ScalerFitter {
     /// Adds the samples of one run. `values`: `[T, F]`.
     pub fn update(&mut self, values: &[f32]) -> Result<(), ScalerError> {
         let f = self.mean.len();
-        if f == 0 || values.len() % f != 0 {
+        if f == 0 || !values.len().is_multiple_of(f) {
             return Err(ScalerError::Shape { found: values.len(), channels: f });
         }
         // Welford within the run, then Chan's merge: the per-run pass is numerically stable
@@ -47,11 +47,11 @@ impl ScalerFitter {
         for row in values.chunks_exact(f) {
             run.n += 1;
             let inv = 1.0 / run.n as f64;
-            for c in 0..f {
-                let x = row[c] as f64;
-                let d = x - run.mean[c];
-                run.mean[c] += d * inv;
-                run.m2[c] += d * (x - run.mean[c]);
+            for ((&v, mean), m2) in row.iter().zip(run.mean.iter_mut()).zip(run.m2.iter_mut()) {
+                let x = v as f64;
+                let d = x - *mean;
+                *mean += d * inv;
+                *m2 += d * (x - *mean);
             }
         }
         self.merge(&run);
@@ -120,7 +120,7 @@ impl StandardScaler {
 
     fn check(&self, values: &[f32]) -> Result<usize, ScalerError> {
         let f = self.n_channels();
-        if f == 0 || values.len() % f != 0 {
+        if f == 0 || !values.len().is_multiple_of(f) {
             return Err(ScalerError::Shape { found: values.len(), channels: f });
         }
         Ok(f)
@@ -131,8 +131,8 @@ impl StandardScaler {
         let f = self.check(values)?;
         let inv: Vec<f64> = self.scale.iter().map(|s| 1.0 / s).collect();
         for row in values.chunks_exact_mut(f) {
-            for c in 0..f {
-                row[c] = ((row[c] as f64 - self.mean[c]) * inv[c]) as f32;
+            for ((v, m), i) in row.iter_mut().zip(&self.mean).zip(&inv) {
+                *v = ((*v as f64 - m) * i) as f32;
             }
         }
         Ok(())
@@ -149,8 +149,8 @@ impl StandardScaler {
     pub fn inverse_in_place(&self, values: &mut [f32]) -> Result<(), ScalerError> {
         let f = self.check(values)?;
         for row in values.chunks_exact_mut(f) {
-            for c in 0..f {
-                row[c] = (row[c] as f64 * self.scale[c] + self.mean[c]) as f32;
+            for ((v, s), m) in row.iter_mut().zip(&self.scale).zip(&self.mean) {
+                *v = (*v as f64 * s + m) as f32;
             }
         }
         Ok(())

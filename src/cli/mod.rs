@@ -7,7 +7,13 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 mod bench;
+mod common;
+mod demo;
+mod evaluate;
 mod inspect;
+mod score;
+mod simulate;
+mod train;
 
 /// Exit code for errors (bad input, I/O). `score` uses 1 for "anomalous", so errors are 2.
 pub const EXIT_ERROR: u8 = 2;
@@ -32,19 +38,19 @@ enum Command {
     /// Show what a dataset folder or a run file holds, or why it is invalid.
     Inspect(inspect::Args),
     /// Write a simulated dataset of the robot's checkup run (paper or small preset).
-    Simulate,
+    Simulate(simulate::Args),
     /// Fit scaler, GRU-VAE, KNN reference set and threshold; write a model bundle.
-    Train,
+    Train(train::Args),
     /// Score runs with a model bundle: anomaly score, verdict and the channels that caused it.
-    Score,
+    Score(score::Args),
     /// Metrics of a model on a dataset's val and test splits.
-    Evaluate,
+    Evaluate(evaluate::Args),
     /// Hyper-parameter search (TPE) on validation AUROC, persisted in a study file.
     Tune,
     /// The paper's protocol: tune, train and compare the eight configurations.
     Experiment,
     /// Simulate a small dataset, train, evaluate and print the metrics: the quickest tour.
-    Demo,
+    Demo(demo::Args),
     /// Time the numeric core on the paper's shapes (compare with the PyTorch reference).
     Bench(bench::Args),
 }
@@ -55,6 +61,11 @@ pub fn main() -> ExitCode {
     let result = match cli.command {
         Command::Inspect(a) => inspect::run(a),
         Command::Bench(a) => bench::run(a),
+        Command::Simulate(a) => simulate::run(a),
+        Command::Train(a) => train::run(a),
+        Command::Score(a) => score::run(a),
+        Command::Evaluate(a) => evaluate::run(a),
+        Command::Demo(a) => demo::run(a),
         other => Err(anyhow::anyhow!("`{}` is not available in this build yet", command_name(&other))),
     };
     match result {

@@ -36,7 +36,8 @@ pub(crate) fn check_time_axis(
     expected_hz: Option<f64>,
 ) -> Result<(), DataError> {
     for (i, w) in time.windows(2).enumerate() {
-        if !(w[1] > w[0]) {
+        // Values are finite here (the readers reject NaN/inf), so `<=` also covers equality.
+        if w[1] <= w[0] {
             return Err(DataError::TimeNotIncreasing {
                 path: path.to_path_buf(),
                 at: locate(i + 1),

@@ -277,10 +277,10 @@ pub fn read_run(path: &Path, opts: &ReadOptions) -> Result<Run, DataError> {
         }
     };
     check::check_time_axis(path, &raw.time, &|i| raw.locate(i), opts.sample_rate_hz)?;
-    if let Some(min) = opts.min_len {
-        if raw.time.len() < min {
-            return Err(DataError::TooShort { path: path.to_path_buf(), len: raw.time.len(), needed: min });
-        }
+    if let Some(min) = opts.min_len
+        && raw.time.len() < min
+    {
+        return Err(DataError::TooShort { path: path.to_path_buf(), len: raw.time.len(), needed: min });
     }
     let channels = raw.selected.iter().map(|&i| raw.header[i].clone()).collect();
     Ok(Run { source: path.to_path_buf(), channels, time: raw.time, values: raw.values })

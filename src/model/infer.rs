@@ -198,8 +198,7 @@ fn run_chunk(
     let all: Vec<GruParams> = lay.enc.iter().chain(&lay.dec).map(|g| GruParams::from_flat(&m.params, g)).collect();
     let head_b = &m.params[lay.head_b..lay.head_b + 2 * l];
     for t in 0..window {
-        for k in 0..2 * layers {
-            let p = &all[k];
+        for (k, p) in all.iter().enumerate() {
             let gi: &[f32] = if k == 0 {
                 // Encoder layer 0 reads its rows straight from the shared projection.
                 &gi0[(s0 + t) * 3 * h..(s0 + t + cn) * 3 * h]

@@ -139,9 +139,12 @@ pub fn linear(dst: &mut [f32], ld: usize, x: Mat, w: &[f32], n: usize, bias: Opt
 // Fast transcendental functions.
 
 const LOG2E: f32 = std::f32::consts::LOG2_E;
+#[allow(clippy::excessive_precision)] // exactly 355/512: the high part of ln 2
 const LN2_HI: f32 = 0.693_359_375;
+#[allow(clippy::excessive_precision)]
 const LN2_LO: f32 = -2.121_944_4e-4;
 
+#[allow(clippy::excessive_precision)] // the reference coefficients, as published
 /// `e^x` for f32, branch-free: `x = k ln2 + r`, `e^r` by a degree-6 polynomial (Cephes `expf`).
 #[inline(always)]
 pub fn exp(x: f32) -> f32 {
@@ -170,6 +173,7 @@ pub fn sigmoid(x: f32) -> f32 {
 /// `tanh(x)`: an odd polynomial for |x| < 0.625 (where `1 - 2/(e^2x + 1)` would cancel), the
 /// exponential form outside. Both are computed and selected, keeping the loop branch-free.
 #[inline(always)]
+#[allow(clippy::excessive_precision)] // the reference coefficients, as published
 pub fn tanh(x: f32) -> f32 {
     let ax = x.abs();
     let x2 = x * x;
@@ -304,7 +308,7 @@ fn gemv_avx512(w: &[f32], k: usize, x: &[f32], y: &mut [f32]) {
         return;
     }
     let k32 = k / 32 * 32;
-    let tail: u16 = if k % 16 == 0 { 0xFFFF } else { ((1u32 << (k % 16)) - 1) as u16 };
+    let tail: u16 = if k.is_multiple_of(16) { 0xFFFF } else { ((1u32 << (k % 16)) - 1) as u16 };
     // SAFETY: every load is within `w[..rows * k]` and `x[..k]` (checked above): row pointers are
     // clamped to the last valid row, and the tail uses masked loads.
     unsafe {

@@ -164,7 +164,7 @@ fn store(t: &[[f32; NR]; MR], c: &mut [f32], ld: usize, rows: usize, cols: usize
 #[allow(clippy::too_many_arguments)]
 fn kernel_avx512_entry(k: usize, a: &[f32], b: &[f32], c: &mut [f32], ld: usize, rows: usize, cols: usize, acc: bool) {
     assert!(a.len() >= k * MR && b.len() >= k * NR);
-    assert!(rows >= 1 && rows <= MR && cols >= 1 && cols <= NR);
+    assert!((1..=MR).contains(&rows) && (1..=NR).contains(&cols));
     assert!((rows - 1) * ld + cols <= c.len());
     // SAFETY: AVX-512F was detected at run time (`simd_level`), and the bounds above cover every
     // load and store the kernel makes.

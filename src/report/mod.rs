@@ -10,6 +10,7 @@
 //! and Fig. 4 (score distribution grouped by recording condition, with the threshold).
 
 mod axis;
+pub mod build;
 mod html;
 mod losses;
 mod plots;

@@ -1,4 +1,599 @@
-//! Training: Adam, stateless and stateful (TBPTT) epochs, the std / pt / ft strategies and early
-//! stopping on a hold-out of whole training runs.
+//! Training the GRU-VAE: stateless epochs over shuffled overlapping windows, stateful (TBPTT)
+//! epochs over lanes of whole runs, Adam, and early stopping on a hold-out of whole runs.
+//!
+//! * **Hold-out.** `holdout_fraction` of the training runs (at least one run, when there are two
+//!   or more), chosen by the seed, are held out *as whole runs*: windows of one run overlap, so a
+//!   window-level split would leak. The hold-out loss is the model's loss with `z = mu` (no noise,
+//!   so it does not jitter from epoch to epoch), over all hold-out windows (stateless: with the
+//!   training hop, at most `max(4096, max_windows_per_epoch / 4)` windows, a fixed subset chosen
+//!   once) or runs (stateful).
+//! * **Early stopping.** An epoch improves when its hold-out loss is below `best * (1 -
+//!   min_delta)`; after `patience` epochs without improvement training stops, and the best
+//!   epoch's weights are restored. Without a hold-out (a single training run) the training loss
+//!   plays that role.
+//! * **Determinism.** The window order, the subset drawn under `max_windows_per_epoch` and the
+//!   reparameterisation noise all come from ChaCha8 streams keyed by `(seed, epoch)`, and the
+//!   engine's row split is fixed by the thread count: same seed, data and threads, same bytes.
+//! * **Interruption.** A caller-owned flag is checked after every batch; when set, training ends
+//!   with the best weights so far and `interrupted = true`.
 
 pub mod adam;
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+use rand::SeedableRng;
+use rand::seq::SliceRandom;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+use serde::{Deserialize, Serialize};
+
+use crate::config::{Config, Mode};
+use crate::model::GruVae;
+use crate::model::vae::{Engine, Norm};
+use crate::windows::{self, LaneSchedule, WindowRef};
+use adam::Adam;
+
+/// Everything the training loop needs, validated on construction.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainOptions {
+    pub mode: Mode,
+    pub window: usize,
+    pub hop: usize,
+    pub batch: usize,
+    pub lr: f64,
+    pub kl_weight: f64,
+    pub max_epochs: usize,
+    pub patience: usize,
+    pub min_delta: f64,
+    pub holdout_fraction: f64,
+    /// `None`: every window every epoch.
+    pub max_windows_per_epoch: Option<usize>,
+    pub seed: u64,
+    /// 0 = all cores.
+    pub threads: usize,
+}
+
+/// Invalid training input.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum TrainError {
+    #[error("invalid training option: {0}")]
+    Option(String),
+    #[error("no training windows: every run is shorter than the window of {window} steps")]
+    NoWindows { window: usize },
+    #[error("training run {run} has {found} values, not a multiple of {features} channels")]
+    Shape { run: usize, found: usize, features: usize },
+    #[error("training diverged at epoch {epoch}: the loss is not finite (try a lower train.lr)")]
+    Diverged { epoch: usize },
+}
+
+impl TrainOptions {
+    pub fn from_config(c: &Config) -> Result<Self, TrainError> {
+        let t = &c.train;
+        TrainOptions {
+            mode: c.model.mode,
+            window: c.model.window,
+            hop: c.model.hop,
+            batch: t.batch,
+            lr: t.lr,
+            kl_weight: t.kl_weight,
+            max_epochs: t.max_epochs,
+            patience: t.patience,
+            min_delta: t.min_delta,
+            holdout_fraction: t.holdout_fraction,
+            max_windows_per_epoch: (t.max_windows_per_epoch > 0).then_some(t.max_windows_per_epoch),
+            seed: t.seed,
+            threads: t.threads,
+        }
+        .validated()
+    }
+
+    pub fn validated(self) -> Result<Self, TrainError> {
+        let bad = |m: String| Err(TrainError::Option(m));
+        if self.window == 0 {
+            return bad("window must be at least 1".into());
+        }
+        if self.hop == 0 {
+            return bad("hop must be at least 1".into());
+        }
+        if self.batch == 0 {
+            return bad("batch must be at least 1".into());
+        }
+        if !(self.lr > 0.0 && self.lr.is_finite()) {
+            return bad(format!("lr must be > 0, got {}", self.lr));
+        }
+        if !(self.kl_weight >= 0.0 && self.kl_weight.is_finite()) {
+            return bad(format!("kl_weight must be >= 0, got {}", self.kl_weight));
+        }
+        if self.patience == 0 {
+            return bad("patience must be at least 1".into());
+        }
+        if !(0.0..1.0).contains(&self.holdout_fraction) {
+            return bad(format!("holdout_fraction must be in [0, 1), got {}", self.holdout_fraction));
+        }
+        if self.min_delta.is_nan() || self.min_delta < 0.0 {
+            return bad(format!("min_delta must be >= 0, got {}", self.min_delta));
+        }
+        Ok(self)
+    }
+}
+
+/// One epoch's figures.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpochRecord {
+    /// 1-based.
+    pub epoch: usize,
+    /// Mean over the epoch's batches of `mse + beta * kl`.
+    pub train_loss: f64,
+    pub train_recon: f64,
+    pub train_kl: f64,
+    /// Hold-out loss (`z = mu`); `None` without a hold-out.
+    pub holdout_loss: Option<f64>,
+    pub windows: usize,
+    pub seconds: f64,
+}
+
+/// What [`train`] returns.
+#[derive(Debug, Clone)]
+pub struct TrainOutcome {
+    /// The model with the best epoch's weights.
+    pub model: GruVae,
+    pub history: Vec<EpochRecord>,
+    /// 1-based epoch whose weights were kept (0: none finished).
+    pub best_epoch: usize,
+    pub stopped_early: bool,
+    pub interrupted: bool,
+    /// Indices (into the runs passed in) used for early stopping.
+    pub holdout_runs: Vec<usize>,
+}
+
+/// Progress callbacks; every method has a no-op default.
+pub trait TrainObserver {
+    /// An epoch starts; it will run `batches` batches.
+    fn epoch_start(&self, _epoch: usize, _batches: usize) {}
+    /// A batch finished with this loss.
+    fn batch(&self, _done: usize, _loss: f64) {}
+    fn epoch_end(&self, _record: &EpochRecord, _improved: bool) {}
+}
+
+/// An observer that ignores everything.
+pub struct Silent;
+impl TrainObserver for Silent {}
+
+/// Which runs are held out for early stopping: `round(fraction * n)`, at least 1 when `n >= 2`
+/// and `fraction > 0`, never all of them.
+pub fn holdout_split(n: usize, fraction: f64, seed: u64) -> (Vec<usize>, Vec<usize>) {
+    let mut idx: Vec<usize> = (0..n).collect();
+    if n < 2 || fraction <= 0.0 {
+        return (idx, Vec::new());
+    }
+    let k = ((fraction * n as f64).round() as usize).clamp(1, n - 1);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x0068_6f6c_646f_7574);
+    idx.shuffle(&mut rng);
+    let mut hold = idx.split_off(n - k);
+    idx.sort_unstable();
+    hold.sort_unstable();
+    (idx, hold)
+}
+
+fn normals(rng: &mut ChaCha8Rng, out: &mut Vec<f32>, n: usize) {
+    out.clear();
+    out.extend((0..n).map(|_| -> f32 { StandardNormal.sample(rng) }));
+}
+
+/// Trains `model` on `runs` (each scaled, `[T, F]`), starting from its current weights (fresh,
+/// or pre-trained for fine-tuning), with a fresh optimiser.
+pub fn train(
+    mut model: GruVae,
+    runs: &[&[f32]],
+    opts: &TrainOptions,
+    observer: &dyn TrainObserver,
+    cancel: &AtomicBool,
+) -> Result<TrainOutcome, TrainError> {
+    let f = model.config.features;
+    for (i, r) in runs.iter().enumerate() {
+        if r.len() % f != 0 {
+            return Err(TrainError::Shape { run: i, found: r.len(), features: f });
+        }
+    }
+    let lens: Vec<usize> = runs.iter().map(|r| r.len() / f).collect();
+    let usable: Vec<usize> = (0..runs.len()).filter(|&i| lens[i] >= opts.window).collect();
+    if usable.is_empty() {
+        return Err(TrainError::NoWindows { window: opts.window });
+    }
+    let (fit_pos, hold_pos) = holdout_split(usable.len(), opts.holdout_fraction, opts.seed);
+    let fit: Vec<usize> = fit_pos.iter().map(|&i| usable[i]).collect();
+    let hold: Vec<usize> = hold_pos.iter().map(|&i| usable[i]).collect();
+    let mut eng = Engine::new(opts.threads);
+    let mut adam = Adam::new(model.n_params(), opts.lr);
+    let mut ctx = Ctx { runs, lens: &lens, f, opts, batch_buf: Vec::new(), eps: Vec::new() };
+    // The hold-out windows are fixed once (stateless).
+    let hold_windows: Vec<WindowRef> = {
+        let sub: Vec<usize> = hold.iter().map(|&r| lens[r]).collect();
+        let mut w = windows::stateless_windows(&sub, opts.window, opts.hop);
+        for x in w.iter_mut() {
+            x.run = hold[x.run as usize] as u32;
+        }
+        let cap = opts.max_windows_per_epoch.map(|c| (c / 4).max(4096)).unwrap_or(usize::MAX);
+        if w.len() > cap {
+            w = windows::epoch_order(&w, opts.seed ^ 0x5eed, 0, Some(cap));
+        }
+        w
+    };
+    let mut history = Vec::new();
+    let mut best = (f64::INFINITY, 0usize, model.params.clone());
+    let mut since_best = 0;
+    let mut stopped_early = false;
+    let mut interrupted = false;
+    for epoch in 1..=opts.max_epochs {
+        let t0 = Instant::now();
+        let stats = match opts.mode {
+            Mode::Stateless => ctx.stateless_epoch(&mut model, &mut eng, &mut adam, &fit, epoch, observer, cancel),
+            Mode::Stateful => ctx.stateful_epoch(&mut model, &mut eng, &mut adam, &fit, epoch, observer, cancel),
+        };
+        if stats.batches == 0 {
+            interrupted = true;
+            break;
+        }
+        let train_loss = stats.loss / stats.batches as f64;
+        if !train_loss.is_finite() {
+            return Err(TrainError::Diverged { epoch });
+        }
+        let holdout_loss = if hold.is_empty() {
+            None
+        } else {
+            Some(match opts.mode {
+                Mode::Stateless => ctx.stateless_loss(&model, &mut eng, &hold_windows),
+                Mode::Stateful => ctx.stateful_loss(&model, &mut eng, &hold),
+            })
+        };
+        let rec = EpochRecord {
+            epoch,
+            train_loss,
+            train_recon: stats.recon / stats.batches as f64,
+            train_kl: stats.kl / stats.batches as f64,
+            holdout_loss,
+            windows: stats.windows,
+            seconds: t0.elapsed().as_secs_f64(),
+        };
+        let crit = holdout_loss.unwrap_or(train_loss);
+        let improved = crit.is_finite() && crit < best.0 * (1.0 - opts.min_delta);
+        if improved {
+            best = (crit, epoch, model.params.clone());
+            since_best = 0;
+        } else {
+            since_best += 1;
+        }
+        observer.epoch_end(&rec, improved);
+        history.push(rec);
+        if stats.cancelled {
+            interrupted = true;
+            break;
+        }
+        if since_best >= opts.patience {
+            stopped_early = true;
+            break;
+        }
+    }
+    if best.1 > 0 {
+        model.params = best.2;
+    }
+    Ok(TrainOutcome { model, history, best_epoch: best.1, stopped_early, interrupted, holdout_runs: hold })
+}
+
+struct EpochStats {
+    loss: f64,
+    recon: f64,
+    kl: f64,
+    batches: usize,
+    windows: usize,
+    cancelled: bool,
+}
+
+struct Ctx<'a> {
+    runs: &'a [&'a [f32]],
+    lens: &'a [usize],
+    f: usize,
+    opts: &'a TrainOptions,
+    batch_buf: Vec<f32>,
+    eps: Vec<f32>,
+}
+
+impl Ctx<'_> {
+    #[allow(clippy::too_many_arguments)]
+    fn stateless_epoch(
+        &mut self,
+        model: &mut GruVae,
+        eng: &mut Engine,
+        adam: &mut Adam,
+        fit: &[usize],
+        epoch: usize,
+        obs: &dyn TrainObserver,
+        cancel: &AtomicBool,
+    ) -> EpochStats {
+        let o = self.opts;
+        let sub: Vec<usize> = fit.iter().map(|&r| self.lens[r]).collect();
+        let all = windows::stateless_windows(&sub, o.window, o.hop);
+        let order = windows::epoch_order(&all, o.seed, epoch as u64, o.max_windows_per_epoch);
+        let fit_runs: Vec<&[f32]> = fit.iter().map(|&r| self.runs[r]).collect();
+        let mut rng = windows::epoch_rng(o.seed ^ 0xe95, epoch as u64);
+        let n_batches = order.len().div_ceil(o.batch);
+        obs.epoch_start(epoch, n_batches);
+        let l = model.config.latent;
+        let mut st = EpochStats { loss: 0.0, recon: 0.0, kl: 0.0, batches: 0, windows: 0, cancelled: false };
+        for chunk in order.chunks(o.batch) {
+            if cancel.load(Ordering::Relaxed) {
+                st.cancelled = true;
+                break;
+            }
+            let b = chunk.len();
+            windows::fill_batch(&fit_runs, self.f, o.window, chunk, &mut self.batch_buf);
+            normals(&mut rng, &mut self.eps, b * o.window * l);
+            let r = eng.step(model, &self.batch_buf, b, o.window, Some(&self.eps), None, o.kl_weight, true);
+            adam.step(&mut model.params, &eng.grads);
+            let norm = Norm::new(b, o.window, self.f, o.kl_weight);
+            let loss = norm.loss(&r.sums);
+            st.loss += loss;
+            st.recon += norm.mse(&r.sums);
+            st.kl += norm.kl(&r.sums);
+            st.batches += 1;
+            st.windows += b;
+            obs.batch(st.batches, loss);
+        }
+        st
+    }
+
+    /// Mean loss (z = mu) over fixed hold-out windows, in batches.
+    fn stateless_loss(&mut self, model: &GruVae, eng: &mut Engine, wins: &[WindowRef]) -> f64 {
+        let o = self.opts;
+        let (mut sse, mut kl, mut n) = (0.0, 0.0, 0usize);
+        for chunk in wins.chunks(o.batch.max(256)) {
+            let b = chunk.len();
+            windows::fill_batch(self.runs, self.f, o.window, chunk, &mut self.batch_buf);
+            let r = eng.step(model, &self.batch_buf, b, o.window, None, None, o.kl_weight, false);
+            sse += r.sums.sse;
+            kl += r.sums.kl;
+            n += b;
+        }
+        let norm = Norm::new(n, o.window, self.f, o.kl_weight);
+        norm.loss(&crate::model::vae::LossSums { sse, kl })
+    }
+
+    /// One TBPTT epoch: lanes of whole runs (shuffled run order), state carried between windows
+    /// of a run (detached), reset where a lane starts its next run.
+    #[allow(clippy::too_many_arguments)]
+    fn stateful_epoch(
+        &mut self,
+        model: &mut GruVae,
+        eng: &mut Engine,
+        adam: &mut Adam,
+        fit: &[usize],
+        epoch: usize,
+        obs: &dyn TrainObserver,
+        cancel: &AtomicBool,
+    ) -> EpochStats {
+        let o = self.opts;
+        let mut order = fit.to_vec();
+        order.shuffle(&mut windows::epoch_rng(o.seed, epoch as u64));
+        let sched = LaneSchedule::new(&order, self.lens, o.window, o.batch);
+        let mut rng = windows::epoch_rng(o.seed ^ 0xe95, epoch as u64);
+        obs.epoch_start(epoch, sched.steps().len());
+        let mut st = EpochStats { loss: 0.0, recon: 0.0, kl: 0.0, batches: 0, windows: 0, cancelled: false };
+        let mut carry = LaneCarry::new(model, o.batch);
+        for row in sched.steps() {
+            if cancel.load(Ordering::Relaxed) {
+                st.cancelled = true;
+                break;
+            }
+            let (b, h0) = carry.gather(row, self.runs, self.f, o.window, &mut self.batch_buf);
+            normals(&mut rng, &mut self.eps, b * o.window * model.config.latent);
+            let r = eng.step(model, &self.batch_buf, b, o.window, Some(&self.eps), Some(&h0), o.kl_weight, true);
+            adam.step(&mut model.params, &eng.grads);
+            carry.scatter(&r.h_final);
+            let norm = Norm::new(b, o.window, self.f, o.kl_weight);
+            let loss = norm.loss(&r.sums);
+            st.loss += loss;
+            st.recon += norm.mse(&r.sums);
+            st.kl += norm.kl(&r.sums);
+            st.batches += 1;
+            st.windows += b;
+            obs.batch(st.batches, loss);
+        }
+        st
+    }
+
+    /// Hold-out loss of the stateful model: the hold-out runs in TBPTT lanes, z = mu.
+    fn stateful_loss(&mut self, model: &GruVae, eng: &mut Engine, hold: &[usize]) -> f64 {
+        let o = self.opts;
+        let sched = LaneSchedule::new(hold, self.lens, o.window, o.batch);
+        let mut carry = LaneCarry::new(model, o.batch);
+        let (mut sse, mut kl, mut n) = (0.0, 0.0, 0usize);
+        for row in sched.steps() {
+            let (b, h0) = carry.gather(row, self.runs, self.f, o.window, &mut self.batch_buf);
+            let r = eng.step(model, &self.batch_buf, b, o.window, None, Some(&h0), o.kl_weight, false);
+            carry.scatter(&r.h_final);
+            sse += r.sums.sse;
+            kl += r.sums.kl;
+            n += b;
+        }
+        Norm::new(n, o.window, self.f, o.kl_weight).loss(&crate::model::vae::LossSums { sse, kl })
+    }
+}
+
+/// Per-lane hidden states of a TBPTT epoch: `[lanes][2 * layers * H]`.
+struct LaneCarry {
+    state: Vec<Vec<f32>>,
+    h: usize,
+    groups: usize,
+    active: Vec<usize>,
+}
+
+impl LaneCarry {
+    fn new(m: &GruVae, lanes: usize) -> Self {
+        let h = m.config.hidden;
+        let groups = 2 * m.config.layers;
+        LaneCarry { state: vec![vec![0.0; groups * h]; lanes], h, groups, active: Vec::new() }
+    }
+
+    /// Builds the batch of the active lanes and their initial states `[2 * layers, b, H]`
+    /// (zero for lanes that reset). Returns `(b, h0)`.
+    fn gather(
+        &mut self,
+        row: &[Option<windows::LaneWindow>],
+        runs: &[&[f32]],
+        f: usize,
+        window: usize,
+        buf: &mut Vec<f32>,
+    ) -> (usize, Vec<f32>) {
+        self.active = row.iter().enumerate().filter(|(_, w)| w.is_some()).map(|(i, _)| i).collect();
+        let b = self.active.len();
+        let refs: Vec<WindowRef> = self
+            .active
+            .iter()
+            .map(|&i| {
+                let w = row[i].expect("active lane");
+                WindowRef { run: w.run, start: w.start }
+            })
+            .collect();
+        windows::fill_batch(runs, f, window, &refs, buf);
+        let h = self.h;
+        let mut h0 = vec![0f32; self.groups * b * h];
+        for (k, &lane) in self.active.iter().enumerate() {
+            if row[lane].is_some_and(|w| w.reset) {
+                continue;
+            }
+            for g in 0..self.groups {
+                h0[(g * b + k) * h..(g * b + k + 1) * h].copy_from_slice(&self.state[lane][g * h..(g + 1) * h]);
+            }
+        }
+        (b, h0)
+    }
+
+    /// Stores the final states `[2 * layers, b, H]` of the last gathered lanes (detached carry).
+    fn scatter(&mut self, h_final: &[f32]) {
+        let b = self.active.len();
+        let h = self.h;
+        for (k, &lane) in self.active.iter().enumerate() {
+            for g in 0..self.groups {
+                self.state[lane][g * h..(g + 1) * h].copy_from_slice(&h_final[(g * b + k) * h..(g * b + k + 1) * h]);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::GruVaeConfig;
+
+    fn opts(mode: Mode) -> TrainOptions {
+        TrainOptions {
+            mode,
+            window: 8,
+            hop: 1,
+            batch: 16,
+            lr: 5e-3,
+            kl_weight: 0.01,
+            max_epochs: 12,
+            patience: 3,
+            min_delta: 0.0,
+            holdout_fraction: 0.25,
+            max_windows_per_epoch: Some(200),
+            seed: 3,
+            threads: 2,
+        }
+    }
+
+    /// Four runs of smooth two-channel signals (a sine and its phase-shifted copy).
+    fn data() -> Vec<Vec<f32>> {
+        (0..4)
+            .map(|r| {
+                (0..120)
+                    .flat_map(|t| {
+                        let x = t as f32 * 0.2 + r as f32;
+                        [x.sin(), (x + 1.0).sin() * 0.5]
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+
+    fn model() -> GruVae {
+        GruVae::new(GruVaeConfig { features: 2, hidden: 16, latent: 2, layers: 1 }, 1).unwrap()
+    }
+
+    #[test]
+    fn holdout_split_is_whole_runs_and_seeded() {
+        let (a, b) = holdout_split(10, 0.2, 1);
+        assert_eq!((a.len(), b.len()), (8, 2));
+        assert!(a.iter().all(|x| !b.contains(x)));
+        assert_eq!(holdout_split(10, 0.2, 1), (a, b));
+        assert_eq!(holdout_split(1, 0.5, 0).1.len(), 0, "a single run is never held out");
+        assert_eq!(holdout_split(3, 0.01, 0).1.len(), 1, "at least one run");
+        assert_eq!(holdout_split(3, 0.99, 0).1.len(), 2, "never all runs");
+    }
+
+    #[test]
+    fn loss_goes_down_and_training_is_deterministic() {
+        let d = data();
+        let runs: Vec<&[f32]> = d.iter().map(|r| r.as_slice()).collect();
+        for mode in [Mode::Stateless, Mode::Stateful] {
+            let o = opts(mode);
+            let a = train(model(), &runs, &o, &Silent, &AtomicBool::new(false)).unwrap();
+            let first = a.history[0].train_loss;
+            let last = a.history.last().unwrap().train_loss;
+            assert!(last < 0.7 * first, "{mode:?}: loss {first} -> {last}");
+            assert_eq!(a.holdout_runs.len(), 1);
+            let b = train(model(), &runs, &o, &Silent, &AtomicBool::new(false)).unwrap();
+            assert_eq!(a.model.params, b.model.params, "{mode:?}: same seed, same bytes");
+            let c = train(model(), &runs, &TrainOptions { seed: 4, ..o.clone() }, &Silent, &AtomicBool::new(false))
+                .unwrap();
+            assert_ne!(a.model.params, c.model.params);
+        }
+    }
+
+    #[test]
+    fn early_stopping_restores_the_best_epoch() {
+        let d = data();
+        let runs: Vec<&[f32]> = d.iter().map(|r| r.as_slice()).collect();
+        // A learning rate high enough that the hold-out loss stops improving early.
+        let o = TrainOptions { lr: 0.05, max_epochs: 40, patience: 2, ..opts(Mode::Stateless) };
+        let out = train(model(), &runs, &o, &Silent, &AtomicBool::new(false)).unwrap();
+        assert!(
+            out.stopped_early,
+            "expected early stop in 40 epochs: {:?}",
+            out.history.iter().map(|h| h.holdout_loss).collect::<Vec<_>>()
+        );
+        let best = out.history.iter().map(|h| h.holdout_loss.unwrap()).fold(f64::INFINITY, f64::min);
+        assert_eq!(out.history[out.best_epoch - 1].holdout_loss.unwrap(), best);
+        assert_eq!(out.history.len(), out.best_epoch + o.patience);
+        // The restored weights reproduce the best epoch's hold-out loss.
+        let mut eng = Engine::new(2);
+        let mut ctx = Ctx { runs: &runs, lens: &[120; 4], f: 2, opts: &o, batch_buf: Vec::new(), eps: Vec::new() };
+        let hw = windows::stateless_windows(&[120], 8, 1)
+            .into_iter()
+            .map(|w| WindowRef { run: out.holdout_runs[0] as u32, ..w })
+            .collect::<Vec<_>>();
+        let again = ctx.stateless_loss(&out.model, &mut eng, &hw);
+        assert!((again - best).abs() < 1e-9 * best.max(1.0), "{again} vs {best}");
+    }
+
+    #[test]
+    fn cancellation_keeps_best_so_far() {
+        let d = data();
+        let runs: Vec<&[f32]> = d.iter().map(|r| r.as_slice()).collect();
+        let out = train(model(), &runs, &opts(Mode::Stateless), &Silent, &AtomicBool::new(true)).unwrap();
+        assert!(out.interrupted);
+        assert!(out.history.is_empty());
+        assert_eq!(out.model.params, model().params);
+    }
+
+    #[test]
+    fn errors() {
+        let short = vec![0f32; 2 * 5];
+        let runs: Vec<&[f32]> = vec![&short];
+        let e = train(model(), &runs, &opts(Mode::Stateless), &Silent, &AtomicBool::new(false)).unwrap_err();
+        assert_eq!(e, TrainError::NoWindows { window: 8 });
+        assert!(TrainOptions { lr: -1.0, ..opts(Mode::Stateless) }.validated().is_err());
+    }
+}

@@ -1,0 +1,299 @@
+//! The model bundle: one file with everything `checkup score` needs — format version, config,
+//! channel names and sample rate, scaler, GRU-VAE weights (safetensors, PyTorch names), the KNN
+//! reference set, the threshold, the training history and provenance.
+//!
+//! Layout (all integers little-endian):
+//!
+//! ```text
+//! magic      8 bytes  "CHKUPMDL"
+//! version    u32      FORMAT_VERSION
+//! header     u64 len + JSON   (BundleHeader)
+//! weights    u64 len + safetensors (the GRU-VAE)
+//! reference  u64 len + safetensors ("latents" [N, L], "errors" [N, F])
+//! checksum   32 bytes SHA-256 of everything before it
+//! ```
+//!
+//! Written atomically. Reading checks, in order: magic (not a checkup model), version (written
+//! by another checkup format), length fields (truncated), checksum (corrupt), then each section's
+//! own validity, so every failure names what is wrong with which file.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+
+use crate::config::Config;
+use crate::knn::KnnReference;
+use crate::model::{GruVae, GruVaeConfig};
+use crate::scaler::StandardScaler;
+use crate::threshold::Threshold;
+use crate::train::EpochRecord;
+
+pub const MAGIC: &[u8; 8] = b"CHKUPMDL";
+/// Bumped whenever the layout or the header's meaning changes.
+pub const FORMAT_VERSION: u32 = 1;
+
+/// Where a model came from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Provenance {
+    /// SHA-256 (hex) of the dataset's manifest.csv.
+    pub manifest_sha256: String,
+    pub dataset: String,
+    pub seed: u64,
+    pub crate_version: String,
+    /// Unix time (s) when training finished.
+    pub trained_at_unix: u64,
+    pub training_seconds: f64,
+    /// Training was stopped by the user; the best weights so far were kept.
+    pub interrupted: bool,
+    /// Which split the KNN reference set came from (`knn`, or `train` as fallback).
+    pub reference_split: String,
+    /// Threads used in training (bit-identical results need the same count).
+    pub threads: usize,
+}
+
+/// One phase of training (pre-training or the final training) for the report.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainingPhase {
+    pub name: String,
+    pub history: Vec<EpochRecord>,
+    pub best_epoch: usize,
+    pub stopped_early: bool,
+}
+
+/// Everything in the bundle except the two tensor sections.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BundleHeader {
+    pub config: Config,
+    pub model: GruVaeConfig,
+    pub channels: Vec<String>,
+    pub sample_rate_hz: f64,
+    pub scaler: StandardScaler,
+    pub threshold: Option<Threshold>,
+    pub phases: Vec<TrainingPhase>,
+    pub provenance: Provenance,
+}
+
+/// A whole model bundle in memory.
+#[derive(Debug)]
+pub struct Bundle {
+    pub header: BundleHeader,
+    pub model: GruVae,
+    pub reference: KnnReference,
+}
+
+/// Why a bundle cannot be read or written.
+#[derive(Debug, thiserror::Error)]
+pub enum BundleError {
+    #[error("{path}: cannot read: {source}")]
+    Io { path: String, source: std::io::Error },
+    #[error("{path}: not a checkup model file (bad magic bytes)")]
+    NotABundle { path: String },
+    #[error(
+        "{path}: model file format version {found}, this checkup reads version {FORMAT_VERSION}; retrain or use the checkup version that wrote it"
+    )]
+    Version { path: String, found: u32 },
+    #[error("{path}: truncated model file ({section} section incomplete)")]
+    Truncated { path: String, section: &'static str },
+    #[error("{path}: corrupt model file (checksum mismatch)")]
+    Checksum { path: String },
+    #[error("{path}: invalid {section} section: {message}")]
+    Section { path: String, section: &'static str, message: String },
+}
+
+impl Bundle {
+    /// Serialises the bundle.
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let header = serde_json::to_vec(&self.header).expect("the header is plain data");
+        let weights = self.model.to_safetensors();
+        let reference = reference_to_safetensors(&self.reference);
+        let mut out = Vec::with_capacity(64 + header.len() + weights.len() + reference.len());
+        out.extend_from_slice(MAGIC);
+        out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+        for s in [&header, &weights, &reference] {
+            out.extend_from_slice(&(s.len() as u64).to_le_bytes());
+            out.extend_from_slice(s);
+        }
+        let sum = Sha256::digest(&out);
+        out.extend_from_slice(&sum);
+        out
+    }
+
+    /// Parses bundle bytes; `origin` names the source in errors.
+    pub fn from_bytes(bytes: &[u8], origin: &str) -> Result<Bundle, BundleError> {
+        let path = origin.to_string();
+        let head = &bytes[..bytes.len().min(8)];
+        if head.is_empty() || &MAGIC[..head.len()] != head {
+            return Err(BundleError::NotABundle { path });
+        }
+        if bytes.len() < 12 {
+            return Err(BundleError::Truncated { path, section: if bytes.len() < 8 { "magic" } else { "version" } });
+        }
+        let version = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes"));
+        if version != FORMAT_VERSION {
+            return Err(BundleError::Version { path, found: version });
+        }
+        let mut pos = 12;
+        let mut sections: Vec<&[u8]> = Vec::with_capacity(3);
+        for name in ["header", "weights", "reference"] {
+            let truncated = || BundleError::Truncated { path: path.clone(), section: name };
+            let len_bytes = bytes.get(pos..pos + 8).ok_or_else(truncated)?;
+            let len = u64::from_le_bytes(len_bytes.try_into().expect("8 bytes"));
+            pos += 8;
+            let end = usize::try_from(len).ok().and_then(|l| pos.checked_add(l)).ok_or_else(truncated)?;
+            sections.push(bytes.get(pos..end).ok_or_else(truncated)?);
+            pos = end;
+        }
+        let stored =
+            bytes.get(pos..pos + 32).ok_or(BundleError::Truncated { path: path.clone(), section: "checksum" })?;
+        if bytes.len() != pos + 32 || Sha256::digest(&bytes[..pos]).as_slice() != stored {
+            return Err(BundleError::Checksum { path });
+        }
+        let bad =
+            |section: &'static str, message: String| BundleError::Section { path: path.clone(), section, message };
+        let header: BundleHeader = serde_json::from_slice(sections[0]).map_err(|e| bad("header", e.to_string()))?;
+        let model =
+            GruVae::from_safetensors(header.model, sections[1], origin).map_err(|e| bad("weights", e.to_string()))?;
+        let reference = reference_from_safetensors(sections[2], header.model.latent, header.channels.len())
+            .map_err(|m| bad("reference", m))?;
+        if header.scaler.n_channels() != header.channels.len() || header.model.features != header.channels.len() {
+            return Err(bad("header", "channel count differs between scaler, model and channel list".into()));
+        }
+        Ok(Bundle { header, model, reference })
+    }
+
+    /// Writes the bundle to `path` atomically.
+    pub fn save(&self, path: &Path) -> Result<(), BundleError> {
+        crate::fsutil::write_bytes_atomic(path, &self.to_bytes())
+            .map_err(|source| BundleError::Io { path: path.display().to_string(), source })
+    }
+
+    pub fn load(path: &Path) -> Result<Bundle, BundleError> {
+        let bytes =
+            std::fs::read(path).map_err(|source| BundleError::Io { path: path.display().to_string(), source })?;
+        Bundle::from_bytes(&bytes, &path.display().to_string())
+    }
+}
+
+fn f32_bytes(v: &[f32]) -> Vec<u8> {
+    v.iter().flat_map(|x| x.to_le_bytes()).collect()
+}
+
+fn reference_to_safetensors(r: &KnnReference) -> Vec<u8> {
+    let (l, f, n) = (r.latent_dim(), r.channels(), r.len());
+    let lat = f32_bytes(r.latents());
+    let err = f32_bytes(r.errors());
+    let views = vec![
+        ("latents", safetensors::tensor::TensorView::new(safetensors::Dtype::F32, vec![n, l], &lat).expect("shape")),
+        ("errors", safetensors::tensor::TensorView::new(safetensors::Dtype::F32, vec![n, f], &err).expect("shape")),
+    ];
+    safetensors::serialize(views, None).expect("in-memory tensors serialise")
+}
+
+fn reference_from_safetensors(bytes: &[u8], l: usize, f: usize) -> Result<KnnReference, String> {
+    let st = safetensors::SafeTensors::deserialize(bytes).map_err(|e| e.to_string())?;
+    let get = |name: &str, cols: usize| -> Result<Vec<f32>, String> {
+        let t = st.tensor(name).map_err(|_| format!("tensor `{name}` is missing"))?;
+        if t.dtype() != safetensors::Dtype::F32 || t.shape().len() != 2 || t.shape()[1] != cols {
+            return Err(format!(
+                "tensor `{name}` has dtype {:?} shape {:?}, expected F32 [N, {cols}]",
+                t.dtype(),
+                t.shape()
+            ));
+        }
+        Ok(t.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect())
+    };
+    let lat = get("latents", l)?;
+    let err = get("errors", f)?;
+    KnnReference::new(lat, err, l, f).map_err(|e| e.to_string())
+}
+
+/// SHA-256 of bytes, as lowercase hex (for provenance).
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    Sha256::digest(bytes).iter().map(|b| format!("{b:02x}")).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::ThresholdRule;
+
+    fn bundle() -> Bundle {
+        let model = GruVae::new(GruVaeConfig { features: 3, hidden: 8, latent: 2, layers: 1 }, 5).unwrap();
+        let scaler = StandardScaler::fit([&[1.0f32, 2.0, 3.0, 2.0, 5.0, 9.0][..]], 3).unwrap();
+        let reference = KnnReference::new(vec![0.1, 0.2, 0.3, -0.4, 1e-7, 5.0], vec![0.5; 9], 2, 3).unwrap();
+        let header = BundleHeader {
+            config: Config::default(),
+            model: model.config,
+            channels: vec!["a".into(), "b".into(), "c".into()],
+            sample_rate_hz: 100.0,
+            scaler,
+            threshold: Some(Threshold {
+                value: 1.2345678901234567,
+                rule: ThresholdRule::MaxF1,
+                f1_on_fit: Some(0.9),
+                fpr_on_fit: 0.1,
+            }),
+            phases: vec![],
+            provenance: Provenance {
+                manifest_sha256: sha256_hex(b"x"),
+                dataset: "d".into(),
+                seed: 1,
+                crate_version: "0".into(),
+                trained_at_unix: 2,
+                training_seconds: 0.5,
+                interrupted: false,
+                reference_split: "knn".into(),
+                threads: 2,
+            },
+        };
+        Bundle { header, model, reference }
+    }
+
+    #[test]
+    fn round_trip_is_bit_exact() {
+        let b = bundle();
+        let bytes = b.to_bytes();
+        let back = Bundle::from_bytes(&bytes, "m").unwrap();
+        assert_eq!(back.header, b.header);
+        assert_eq!(back.model, b.model);
+        assert_eq!(back.reference.latents(), b.reference.latents());
+        assert_eq!(back.reference.errors(), b.reference.errors());
+        assert_eq!(back.to_bytes(), bytes);
+    }
+
+    #[test]
+    fn every_corruption_has_its_error() {
+        let bytes = bundle().to_bytes();
+        let msg = |b: &[u8]| Bundle::from_bytes(b, "m.ckp").unwrap_err().to_string();
+        assert!(msg(b"").contains("not a checkup model"));
+        assert!(msg(b"hello world, not a model").contains("not a checkup model"));
+        let mut v = bytes.clone();
+        v[8] = 9;
+        assert!(msg(&v).contains("format version 9"), "{}", msg(&v));
+        for cut in [10, 12, 30, bytes.len() / 2, bytes.len() - 40, bytes.len() - 1] {
+            let m = msg(&bytes[..cut]);
+            assert!(m.contains("m.ckp") && (m.contains("truncated") || m.contains("checksum")), "cut {cut}: {m}");
+        }
+        assert!(msg(&bytes[..bytes.len() / 2]).contains("truncated"));
+        let mut v = bytes.clone();
+        let mid = v.len() / 2;
+        v[mid] ^= 0x40;
+        assert!(msg(&v).contains("checksum"), "{}", msg(&v));
+        let mut v = bytes.clone();
+        v.push(0);
+        assert!(msg(&v).contains("checksum"));
+    }
+
+    #[test]
+    fn save_and_load_file() {
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("m.checkup");
+        let b = bundle();
+        b.save(&p).unwrap();
+        let back = Bundle::load(&p).unwrap();
+        assert_eq!(back.to_bytes(), b.to_bytes());
+        let e = Bundle::load(&d.path().join("nope")).unwrap_err().to_string();
+        assert!(e.contains("nope") && e.contains("cannot read"));
+    }
+}

@@ -1,0 +1,170 @@
+//! Pieces the subcommands share: configuration from file + `--set`, progress display, Ctrl-C.
+
+use std::cell::RefCell;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use checkup::config::Config;
+use checkup::detector::FitObserver;
+use checkup::train::{EpochRecord, TrainObserver};
+use indicatif::{ProgressBar, ProgressStyle};
+
+/// `--config FILE` and repeated `--set section.key=value`.
+#[derive(clap::Args, Debug, Clone, Default)]
+pub struct ConfigArgs {
+    /// Configuration file (TOML; see checkup.toml). Keys left out keep their defaults.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Override one key, e.g. `--set model.hidden=256` (repeatable; applied after the file).
+    #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
+    pub set: Vec<String>,
+}
+
+impl ConfigArgs {
+    pub fn load(&self) -> Result<Config> {
+        Ok(Config::from_sources(self.config.as_deref(), &self.set)?)
+    }
+}
+
+static CANCEL: AtomicBool = AtomicBool::new(false);
+
+/// Installs a Ctrl-C handler: the first press asks long work to stop at the next safe point (the
+/// results so far are kept and written); a second press exits at once.
+pub fn cancel_flag() -> &'static AtomicBool {
+    static INSTALLED: std::sync::Once = std::sync::Once::new();
+    INSTALLED.call_once(|| {
+        let _ = ctrlc::set_handler(|| {
+            if CANCEL.swap(true, Ordering::SeqCst) {
+                eprintln!("\ninterrupted again: exiting");
+                std::process::exit(130);
+            }
+            eprintln!("\ninterrupt: finishing the current step and keeping the results so far (Ctrl-C again to abort)");
+        });
+    });
+    &CANCEL
+}
+
+pub fn bar(len: u64, template: &str) -> ProgressBar {
+    let pb = ProgressBar::new(len);
+    pb.set_style(
+        ProgressStyle::with_template(template).unwrap_or_else(|_| ProgressStyle::default_bar()).progress_chars("=> "),
+    );
+    pb.enable_steady_tick(Duration::from_millis(200));
+    pb
+}
+
+/// Shows training and fitting progress on stderr: a bar per epoch (batches), a line per epoch
+/// with its losses and throughput, a bar per inference phase, and notes.
+#[derive(Default)]
+pub struct Progress {
+    pb: RefCell<Option<ProgressBar>>,
+    epoch_start: RefCell<Option<Instant>>,
+    phase: RefCell<String>,
+    pub quiet: bool,
+}
+
+impl Progress {
+    pub fn new(quiet: bool) -> Self {
+        Progress { quiet, ..Default::default() }
+    }
+    fn finish(&self) {
+        if let Some(pb) = self.pb.borrow_mut().take() {
+            pb.finish_and_clear();
+        }
+    }
+}
+
+impl TrainObserver for Progress {
+    fn epoch_start(&self, epoch: usize, batches: usize) {
+        self.finish();
+        if self.quiet {
+            return;
+        }
+        let pb = bar(batches as u64, "{prefix} [{bar:30}] {pos}/{len} batches {msg} ({elapsed}, eta {eta})");
+        pb.set_prefix(format!("{} epoch {epoch}", self.phase.borrow()));
+        *self.pb.borrow_mut() = Some(pb);
+        *self.epoch_start.borrow_mut() = Some(Instant::now());
+    }
+    fn batch(&self, done: usize, loss: f64) {
+        if let Some(pb) = self.pb.borrow().as_ref() {
+            pb.set_position(done as u64);
+            if done.is_multiple_of(8) {
+                pb.set_message(format!("loss {loss:.4}"));
+            }
+        }
+    }
+    fn epoch_end(&self, r: &EpochRecord, improved: bool) {
+        self.finish();
+        if self.quiet {
+            return;
+        }
+        let hold = r
+            .holdout_loss
+            .map(|h| format!("  hold-out {h:.4}{}", if improved { " *" } else { "" }))
+            .unwrap_or_default();
+        eprintln!(
+            "{} epoch {:>3}: loss {:.4} (recon {:.4}, kl {:.3}){hold}  {:.1} s, {:.0} windows/s",
+            self.phase.borrow(),
+            r.epoch,
+            r.train_loss,
+            r.train_recon,
+            r.train_kl,
+            r.seconds,
+            r.windows as f64 / r.seconds.max(1e-9)
+        );
+    }
+}
+
+impl FitObserver for Progress {
+    fn phase(&self, name: &str, runs: usize) {
+        self.finish();
+        *self.phase.borrow_mut() = name.to_string();
+        if self.quiet {
+            return;
+        }
+        match name {
+            "reference" | "threshold" => {
+                let what = if name == "reference" { "KNN reference set" } else { "val scores for the threshold" };
+                let pb = bar(runs as u64, "{prefix} [{bar:30}] {pos}/{len} runs ({elapsed}, eta {eta})");
+                pb.set_prefix(what.to_string());
+                *self.pb.borrow_mut() = Some(pb);
+            }
+            _ => eprintln!("{name}: {runs} runs"),
+        }
+    }
+    fn note(&self, message: &str) {
+        self.finish();
+        eprintln!("note: {message}");
+    }
+    fn run_done(&self, done: usize, total: usize) {
+        if let Some(pb) = self.pb.borrow().as_ref() {
+            pb.set_position(done as u64);
+            if done == total {
+                pb.finish_and_clear();
+            }
+        }
+    }
+}
+
+/// `path` with `suffix` appended to its file name (`model.checkup` -> `model.checkup.losses.csv`).
+pub fn sibling(path: &Path, suffix: &str) -> PathBuf {
+    let mut s = path.as_os_str().to_os_string();
+    s.push(suffix);
+    PathBuf::from(s)
+}
+
+/// Creates a report folder, naming it in the error.
+pub fn report_dir(dir: &Path) -> Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create the report folder", dir.display()))
+}
+
+/// Three significant digits for tables (`0.936`, `12.3`, `1.23e-5`).
+pub fn num(v: f64) -> String {
+    if !v.is_finite() {
+        return format!("{v}");
+    }
+    let a = v.abs();
+    if a != 0.0 && !(1e-3..1e5).contains(&a) { format!("{v:.3e}") } else { format!("{v:.3}") }
+}

@@ -1,0 +1,98 @@
+//! `checkup demo [--out DIR]`: simulate the small preset, train the default detector (standard
+//! training, stateless), evaluate it (threshold from val, metrics on test), write the reports.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Instant;
+
+use anyhow::Result;
+use checkup::config::Config;
+use checkup::dataset::{Dataset, LoadOptions, Split};
+use checkup::detector::Detector;
+use checkup::evaluate;
+use checkup::report;
+use checkup::sim::Preset;
+
+use super::common::{self, ConfigArgs, Progress};
+
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Folder for the simulated data, the model and the reports.
+    #[arg(long, default_value = "checkup-demo")]
+    pub out: PathBuf,
+    /// Seed of the simulation and the training.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    #[command(flatten)]
+    pub cfg: ConfigArgs,
+}
+
+pub fn run(a: Args) -> Result<ExitCode> {
+    let t0 = Instant::now();
+    let data = a.out.join("data");
+    eprintln!("1/4 simulating the small preset into {}", data.display());
+    let s = super::simulate::simulate(Preset::Small, a.seed, &data, false)?;
+    eprintln!("    {} runs", s.runs);
+    let mut cfg: Config = a.cfg.load()?;
+    if !a.cfg.set.iter().any(|s| s.starts_with("train.seed")) {
+        cfg.train.seed = a.seed;
+    }
+    eprintln!(
+        "2/4 training the default detector ({} {}, window {}, hidden {})",
+        cfg.model.mode, cfg.train.strategy, cfg.model.window, cfg.model.hidden
+    );
+    let ds = Dataset::load(&data, &LoadOptions::default())?;
+    let progress = Progress::new(false);
+    let (det, _) = Detector::fit(&ds, &cfg, &progress, common::cancel_flag())?;
+    let model = a.out.join("model.checkup");
+    det.save(&model)?;
+    let curve = report::build::training_curve(&det.bundle.header.phases);
+    report::write_losses_csv(&common::sibling(&model, ".losses.csv"), &curve)?;
+    eprintln!("3/4 evaluating on val and test");
+    let runs = det.score_dataset(&ds, &[Split::Val, Split::Test], &|_, _| {})?;
+    let eval = evaluate::evaluate_scores(runs, det.threshold().map(|t| t.value));
+    eprintln!("4/4 writing reports");
+    let rdir = a.out.join("report");
+    common::report_dir(&rdir)?;
+    let train_rep = report::write_training_report(&rdir, &curve)?;
+    let test: Vec<_> = eval.runs.iter().filter(|r| r.split == Split::Test).cloned().collect();
+    let eval_rep = report::write_eval_report(
+        &rdir,
+        &report::EvalReport::from_runs(
+            "checkup demo: test set",
+            "test",
+            report::build::scored_runs(&test),
+            eval.threshold.unwrap_or(f64::NAN),
+        ),
+    )?;
+    // The run report of the test run with a tire defect that scores highest (the paper's Fig. 3
+    // case), else the highest-scoring anomalous run.
+    let pick = test.iter().filter(|r| r.anomalous == Some(true)).max_by(|x, y| {
+        (x.group.as_deref() == Some("tire"), x.score)
+            .partial_cmp(&(y.group.as_deref() == Some("tire"), y.score))
+            .unwrap_or(std::cmp::Ordering::Equal)
+    });
+    let mut run_rep = None;
+    if let Some(p) = pick {
+        let i = ds
+            .entries
+            .iter()
+            .position(|e| e.name() == p.name && e.split == Split::Test)
+            .expect("scored run is in the dataset");
+        let an = det.analyze(&ds.runs[i])?;
+        let rr = report::build::run_report(&det, &model.display().to_string(), &ds.runs[i], &an);
+        let d = rdir.join(format!("run_{}", p.name));
+        common::report_dir(&d)?;
+        run_rep = Some(report::write_run_report(&d, &rr)?);
+    }
+    println!("\ncheckup demo: small simulated fleet, default detector\n");
+    print!("{}", evaluate::format_table(&eval));
+    println!("\nmodel:             {}", model.display());
+    println!("training report:   {}", train_rep.display());
+    println!("evaluation report: {}", eval_rep.display());
+    if let Some(r) = run_rep {
+        println!("run report:        {}", r.display());
+    }
+    println!("total time:        {:.0} s", t0.elapsed().as_secs_f64());
+    Ok(ExitCode::SUCCESS)
+}

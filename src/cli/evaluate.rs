@@ -1,0 +1,118 @@
+//! `checkup evaluate --model MODEL --data DIR [--json] [--report DIR] [--no-knn] [--set score.key=value]...`
+//! `checkup evaluate --baseline stats-knn --data DIR [--json]`
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{Result, bail};
+use checkup::config::{Config, ExpectedError};
+use checkup::dataset::{Dataset, LoadOptions, Split};
+use checkup::detector::{Detector, threshold_on_val};
+use checkup::evaluate::{self, Evaluation};
+use checkup::report;
+
+use super::common;
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug)]
+pub enum Baseline {
+    /// Per-channel mean/std/min/max features, mean distance to the 5 nearest train+knn runs.
+    StatsKnn,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Model bundle written by `checkup train`.
+    #[arg(long, required_unless_present = "baseline", conflicts_with = "baseline")]
+    pub model: Option<PathBuf>,
+    /// Evaluate a simple baseline instead of a model.
+    #[arg(long, value_enum)]
+    pub baseline: Option<Baseline>,
+    /// Dataset folder with val and/or test splits.
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Print JSON: {"val": {...}, "test": {...}, "groups": {...}}.
+    #[arg(long)]
+    pub json: bool,
+    /// Score without the KNN (e_exp = 1): the paper's ablation. Same as --set score.expected_error=none.
+    #[arg(long)]
+    pub no_knn: bool,
+    /// Override a [score] key without retraining (e.g. score.k=20); the threshold is then
+    /// re-chosen on val.
+    #[arg(long = "set", value_name = "score.KEY=VALUE")]
+    pub set: Vec<String>,
+    /// Write the score-distribution and ROC report (HTML) into this folder.
+    #[arg(long)]
+    pub report: Option<PathBuf>,
+}
+
+pub fn run(a: Args) -> Result<ExitCode> {
+    let (eval, label) = match (&a.model, a.baseline) {
+        (_, Some(Baseline::StatsKnn)) => {
+            if a.no_knn || !a.set.is_empty() {
+                bail!("--no-knn and --set apply to a model, not to --baseline");
+            }
+            let ds = Dataset::load(&a.data, &LoadOptions::default())?;
+            let (e, note) = evaluate::stats_knn(&ds, 5, &checkup::config::ThresholdRule::MaxF1)?;
+            if let Some(n) = note {
+                eprintln!("note: {n}");
+            }
+            (e, "stats-knn baseline".to_string())
+        }
+        (Some(model), None) => (evaluate_model(model, &a)?, model.display().to_string()),
+        (None, None) => bail!("give --model MODEL or --baseline stats-knn"),
+    };
+    if let Some(dir) = &a.report {
+        common::report_dir(dir)?;
+        let split = if eval.test.is_some() { Split::Test } else { Split::Val };
+        let runs: Vec<_> = eval.runs.iter().filter(|r| r.split == split).cloned().collect();
+        let rep = report::EvalReport::from_runs(
+            format!("{label} on {}", a.data.display()),
+            split.to_string(),
+            report::build::scored_runs(&runs),
+            eval.threshold.unwrap_or(f64::NAN),
+        );
+        let p = report::write_eval_report(dir, &rep)?;
+        eprintln!("evaluation report: {}", p.display());
+    }
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&eval)?);
+    } else {
+        println!("{label} on {}\n", a.data.display());
+        print!("{}", evaluate::format_table(&eval));
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn evaluate_model(path: &std::path::Path, a: &Args) -> Result<Evaluation> {
+    let mut det = Detector::load(path)?;
+    let mut sets = a.set.clone();
+    if a.no_knn {
+        sets.push("score.expected_error=none".into());
+    }
+    if let Some(bad) = sets.iter().find(|s| !s.trim_start().starts_with("score.")) {
+        bail!("--set {bad}: only [score] keys can change at evaluate time (retrain for the others)");
+    }
+    let changed = !sets.is_empty();
+    if changed {
+        let mut cfg: Config = det.config().clone();
+        cfg.apply_overrides(&sets)?;
+        det.set_score_section(cfg.score)?;
+        if det.config().score.expected_error == ExpectedError::None {
+            eprintln!("note: scoring without the KNN (e_exp = 1)");
+        }
+    }
+    let ds = det.load_dataset(&a.data, Some(vec![Split::Val, Split::Test]))?;
+    let pb = common::bar(ds.runs.len() as u64, "scoring [{bar:30}] {pos}/{len} runs ({elapsed}, eta {eta})");
+    let runs = det.score_dataset(&ds, &[Split::Val, Split::Test], &|d, _| pb.set_position(d as u64))?;
+    pb.finish_and_clear();
+    if changed {
+        let val: Vec<_> = runs.iter().filter(|r| r.split == Split::Val).cloned().collect();
+        let (t, note) = threshold_on_val(&det.config().score.threshold, &val);
+        if let Some(n) = note {
+            eprintln!("note: {n}");
+        }
+        eprintln!("note: [score] changed: threshold re-chosen on val");
+        det.set_threshold(t);
+    }
+    Ok(evaluate::evaluate_scores(runs, det.threshold().map(|t| t.value)))
+}

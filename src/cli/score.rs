@@ -1,0 +1,116 @@
+//! `checkup score --model MODEL RUN... [--json] [--report DIR]`
+//!
+//! Exit code: 0 when every run is normal, 1 when any is anomalous, 2 on an error — so a robot's
+//! maintenance script can branch on it.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Result;
+use checkup::detector::Detector;
+use checkup::report;
+use serde::Serialize;
+
+use super::common;
+
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Model bundle written by `checkup train`.
+    #[arg(long)]
+    pub model: PathBuf,
+    /// Run files (.csv or .parquet) with the model's channels.
+    #[arg(required = true)]
+    pub runs: Vec<PathBuf>,
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    pub json: bool,
+    /// Number of channels to list per run (the root-cause hint).
+    #[arg(long, default_value_t = 5)]
+    pub top: usize,
+    /// Write an HTML report per run into this folder (one sub-folder per run when several).
+    #[arg(long)]
+    pub report: Option<PathBuf>,
+}
+
+#[derive(Serialize)]
+struct ChannelOut {
+    channel: String,
+    subsystem: String,
+    s_f: f64,
+}
+
+#[derive(Serialize)]
+struct RunOut {
+    run: String,
+    s_sample: f64,
+    threshold: Option<f64>,
+    /// `null` without a threshold.
+    anomalous: Option<bool>,
+    top_channels: Vec<ChannelOut>,
+    scored_steps: usize,
+    report: Option<String>,
+}
+
+pub fn run(a: Args) -> Result<ExitCode> {
+    let det = Detector::load(&a.model)?;
+    let f = det.channels().len();
+    let mut outs = Vec::new();
+    for (i, path) in a.runs.iter().enumerate() {
+        let run = det.read_run(path)?;
+        let an = det.analyze(&run)?;
+        let mut order: Vec<usize> = (0..f).collect();
+        order.sort_by(|&x, &y| an.score.s_f[y].total_cmp(&an.score.s_f[x]).then(x.cmp(&y)));
+        let top_channels = order
+            .iter()
+            .take(a.top)
+            .map(|&c| ChannelOut {
+                channel: det.channels()[c].clone(),
+                subsystem: report::build::channel_info(&det.channels()[c]).0,
+                s_f: an.score.s_f[c],
+            })
+            .collect();
+        let report_path = match &a.report {
+            Some(dir) => {
+                let d = if a.runs.len() > 1 { dir.join(format!("{:02}_{}", i, run_stem(path))) } else { dir.clone() };
+                common::report_dir(&d)?;
+                let rr = report::build::run_report(&det, &a.model.display().to_string(), &run, &an);
+                Some(report::write_run_report(&d, &rr)?.display().to_string())
+            }
+            None => None,
+        };
+        outs.push(RunOut {
+            run: path.display().to_string(),
+            s_sample: an.score.s_sample,
+            threshold: det.threshold().map(|t| t.value),
+            anomalous: det.is_anomalous(an.score.s_sample),
+            top_channels,
+            scored_steps: an.recon.len() / f,
+            report: report_path,
+        });
+    }
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&outs)?);
+    } else {
+        for o in &outs {
+            let verdict = match o.anomalous {
+                Some(true) => "ANOMALOUS",
+                Some(false) => "normal",
+                None => "no verdict (model has no threshold)",
+            };
+            let thr = o.threshold.map(|t| format!(" (threshold {})", common::num(t))).unwrap_or_default();
+            println!("{}: {verdict}, score {}{thr}", o.run, common::num(o.s_sample));
+            for c in &o.top_channels {
+                println!("    {:<32} {:>10}  {}", c.channel, common::num(c.s_f), c.subsystem);
+            }
+            if let Some(r) = &o.report {
+                println!("    report: {r}");
+            }
+        }
+    }
+    let any = outs.iter().any(|o| o.anomalous == Some(true));
+    Ok(if any { ExitCode::from(1) } else { ExitCode::SUCCESS })
+}
+
+fn run_stem(p: &std::path::Path) -> String {
+    p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "run".into())
+}

@@ -1,0 +1,72 @@
+//! `checkup train --data DIR [--config FILE] [--set key=value]... --out MODEL [--report DIR]`
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Result;
+use checkup::dataset::{Dataset, LoadOptions};
+use checkup::detector::Detector;
+use checkup::report;
+
+use super::common::{self, ConfigArgs, Progress};
+
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Dataset folder (manifest.csv + runs).
+    #[arg(long)]
+    pub data: PathBuf,
+    #[command(flatten)]
+    pub cfg: ConfigArgs,
+    /// Where to write the model bundle. Its per-epoch losses go next to it (MODEL.losses.csv).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Also write an HTML report of the training curves into this folder.
+    #[arg(long)]
+    pub report: Option<PathBuf>,
+    /// No progress output.
+    #[arg(long, short)]
+    pub quiet: bool,
+}
+
+pub fn run(a: Args) -> Result<ExitCode> {
+    let cfg = a.cfg.load()?;
+    let opts = LoadOptions {
+        channels: (!cfg.data.channels.is_empty()).then(|| cfg.data.channels.clone()),
+        sample_rate_hz: cfg.data.sample_rate_hz,
+        min_len: None,
+        splits: None,
+    };
+    let ds = Dataset::load(&a.data, &opts)?;
+    let progress = Progress::new(a.quiet);
+    let cancel = common::cancel_flag();
+    let (det, _notes) = Detector::fit(&ds, &cfg, &progress, cancel)?;
+    det.save(&a.out)?;
+    let h = &det.bundle.header;
+    let curve = report::build::training_curve(&h.phases);
+    let losses = common::sibling(&a.out, ".losses.csv");
+    report::write_losses_csv(&losses, &curve)?;
+    if let Some(dir) = &a.report {
+        common::report_dir(dir)?;
+        let p = report::write_training_report(dir, &curve)?;
+        eprintln!("training report: {}", p.display());
+    }
+    let epochs: usize = h.phases.iter().map(|p| p.history.len()).sum();
+    println!(
+        "model {} ({} channels, {} {} H={} W={}, {} epochs{}, {:.1} s)",
+        a.out.display(),
+        h.channels.len(),
+        h.config.model.mode,
+        h.config.train.strategy,
+        h.config.model.hidden,
+        h.config.model.window,
+        epochs,
+        if h.provenance.interrupted { ", interrupted" } else { "" },
+        h.provenance.training_seconds
+    );
+    match &h.threshold {
+        Some(t) => println!("threshold {} ({})", common::num(t.value), t.rule),
+        None => println!("no threshold (no usable val split)"),
+    }
+    println!("losses {}", losses.display());
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,95 @@
+//! Fills the report inputs from the detector's results (the report module's other files only
+//! know their own plain types).
+
+use super::types::{ChannelScore, ChannelTrace, EpochRecord, RunReport, ScoredRun, TrainingCurve};
+use crate::bundle::TrainingPhase;
+use crate::data::Run;
+use crate::detector::{self, Detector, RunAnalysis};
+
+/// Subsystem and unit of a channel, where checkup knows them (the simulator's channel table);
+/// other data sets' channels have none.
+pub fn channel_info(name: &str) -> (String, Option<String>) {
+    match crate::sim::channel_index(name) {
+        Some(i) => {
+            let c = &crate::sim::CHANNELS[i];
+            (c.subsystem.to_string(), Some(c.unit.to_string()))
+        }
+        None => ("-".to_string(), None),
+    }
+}
+
+/// The run report of one analysed run: every channel's `s_f`, and the signal, reconstruction and
+/// per-step ratio of the top channels over the whole run (steps without a score are NaN).
+pub fn run_report(det: &Detector, model_name: &str, run: &Run, a: &RunAnalysis) -> RunReport {
+    let f = run.n_channels();
+    let channels: Vec<ChannelScore> = run
+        .channels
+        .iter()
+        .zip(&a.score.s_f)
+        .map(|(name, &s)| ChannelScore { name: name.clone(), subsystem: channel_info(name).0, score: s })
+        .collect();
+    let t = run.len();
+    let traces = a
+        .score
+        .top_channels
+        .iter()
+        .map(|&c| {
+            let mut recon = vec![f32::NAN; t];
+            let mut ratio = vec![f32::NAN; t];
+            for i in 0..a.recon.len() / f {
+                recon[a.first + i] = a.recon[i * f + c];
+                ratio[a.first + i] = a.score.ratio[i * f + c];
+            }
+            ChannelTrace {
+                name: run.channels[c].clone(),
+                unit: channel_info(&run.channels[c]).1,
+                s_f: a.score.s_f[c],
+                time_s: run.time.clone(),
+                signal: run.column(c),
+                recon,
+                ratio,
+            }
+        })
+        .collect();
+    let s = a.score.s_sample;
+    RunReport {
+        run: run.source.display().to_string(),
+        model: model_name.to_string(),
+        anomalous: det.is_anomalous(s).unwrap_or(false),
+        s_sample: s,
+        threshold: det.threshold().map(|t| t.value).unwrap_or(f64::NAN),
+        channels,
+        top: a.score.top_channels.clone(),
+        traces,
+    }
+}
+
+/// Scored dataset runs as the evaluation report draws them.
+pub fn scored_runs(runs: &[detector::ScoredRun]) -> Vec<ScoredRun> {
+    runs.iter()
+        .map(|r| ScoredRun { name: r.name.clone(), group: r.group.clone(), anomalous: r.anomalous, score: r.score })
+        .collect()
+}
+
+/// The training phases as one curve (epochs numbered on across phases); the best epoch is the
+/// final phase's.
+pub fn training_curve(phases: &[TrainingPhase]) -> TrainingCurve {
+    let mut epochs = Vec::new();
+    let mut best = None;
+    for p in phases {
+        let off = epochs.len();
+        for e in &p.history {
+            epochs.push(EpochRecord {
+                epoch: off + e.epoch,
+                train_recon: e.train_recon,
+                train_kl: e.train_kl,
+                train_loss: e.train_loss,
+                holdout_loss: e.holdout_loss,
+                val_auroc: None,
+                seconds: e.seconds,
+            });
+        }
+        best = (p.best_epoch > 0).then_some(off + p.best_epoch);
+    }
+    TrainingCurve { epochs, best_epoch: best }
+}
