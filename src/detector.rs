@@ -69,6 +69,19 @@ pub trait FitObserver: TrainObserver {
     fn run_done(&self, _done: usize, _total: usize) {}
 }
 
+/// What [`Detector::fit`] returns besides the detector.
+#[derive(Debug, Clone, Default)]
+pub struct FitReport {
+    /// Fallbacks taken and other things the user should know.
+    pub notes: Vec<String>,
+    /// The `val` runs' scores (used for the threshold); empty without a val split.
+    pub val: Vec<ScoredRun>,
+    /// Validation AUROC (`None` without both classes in val).
+    pub val_auroc: Option<f64>,
+    /// Training was stopped by the observer ([`TrainObserver::keep_going`]).
+    pub stopped_by_observer: bool,
+}
+
 /// An observer that ignores everything.
 pub struct SilentFit;
 impl TrainObserver for SilentFit {}
@@ -299,51 +312,34 @@ impl Detector {
         config: &Config,
         obs: &dyn FitObserver,
         cancel: &AtomicBool,
-    ) -> Result<(Detector, Vec<String>), DetectorError> {
+    ) -> Result<(Detector, FitReport), DetectorError> {
         config.validate()?;
         let t_start = Instant::now();
-        let mut notes = Vec::new();
-        let mut note = |m: String, obs: &dyn FitObserver| {
-            obs.note(&m);
-            notes.push(m);
-        };
-        let f = ds.channels.len();
-        let need = |split: Split, why: &str| -> Result<(), DetectorError> {
-            if ds.has_split(split) {
-                Ok(())
-            } else {
-                Err(DetectorError::Invalid(format!(
-                    "{}: {why} needs a `{split}` split, and the dataset has none",
-                    ds.manifest.dir.display()
-                )))
-            }
-        };
+        let mut notes_early = Vec::new();
         for (_, s) in phases(config.train.strategy) {
-            need(*s, &format!("train.strategy = \"{}\"", config.train.strategy))?;
+            need(ds, *s, &format!("train.strategy = \"{}\"", config.train.strategy))?;
         }
-        let scaler_split = match config.train.scaler {
-            ScalerFit::Train => Split::Train,
-            ScalerFit::Pretrain => Split::Pretrain,
-        };
-        need(scaler_split, &format!("train.scaler = \"{}\"", config.train.scaler))?;
-        let scaler = StandardScaler::fit(ds.runs_of(scaler_split).iter().map(|r| r.values.as_slice()), f)?;
+        if config.train.scaler == ScalerFit::Pretrain && !ds.has_split(Split::Pretrain) {
+            let m = "no pretrain split: the ps scaler is fit on train + knn".to_string();
+            obs.note(&m);
+            notes_early.push(m);
+        }
+        let scaler = Detector::fit_scaler(ds, config)?;
         let scaled: Vec<Vec<f32>> = ds.runs.iter().map(|r| scaler.transform(&r.values)).collect::<Result<_, _>>()?;
-        let mcfg = GruVaeConfig {
-            features: f,
-            hidden: config.model.hidden,
-            latent: config.model.latent,
-            layers: config.model.layers,
-        };
+        let mcfg = model_config(ds, config);
         let mut model = GruVae::new(mcfg, config.train.seed)?;
         let topts = TrainOptions::from_config(config)?;
         let mut history = Vec::new();
         let mut interrupted = false;
+        let mut stopped_by_observer = false;
+        let mut notes = notes_early;
         for (name, split) in phases(config.train.strategy) {
             let runs: Vec<&[f32]> = ds.indices(*split).into_iter().map(|i| scaled[i].as_slice()).collect();
             obs.phase(name, runs.len());
             let out = train::train(model, &runs, &topts, obs, cancel)?;
             model = out.model;
             interrupted |= out.interrupted;
+            stopped_by_observer |= out.stopped_by_observer;
             history.push(TrainingPhase {
                 name: name.to_string(),
                 history: out.history,
@@ -351,18 +347,70 @@ impl Detector {
                 stopped_early: out.stopped_early,
             });
             if interrupted {
-                note(format!("training interrupted during {name}: the best weights so far are kept"), obs);
+                let m = format!("training interrupted during {name}: the best weights so far are kept");
+                obs.note(&m);
+                notes.push(m);
+                break;
+            }
+            if stopped_by_observer {
                 break;
             }
         }
-        // Reference set.
+        let (mut det, val, more) = Detector::assemble(ds, config, scaler, model, obs)?;
+        notes.extend(more);
+        let h = &mut det.bundle.header;
+        h.phases = history;
+        h.provenance.interrupted = interrupted;
+        h.provenance.threads = topts.threads;
+        h.provenance.training_seconds = t_start.elapsed().as_secs_f64();
+        h.provenance.trained_at_unix =
+            std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
+        let (s, l) = labelled(&val);
+        let val_auroc = crate::metrics::auroc(&s, &l);
+        Ok((det, FitReport { notes, val, val_auroc, stopped_by_observer }))
+    }
+
+    /// The scaler `config.train.scaler` asks for: fit on the train split (`ts`), or on the
+    /// pretrain split (`ps`). A data set without a pretrain split fits the `ps` scaler on all its
+    /// runs outside val and test (train + knn): the broadest data the model may see, which is
+    /// what `ps` stands for.
+    pub fn fit_scaler(ds: &Dataset, config: &Config) -> Result<StandardScaler, DetectorError> {
+        let splits: &[Split] = match config.train.scaler {
+            ScalerFit::Train => &[Split::Train],
+            ScalerFit::Pretrain if ds.has_split(Split::Pretrain) => &[Split::Pretrain],
+            ScalerFit::Pretrain => &[Split::Train, Split::Knn],
+        };
+        need(ds, splits[0], &format!("train.scaler = \"{}\"", config.train.scaler))?;
+        let runs = (0..ds.entries.len())
+            .filter(|&i| splits.contains(&ds.entries[i].split))
+            .map(|i| ds.runs[i].values.as_slice());
+        Ok(StandardScaler::fit(runs, ds.channels.len())?)
+    }
+
+    /// Turns a trained model into a detector: builds the KNN reference set and chooses the
+    /// threshold on val. Returns the detector, the val runs' scores and notes on fallbacks taken.
+    /// Also used per epoch by the tuner's pruner, to judge a model mid-training.
+    pub fn assemble(
+        ds: &Dataset,
+        config: &Config,
+        scaler: StandardScaler,
+        model: GruVae,
+        obs: &dyn FitObserver,
+    ) -> Result<(Detector, Vec<ScoredRun>, Vec<String>), DetectorError> {
+        let mut notes = Vec::new();
+        let mut note = |m: String| {
+            obs.note(&m);
+            notes.push(m);
+        };
+        let f = ds.channels.len();
+        let mcfg = model.config;
         let ref_split = if ds.has_split(Split::Knn) {
             Split::Knn
         } else {
-            note("the dataset has no `knn` split: the KNN reference set is built from the training runs (optimistic expected errors)".into(), obs);
+            note("the dataset has no `knn` split: the KNN reference set is built from the training runs (optimistic expected errors)".into());
             Split::Train
         };
-        let mut provisional = Detector::from_bundle(Bundle {
+        let mut det = Detector::from_bundle(Bundle {
             header: BundleHeader {
                 config: config.clone(),
                 model: mcfg,
@@ -370,7 +418,7 @@ impl Detector {
                 sample_rate_hz: ds.sample_rate_hz,
                 scaler,
                 threshold: None,
-                phases: history,
+                phases: Vec::new(),
                 provenance: Provenance {
                     manifest_sha256: sha256_hex(&ds.manifest.raw),
                     dataset: ds.manifest.dir.display().to_string(),
@@ -378,9 +426,9 @@ impl Detector {
                     crate_version: env!("CARGO_PKG_VERSION").to_string(),
                     trained_at_unix: 0,
                     training_seconds: 0.0,
-                    interrupted,
+                    interrupted: false,
                     reference_split: ref_split.to_string(),
-                    threads: topts.threads,
+                    threads: config.train.threads,
                 },
             },
             model,
@@ -390,34 +438,57 @@ impl Detector {
         let ref_idx = ds.indices(ref_split);
         obs.phase("reference", ref_idx.len());
         let (mut lat, mut err) = (Vec::new(), Vec::new());
-        let saved = provisional.bundle.header.config.score.expected_error;
-        provisional.bundle.header.config.score.expected_error = ExpectedError::None;
+        let saved = det.bundle.header.config.score.expected_error;
+        det.bundle.header.config.score.expected_error = ExpectedError::None;
         for (k, &i) in ref_idx.iter().enumerate() {
-            let a = provisional.analyze_values(&ds.runs[i].values)?;
+            let a = det.analyze_values(&ds.runs[i].values)?;
             lat.extend_from_slice(&a.mu);
             err.extend_from_slice(&a.e_rec);
             obs.run_done(k + 1, ref_idx.len());
         }
-        provisional.bundle.header.config.score.expected_error = saved;
-        provisional.bundle.reference = KnnReference::new(lat, err, mcfg.latent, f)?;
-        // Threshold on val.
+        det.bundle.header.config.score.expected_error = saved;
+        det.bundle.reference = KnnReference::new(lat, err, mcfg.latent, f)?;
+        let mut val = Vec::new();
         if ds.has_split(Split::Val) {
             obs.phase("threshold", ds.indices(Split::Val).len());
-            let val = provisional.score_dataset(ds, &[Split::Val], &|d, t| obs.run_done(d, t))?;
+            val = det.score_dataset(ds, &[Split::Val], &|d, t| obs.run_done(d, t))?;
             let (t, n) = threshold_on_val(&config.score.threshold, &val);
-            provisional.bundle.header.threshold = t;
+            det.bundle.header.threshold = t;
             if let Some(n) = n {
-                note(n, obs);
+                note(n);
             }
         } else {
-            note("the dataset has no `val` split: no threshold, scores are given without a verdict".into(), obs);
+            note("the dataset has no `val` split: no threshold, scores are given without a verdict".into());
         }
-        let p = &mut provisional.bundle.header.provenance;
-        p.training_seconds = t_start.elapsed().as_secs_f64();
-        p.trained_at_unix =
-            std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
-        Ok((provisional, notes))
+        Ok((det, val, notes))
     }
+}
+
+/// The GRU-VAE shape `config` asks for on `ds`'s channels.
+pub fn model_config(ds: &Dataset, config: &Config) -> GruVaeConfig {
+    GruVaeConfig {
+        features: ds.channels.len(),
+        hidden: config.model.hidden,
+        latent: config.model.latent,
+        layers: config.model.layers,
+    }
+}
+
+fn need(ds: &Dataset, split: Split, why: &str) -> Result<(), DetectorError> {
+    if ds.has_split(split) {
+        Ok(())
+    } else {
+        Err(DetectorError::Invalid(format!(
+            "{}: {why} needs a `{split}` split, and the dataset has none",
+            ds.manifest.dir.display()
+        )))
+    }
+}
+
+/// AUROC of scored runs' labelled members.
+pub fn auroc_of(runs: &[ScoredRun]) -> Option<f64> {
+    let (s, l) = labelled(runs);
+    crate::metrics::auroc(&s, &l)
 }
 
 /// Metrics of one split plus per-group detection counts.

@@ -15,6 +15,7 @@ pub mod data;
 pub mod dataset;
 pub mod detector;
 pub mod evaluate;
+pub mod experiment;
 pub mod fsutil;
 pub mod knn;
 pub mod metrics;

@@ -1,7 +1,6 @@
 //! Argument parsing and dispatch. Each subcommand lives in its own file and only translates
 //! between the command line and the library.
 
-use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
@@ -10,10 +9,12 @@ mod bench;
 mod common;
 mod demo;
 mod evaluate;
+mod experiment;
 mod inspect;
 mod score;
 mod simulate;
 mod train;
+mod tune;
 
 /// Exit code for errors (bad input, I/O). `score` uses 1 for "anomalous", so errors are 2.
 pub const EXIT_ERROR: u8 = 2;
@@ -46,9 +47,9 @@ enum Command {
     /// Metrics of a model on a dataset's val and test splits.
     Evaluate(evaluate::Args),
     /// Hyper-parameter search (TPE) on validation AUROC, persisted in a study file.
-    Tune,
+    Tune(tune::Args),
     /// The paper's protocol: tune, train and compare the eight configurations.
-    Experiment,
+    Experiment(experiment::Args),
     /// Simulate a small dataset, train, evaluate and print the metrics: the quickest tour.
     Demo(demo::Args),
     /// Time the numeric core on the paper's shapes (compare with the PyTorch reference).
@@ -66,7 +67,8 @@ pub fn main() -> ExitCode {
         Command::Score(a) => score::run(a),
         Command::Evaluate(a) => evaluate::run(a),
         Command::Demo(a) => demo::run(a),
-        other => Err(anyhow::anyhow!("`{}` is not available in this build yet", command_name(&other))),
+        Command::Tune(a) => tune::run(a),
+        Command::Experiment(a) => experiment::run(a),
     };
     match result {
         Ok(code) => code,
@@ -75,10 +77,6 @@ pub fn main() -> ExitCode {
             ExitCode::from(EXIT_ERROR)
         }
     }
-}
-
-fn command_name(c: &Command) -> String {
-    format!("{c:?}").to_lowercase()
 }
 
 fn init_logging(verbose: u8) {
@@ -91,11 +89,4 @@ fn init_logging(verbose: u8) {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(format!("checkup={default}")));
     let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).try_init();
-}
-
-/// A path argument that must exist.
-#[allow(dead_code)]
-pub fn existing(p: &str) -> Result<PathBuf, String> {
-    let p = PathBuf::from(p);
-    if p.exists() { Ok(p) } else { Err(format!("{}: no such file or folder", p.display())) }
 }

@@ -143,6 +143,8 @@ pub struct TrainOutcome {
     pub best_epoch: usize,
     pub stopped_early: bool,
     pub interrupted: bool,
+    /// Stopped because [`TrainObserver::keep_going`] said so.
+    pub stopped_by_observer: bool,
     /// Indices (into the runs passed in) used for early stopping.
     pub holdout_runs: Vec<usize>,
 }
@@ -154,6 +156,11 @@ pub trait TrainObserver {
     /// A batch finished with this loss.
     fn batch(&self, _done: usize, _loss: f64) {}
     fn epoch_end(&self, _record: &EpochRecord, _improved: bool) {}
+    /// Called after every epoch with the current weights; returning `false` stops training
+    /// (e.g. a pruner judging the trial hopeless). The best weights so far are kept.
+    fn keep_going(&self, _model: &GruVae, _record: &EpochRecord) -> bool {
+        true
+    }
 }
 
 /// An observer that ignores everything.
@@ -225,6 +232,7 @@ pub fn train(
     let mut since_best = 0;
     let mut stopped_early = false;
     let mut interrupted = false;
+    let mut stopped_by_observer = false;
     for epoch in 1..=opts.max_epochs {
         let t0 = Instant::now();
         let stats = match opts.mode {
@@ -265,9 +273,14 @@ pub fn train(
             since_best += 1;
         }
         observer.epoch_end(&rec, improved);
+        let go_on = observer.keep_going(&model, &rec);
         history.push(rec);
         if stats.cancelled {
             interrupted = true;
+            break;
+        }
+        if !go_on {
+            stopped_by_observer = true;
             break;
         }
         if since_best >= opts.patience {
@@ -278,7 +291,15 @@ pub fn train(
     if best.1 > 0 {
         model.params = best.2;
     }
-    Ok(TrainOutcome { model, history, best_epoch: best.1, stopped_early, interrupted, holdout_runs: hold })
+    Ok(TrainOutcome {
+        model,
+        history,
+        best_epoch: best.1,
+        stopped_early,
+        interrupted,
+        stopped_by_observer,
+        holdout_runs: hold,
+    })
 }
 
 struct EpochStats {
