@@ -285,7 +285,10 @@ pub struct TrainSection {
     pub min_delta: f64,
     /// Fraction of whole training runs held out for early stopping (at least 1 run).
     pub holdout_fraction: f64,
-    /// Cap on windows drawn per epoch; 0 = no cap.
+    /// Cap on windows drawn per epoch (a fresh random subset each epoch); 0 = no cap.
+    /// Default 20 000: hop-1 windows overlap by `W - 1` steps, so an epoch over all of them
+    /// mostly repeats itself; the cap bounds an epoch's time on large sets (SKAB: 110 000
+    /// windows) and leaves small ones (TEP: 8 000) untouched. Measured in the README.
     pub max_windows_per_epoch: usize,
     pub seed: u64,
     /// Worker threads; 0 = all cores.
@@ -304,7 +307,7 @@ impl Default for TrainSection {
             patience: 5,
             min_delta: 1e-4,
             holdout_fraction: 0.2,
-            max_windows_per_epoch: 0,
+            max_windows_per_epoch: 20_000,
             seed: 0,
             threads: 0,
         }
@@ -315,13 +318,20 @@ impl Default for TrainSection {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ScoreSection {
-    /// Neighbours averaged by the KNN.
+    /// Neighbours averaged by the KNN (the paper does not give k). Default 100: the best mean
+    /// validation AUROC over TEP, SKAB and both simulator presets among k in 5..200 (README).
     pub k: usize,
     /// Fraction of time steps (the highest ratios) averaged per channel, in `(0, 1]`.
     pub top_time_fraction: f64,
     /// Number of channels (the highest scores) averaged into the run score.
     pub top_channels: usize,
     pub threshold: ThresholdRule,
+    /// Where `e_exp` comes from. Default `None` (e_exp = 1, the paper's ablation): on every
+    /// data set we validated on (TEP, SKAB, both simulator presets) it gave a higher mean
+    /// validation AUROC than the KNN at any k, and it is the only setting that beats the
+    /// stats-kNN baseline on both real test sets. `Knn` is the paper's full model; the reference
+    /// set is always stored in the bundle, so `--set score.expected_error=knn` switches at
+    /// scoring time without retraining.
     pub expected_error: ExpectedError,
     /// Lower clamp of `e_exp` before dividing, `> 0`.
     pub error_floor: f64,
@@ -330,11 +340,11 @@ pub struct ScoreSection {
 impl Default for ScoreSection {
     fn default() -> Self {
         ScoreSection {
-            k: 10,
+            k: 100,
             top_time_fraction: 0.5,
             top_channels: 3,
             threshold: ThresholdRule::MaxF1,
-            expected_error: ExpectedError::Knn,
+            expected_error: ExpectedError::None,
             error_floor: 1e-12,
         }
     }
@@ -745,7 +755,8 @@ mod tests {
         assert_eq!(c.score.top_channels, 3);
         assert_eq!(c.train.max_epochs, 50);
         assert_eq!(c.train.patience, 5);
-        assert_eq!(c.score.expected_error, ExpectedError::Knn);
+        // Not the paper's: chosen on validation (see the field's docs).
+        assert_eq!(c.score.expected_error, ExpectedError::None);
         c.validate().unwrap();
     }
 

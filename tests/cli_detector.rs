@@ -75,6 +75,24 @@ fn train_score_evaluate_end_to_end() {
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(stderr(&o).contains("without the KNN"));
+    let without: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    // `--knn` switches the same model to the paper's full score: ratios to the KNN's expected
+    // error, so the scores and the threshold chosen on them change.
+    let o =
+        checkup(&["evaluate", "--model", model.to_str().unwrap(), "--data", data.to_str().unwrap(), "--knn", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let with: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_ne!(with["threshold"], without["threshold"], "{with}\n{without}");
+    let o = checkup(&[
+        "evaluate",
+        "--model",
+        model.to_str().unwrap(),
+        "--data",
+        data.to_str().unwrap(),
+        "--knn",
+        "--no-knn",
+    ]);
+    assert_eq!(o.status.code(), Some(2), "--knn and --no-knn together must be refused");
     let o = checkup(&["evaluate", "--baseline", "stats-knn", "--data", data.to_str().unwrap(), "--json"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let b: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();

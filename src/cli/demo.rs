@@ -27,6 +27,9 @@ pub struct Args {
     pub cfg: ConfigArgs,
 }
 
+/// Windows drawn per training epoch in the demo.
+const DEMO_WINDOWS_PER_EPOCH: usize = 8000;
+
 pub fn run(a: Args) -> Result<ExitCode> {
     let t0 = Instant::now();
     let data = a.out.join("data");
@@ -36,6 +39,16 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let mut cfg: Config = a.cfg.load()?;
     if !a.cfg.set.iter().any(|s| s.starts_with("train.seed")) {
         cfg.train.seed = a.seed;
+    }
+    // The demo must finish in a few minutes on a 2-core laptop: fewer windows per epoch than
+    // the default (measured on the small preset: about half the training time for ~0.03 test
+    // AUROC, README "The window cap"). A config file or --set overrides it.
+    if a.cfg.config.is_none() && !a.cfg.set.iter().any(|s| s.starts_with("train.max_windows_per_epoch")) {
+        cfg.train.max_windows_per_epoch = DEMO_WINDOWS_PER_EPOCH;
+        eprintln!(
+            "    demo: {DEMO_WINDOWS_PER_EPOCH} windows per epoch (default config: {})",
+            Config::default().train.max_windows_per_epoch
+        );
     }
     eprintln!(
         "2/4 training the default detector ({} {}, window {}, hidden {})",

@@ -1,4 +1,4 @@
-//! `checkup evaluate --model MODEL --data DIR [--json] [--report DIR] [--no-knn] [--set score.key=value]...`
+//! `checkup evaluate --model MODEL --data DIR [--json] [--report DIR] [--knn | --no-knn] [--set score.key=value]...`
 //! `checkup evaluate --baseline stats-knn --data DIR [--json]`
 
 use std::path::PathBuf;
@@ -34,8 +34,12 @@ pub struct Args {
     #[arg(long)]
     pub json: bool,
     /// Score without the KNN (e_exp = 1): the paper's ablation. Same as --set score.expected_error=none.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "knn")]
     pub no_knn: bool,
+    /// Score with the KNN expected error: the paper's full model (the default config scores
+    /// without it, see checkup.toml). Same as --set score.expected_error=knn.
+    #[arg(long)]
+    pub knn: bool,
     /// Override a [score] key without retraining (e.g. score.k=20); the threshold is then
     /// re-chosen on val.
     #[arg(long = "set", value_name = "score.KEY=VALUE")]
@@ -48,8 +52,8 @@ pub struct Args {
 pub fn run(a: Args) -> Result<ExitCode> {
     let (eval, label) = match (&a.model, a.baseline) {
         (_, Some(Baseline::StatsKnn)) => {
-            if a.no_knn || !a.set.is_empty() {
-                bail!("--no-knn and --set apply to a model, not to --baseline");
+            if a.no_knn || a.knn || !a.set.is_empty() {
+                bail!("--knn, --no-knn and --set apply to a model, not to --baseline");
             }
             let ds = Dataset::load(&a.data, &LoadOptions::default())?;
             let (e, note) = evaluate::stats_knn(&ds, 5, &checkup::config::ThresholdRule::MaxF1)?;
@@ -88,6 +92,9 @@ fn evaluate_model(path: &std::path::Path, a: &Args) -> Result<Evaluation> {
     let mut sets = a.set.clone();
     if a.no_knn {
         sets.push("score.expected_error=none".into());
+    }
+    if a.knn {
+        sets.push("score.expected_error=knn".into());
     }
     if let Some(bad) = sets.iter().find(|s| !s.trim_start().starts_with("score.")) {
         bail!("--set {bad}: only [score] keys can change at evaluate time (retrain for the others)");
