@@ -135,6 +135,7 @@ fn run_reports(out: &std::path::Path, rng: &mut ChaCha8Rng) -> Result<(), Box<dy
         channels,
         top,
         traces,
+        uses_knn: true,
     };
     println!("{}", write_run_report(&out.join("run_anomalous"), &r)?.display());
 

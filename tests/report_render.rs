@@ -46,6 +46,7 @@ fn run_report(anomalous: bool) -> RunReport {
             .collect(),
         top: vec![0, 1, 3],
         traces: vec![trace("steering_angle", 500, 2.5), trace(HOSTILE, 500, 1.9), trace("brake_pressure", 500, 1.2)],
+        uses_knn: true,
     }
 }
 
@@ -169,6 +170,14 @@ fn run_report_structure_plots_and_escaping() {
 }
 
 #[test]
+fn the_score_explanation_follows_the_expected_error_mode() {
+    let with = render_run_report(&run_report(true)).unwrap();
+    assert!(with.contains("r = e_rec / e_exp") && !with.contains("without the KNN"));
+    let without = render_run_report(&RunReport { uses_knn: false, ..run_report(true) }).unwrap();
+    assert!(without.contains("without the KNN") && !without.contains("similar normal runs"));
+}
+
+#[test]
 fn normal_verdict_and_deterministic_bytes() {
     let r = run_report(false);
     let a = render_run_report(&r).unwrap();
@@ -203,6 +212,7 @@ fn degenerate_run_inputs_still_give_valid_reports() {
             channels: vec![],
             top: vec![],
             traces: vec![],
+            uses_knn: false,
         },
         RunReport {
             s_sample: f64::INFINITY,

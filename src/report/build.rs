@@ -60,6 +60,7 @@ pub fn run_report(det: &Detector, model_name: &str, run: &Run, a: &RunAnalysis) 
         threshold: det.threshold().map(|t| t.value).unwrap_or(f64::NAN),
         channels,
         top: a.score.top_channels.clone(),
+        uses_knn: det.config().score.expected_error == crate::config::ExpectedError::Knn,
         traces,
     }
 }

@@ -104,11 +104,15 @@ pub fn render_run_report(r: &RunReport) -> Result<String, ReportError> {
         num(r.s_sample),
         num(r.threshold)
     );
-    b.push_str(
+    b.push_str(if r.uses_knn {
         "<p class=\"note\">Each channel's score s_f is its mean error ratio r = e_rec / e_exp \
          (actual reconstruction error over the error expected from similar normal runs) over its \
-         50 % worst time steps; s_sample is the mean of the top 3 s_f. r ≈ 1 is normal.</p>\n",
-    );
+         50 % worst time steps; s_sample is the mean of the top 3 s_f. r ≈ 1 is normal.</p>\n"
+    } else {
+        "<p class=\"note\">Each channel's score s_f is its mean squared reconstruction error \
+         r = e_rec (standardised units; scored without the KNN, e_exp = 1) over its 50 % worst \
+         time steps; s_sample is the mean of the top 3 s_f.</p>\n"
+    });
     b.push_str("<h2>Top channels</h2>\n");
     let rows: Vec<(bool, Vec<Cell>)> = r
         .top

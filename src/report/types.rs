@@ -58,6 +58,10 @@ pub struct RunReport {
     pub top: Vec<usize>,
     /// Channels drawn over time, in the order they are shown (normally the `top` channels).
     pub traces: Vec<ChannelTrace>,
+    /// Whether `e_exp` came from the KNN (else e_exp = 1 and r is the raw squared error in
+    /// standardised units); the page explains the score accordingly.
+    #[serde(default)]
+    pub uses_knn: bool,
 }
 
 /// One run's score in an evaluation.
