@@ -169,6 +169,7 @@ fn run_reports(out: &std::path::Path, rng: &mut ChaCha8Rng) -> Result<(), Box<dy
         channels,
         top,
         traces: vec![constant, single, no_ratio],
+        uses_knn: false,
     };
     println!("{}", write_run_report(&out.join("run_normal"), &r)?.display());
     Ok(())
