@@ -287,8 +287,9 @@ pub struct TrainSection {
     pub holdout_fraction: f64,
     /// Cap on windows drawn per epoch (a fresh random subset each epoch); 0 = no cap.
     /// Default 20 000: hop-1 windows overlap by `W - 1` steps, so an epoch over all of them
-    /// mostly repeats itself; the cap bounds an epoch's time on large sets (SKAB: 110 000
-    /// windows) and leaves small ones (TEP: 8 000) untouched. Measured in the README.
+    /// mostly repeats itself; the cap bounds an epoch's time on large sets (the simulator's
+    /// paper preset: ~130 000 training windows, its pretrain split ~670 000) and leaves small
+    /// ones (TEP ~1 100, SKAB ~10 000 after the hold-out) untouched. Measured in the README.
     pub max_windows_per_epoch: usize,
     pub seed: u64,
     /// Worker threads; 0 = all cores.
