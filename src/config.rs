@@ -327,9 +327,10 @@ pub struct ScoreSection {
     /// Number of channels (the highest scores) averaged into the run score.
     pub top_channels: usize,
     pub threshold: ThresholdRule,
-    /// Where `e_exp` comes from. Default `None` (e_exp = 1, the paper's ablation): on every
-    /// data set we validated on (TEP, SKAB, both simulator presets) it gave a higher mean
-    /// validation AUROC than the KNN at any k, and it is the only setting that beats the
+    /// Where `e_exp` comes from. Default `None` (e_exp = 1, the paper's ablation): averaged
+    /// over the data sets we validated on (TEP, SKAB, both simulator presets) it gave a higher
+    /// validation AUROC than the KNN at any k (the KNN won only on the paper preset's
+    /// validation split, and lost there on test), and it is the only setting that beats the
     /// stats-kNN baseline on both real test sets. `Knn` is the paper's full model; the reference
     /// set is always stored in the bundle, so `--set score.expected_error=knn` switches at
     /// scoring time without retraining.

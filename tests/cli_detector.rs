@@ -53,8 +53,14 @@ fn train_score_evaluate_end_to_end() {
     assert!(text.contains("ANOMALOUS") && text.contains("report:"), "{text}");
     assert!(rep.join("01_anom").join("report.html").exists());
 
+    // `checkup evaluate --model MODEL --data DATA EXTRA...`
+    let evaluate = |extra: &[&str]| {
+        let mut args = vec!["evaluate", "--model", model.to_str().unwrap(), "--data", data.to_str().unwrap()];
+        args.extend_from_slice(extra);
+        checkup(&args)
+    };
     // Evaluate: the JSON shape the issue asks for.
-    let o = checkup(&["evaluate", "--model", model.to_str().unwrap(), "--data", data.to_str().unwrap(), "--json"]);
+    let o = evaluate(&["--json"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let e: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     for split in ["val", "test"] {
@@ -64,61 +70,28 @@ fn train_score_evaluate_end_to_end() {
     }
     assert!(e["groups"]["test"]["burst"]["recall"].is_number(), "{e}");
     // The ablation and the baseline run too.
-    let o = checkup(&[
-        "evaluate",
-        "--model",
-        model.to_str().unwrap(),
-        "--data",
-        data.to_str().unwrap(),
-        "--no-knn",
-        "--json",
-    ]);
+    let o = evaluate(&["--no-knn", "--json"]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(stderr(&o).contains("without the KNN"));
     let without: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     // `--knn` switches the same model to the paper's full score: ratios to the KNN's expected
     // error, so the scores and the threshold chosen on them change.
-    let o =
-        checkup(&["evaluate", "--model", model.to_str().unwrap(), "--data", data.to_str().unwrap(), "--knn", "--json"]);
+    let o = evaluate(&["--knn", "--json"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let with: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_ne!(with["threshold"], without["threshold"], "{with}\n{without}");
-    let o = checkup(&[
-        "evaluate",
-        "--model",
-        model.to_str().unwrap(),
-        "--data",
-        data.to_str().unwrap(),
-        "--knn",
-        "--no-knn",
-    ]);
+    let o = evaluate(&["--knn", "--no-knn"]);
     assert_eq!(o.status.code(), Some(2), "--knn and --no-knn together must be refused");
     let o = checkup(&["evaluate", "--baseline", "stats-knn", "--data", data.to_str().unwrap(), "--json"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let b: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert!(b["test"]["auroc"].is_number());
-    let o = checkup(&[
-        "evaluate",
-        "--model",
-        model.to_str().unwrap(),
-        "--data",
-        data.to_str().unwrap(),
-        "--set",
-        "model.hidden=3",
-    ]);
+    let o = evaluate(&["--set", "model.hidden=3"]);
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("only [score] keys"));
     // Evaluation report.
     let er = d.path().join("eval");
-    let o = checkup(&[
-        "evaluate",
-        "--model",
-        model.to_str().unwrap(),
-        "--data",
-        data.to_str().unwrap(),
-        "--report",
-        er.to_str().unwrap(),
-    ]);
+    let o = evaluate(&["--report", er.to_str().unwrap()]);
     assert!(o.status.success());
     assert!(er.join("eval_report.html").exists());
 }

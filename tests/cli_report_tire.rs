@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::{checkup, checkup_s, stderr};
+use common::{checkup, stderr};
 
 #[test]
 fn tire_defect_report_points_at_that_wheel() {
@@ -25,7 +25,7 @@ fn tire_defect_report_points_at_that_wheel() {
         .expect("the small preset has tire defects in test");
     // A small model: a few seconds of training is enough to see the wheel's ripple.
     let model = tmp.path().join("m.checkup");
-    let args: Vec<String> = [
+    let o = checkup(&[
         "train",
         "--data",
         data.to_str().unwrap(),
@@ -38,11 +38,7 @@ fn tire_defect_report_points_at_that_wheel() {
         "train.max_epochs=10",
         "--set",
         "train.max_windows_per_epoch=4000",
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect();
-    let o = checkup_s(&args);
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let report = tmp.path().join("report");
     let run = data.join(&path);

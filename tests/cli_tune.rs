@@ -8,7 +8,7 @@ use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{stderr, stdout, tiny_sets, write_dataset};
+use common::{stderr, stdout, strings, tiny_sets, write_dataset};
 
 /// `(number, state, value)` of every trial, read straight from the SQLite file so the test does
 /// not depend on the library's view of the study.
@@ -20,7 +20,7 @@ fn trials(study: &Path) -> Vec<(i64, String, Option<f64>)> {
 }
 
 fn tune_args(data: &Path, study: &Path, trials: usize, seed: u64) -> Vec<String> {
-    let mut a: Vec<String> = [
+    let mut a = strings(&[
         "tune",
         "--data",
         &data.display().to_string(),
@@ -35,10 +35,7 @@ fn tune_args(data: &Path, study: &Path, trials: usize, seed: u64) -> Vec<String>
         "--seed",
         &seed.to_string(),
         "-q",
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect();
+    ]);
     a.extend(tiny_sets());
     // Long enough per trial (tens of epochs) that the kill lands inside one.
     for s in ["train.max_epochs=30", "train.patience=30", "train.min_delta=0", "train.threads=1"] {
@@ -146,7 +143,7 @@ fn experiment_rows(pretrain: bool) -> Vec<String> {
     let tmp = tempfile::tempdir().unwrap();
     let data = write_dataset(&tmp.path().join("ds"), pretrain);
     let out = tmp.path().join("exp");
-    let mut args: Vec<String> = [
+    let mut args = strings(&[
         "experiment",
         "--data",
         &data.display().to_string(),
@@ -159,10 +156,7 @@ fn experiment_rows(pretrain: bool) -> Vec<String> {
         "--hidden",
         "8",
         "-q",
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect();
+    ]);
     args.extend(tiny_sets());
     let o = common::checkup_s(&args);
     assert!(o.status.success(), "experiment failed: {}", stderr(&o));

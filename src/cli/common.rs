@@ -26,6 +26,11 @@ impl ConfigArgs {
     pub fn load(&self) -> Result<Config> {
         Ok(Config::from_sources(self.config.as_deref(), &self.set)?)
     }
+
+    /// Whether a `--set` names `key` (`section.key`), so a command's own choice must yield.
+    pub fn sets(&self, key: &str) -> bool {
+        self.set.iter().any(|s| s.starts_with(key))
+    }
 }
 
 static CANCEL: AtomicBool = AtomicBool::new(false);

@@ -37,13 +37,13 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let s = super::simulate::simulate(Preset::Small, a.seed, &data, false)?;
     eprintln!("    {} runs", s.runs);
     let mut cfg: Config = a.cfg.load()?;
-    if !a.cfg.set.iter().any(|s| s.starts_with("train.seed")) {
+    if !a.cfg.sets("train.seed") {
         cfg.train.seed = a.seed;
     }
     // The demo must finish in a few minutes on a 2-core laptop: fewer windows per epoch than
     // the default (measured on the small preset: about half the training time for ~0.03 test
     // AUROC, README "The window cap"). A config file or --set overrides it.
-    if a.cfg.config.is_none() && !a.cfg.set.iter().any(|s| s.starts_with("train.max_windows_per_epoch")) {
+    if a.cfg.config.is_none() && !a.cfg.sets("train.max_windows_per_epoch") {
         cfg.train.max_windows_per_epoch = DEMO_WINDOWS_PER_EPOCH;
         eprintln!(
             "    demo: {DEMO_WINDOWS_PER_EPOCH} windows per epoch (default config: {})",

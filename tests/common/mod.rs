@@ -16,6 +16,11 @@ pub const TINY: &[&str] = &[
     "train.threads=2",
 ];
 
+/// Owned copies of `args`, to extend with computed arguments.
+pub fn strings(args: &[&str]) -> Vec<String> {
+    args.iter().map(|s| s.to_string()).collect()
+}
+
 pub fn tiny_sets() -> Vec<String> {
     TINY.iter().flat_map(|s| ["--set".to_string(), s.to_string()]).collect()
 }
