@@ -23,7 +23,7 @@ use serde::{Deserialize, Serialize};
 use crate::bundle::{Bundle, BundleHeader, Provenance, TrainingPhase, sha256_hex};
 use crate::config::{Config, ExpectedError, Mode, ScalerFit, Strategy, ThresholdRule};
 use crate::data::{DataError, ReadOptions, Run, read_run};
-use crate::dataset::{Dataset, DatasetError, LoadOptions, Split};
+use crate::dataset::{Dataset, DatasetError, LoadOptions, ManifestEntry, Split};
 use crate::knn::KnnReference;
 use crate::metrics::BinaryMetrics;
 use crate::model::{GruVae, GruVaeConfig, infer};
@@ -116,7 +116,26 @@ pub struct ScoredRun {
     /// `Some(true)` anomalous, `Some(false)` normal, `None` unknown.
     pub anomalous: Option<bool>,
     pub group: Option<String>,
+    /// Defect severity from the manifest's `severity` column, where it has a number (simulated
+    /// data sets do): lets the evaluation say whether the most severe case of each defect was
+    /// caught, which recall over a range of severities hides.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub severity: Option<f64>,
     pub score: f64,
+}
+
+impl ScoredRun {
+    /// The scored run of manifest entry `e`: its group is the `defect` column, else `group`.
+    pub fn of_entry(e: &ManifestEntry, score: f64) -> Self {
+        ScoredRun {
+            name: e.name(),
+            split: e.split,
+            anomalous: e.label.is_anomalous(),
+            group: e.meta("defect").or_else(|| e.meta("group")).map(str::to_string),
+            severity: e.meta("severity").and_then(|v| v.parse::<f64>().ok()).filter(|v| v.is_finite()),
+            score,
+        }
+    }
 }
 
 fn labelled(runs: &[ScoredRun]) -> (Vec<f64>, Vec<bool>) {
@@ -294,13 +313,7 @@ impl Detector {
                 }
                 other => other,
             })?;
-            out.push(ScoredRun {
-                name: e.name(),
-                split: e.split,
-                anomalous: e.label.is_anomalous(),
-                group: e.meta("defect").or_else(|| e.meta("group")).map(str::to_string),
-                score: a.score.s_sample,
-            });
+            out.push(ScoredRun::of_entry(e, a.score.s_sample));
             progress(k + 1, idx.len());
         }
         Ok(out)
@@ -502,6 +515,14 @@ pub struct GroupStats {
     pub recall: Option<f64>,
     /// Normal runs scored above the threshold.
     pub false_positives: usize,
+    /// Highest severity among the group's anomalous runs (`None` without severities).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub max_severity: Option<f64>,
+    /// Anomalous runs at that highest severity, and how many of them were detected.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub at_max_severity: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub detected_at_max_severity: Option<usize>,
 }
 
 /// Per-group counts (group = the manifest's `defect` column, else `group`) at `threshold`.
@@ -516,6 +537,9 @@ pub fn group_stats(runs: &[ScoredRun], threshold: f64) -> std::collections::BTre
             detected: 0,
             recall: None,
             false_positives: 0,
+            max_severity: None,
+            at_max_severity: None,
+            detected_at_max_severity: None,
         });
         e.n += 1;
         let flagged = r.score > threshold;
@@ -526,8 +550,17 @@ pub fn group_stats(runs: &[ScoredRun], threshold: f64) -> std::collections::BTre
             e.false_positives += usize::from(flagged);
         }
     }
-    for g in m.values_mut() {
+    for (name, g) in m.iter_mut() {
         g.recall = (g.anomalous > 0).then(|| g.detected as f64 / g.anomalous as f64);
+        let worst: Vec<&ScoredRun> = runs
+            .iter()
+            .filter(|r| r.anomalous == Some(true) && r.group.as_ref() == Some(name) && r.severity.is_some())
+            .collect();
+        let Some(max) = worst.iter().filter_map(|r| r.severity).max_by(f64::total_cmp) else { continue };
+        let at_max: Vec<&&ScoredRun> = worst.iter().filter(|r| r.severity == Some(max)).collect();
+        g.max_severity = Some(max);
+        g.at_max_severity = Some(at_max.len());
+        g.detected_at_max_severity = Some(at_max.iter().filter(|r| r.score > threshold).count());
     }
     m
 }

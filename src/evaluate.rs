@@ -22,7 +22,7 @@ pub struct Evaluation {
     pub groups: BTreeMap<String, BTreeMap<String, GroupStats>>,
     /// The threshold used (`None`: the model has none; metrics then count every run as normal).
     pub threshold: Option<f64>,
-    #[serde(skip)]
+    /// Every scored val/test run, in dataset order, so a user can see which runs were flagged.
     pub runs: Vec<ScoredRun>,
 }
 
@@ -69,13 +69,7 @@ pub fn stats_knn(
         if !matches!(e.split, Split::Val | Split::Test) {
             continue;
         }
-        runs.push(ScoredRun {
-            name: e.name(),
-            split: e.split,
-            anomalous: e.label.is_anomalous(),
-            group: e.meta("defect").or_else(|| e.meta("group")).map(str::to_string),
-            score: model.score(&r.values)?,
-        });
+        runs.push(ScoredRun::of_entry(e, model.score(&r.values)?));
     }
     let val: Vec<ScoredRun> = runs.iter().filter(|r| r.split == Split::Val).cloned().collect();
     let (t, note) = threshold_on_val(rule, &val);
@@ -103,12 +97,19 @@ pub fn format_table(e: &Evaluation) -> String {
         }
     }
     for (split, groups) in &e.groups {
-        let _ = writeln!(s, "\n{split} by group: detected/anomalous, false positives/normal");
+        let with_severity = groups.values().any(|g| g.max_severity.is_some());
+        let _ = write!(s, "\n{split} by group: detected/anomalous, false positives/normal");
+        let _ = writeln!(s, "{}", if with_severity { ", detected at the highest severity" } else { "" });
         for (g, st) in groups {
             let normal = st.n - st.anomalous;
             let det = if st.anomalous > 0 { format!("{}/{}", st.detected, st.anomalous) } else { "-".into() };
             let fp = if normal > 0 { format!("{}/{}", st.false_positives, normal) } else { "-".into() };
-            let _ = writeln!(s, "  {g:<28}{det:>8}{fp:>10}");
+            let worst = match (st.max_severity, st.at_max_severity, st.detected_at_max_severity) {
+                (Some(sev), Some(n), Some(d)) => format!("{d}/{n} at {sev}"),
+                _ if with_severity => "-".into(),
+                _ => String::new(),
+            };
+            let _ = writeln!(s, "  {g:<28}{det:>8}{fp:>10}{worst:>16}");
         }
     }
     s
@@ -119,7 +120,7 @@ mod tests {
     use super::*;
 
     fn r(split: Split, a: Option<bool>, g: &str, s: f64) -> ScoredRun {
-        ScoredRun { name: format!("{g}{s}"), split, anomalous: a, group: Some(g.into()), score: s }
+        ScoredRun { name: format!("{g}{s}"), split, anomalous: a, group: Some(g.into()), severity: None, score: s }
     }
 
     #[test]
@@ -147,6 +148,9 @@ mod tests {
         assert!(
             json["test"]["auroc"].is_number() && json["val"]["f1"].is_number() && json["groups"]["test"].is_object()
         );
+        assert_eq!(json["runs"].as_array().map(|a| a.len()), Some(7), "every run, unlabelled included");
+        assert_eq!(json["runs"][4]["group"], "tire");
+        assert_eq!(json["runs"][4]["score"], 3.0);
         let table = format_table(&e);
         assert!(table.contains("test") && table.contains("tire") && table.contains("1/1"), "{table}");
         // No val split: no "val" key.
@@ -155,5 +159,34 @@ mod tests {
             Some(0.5),
         );
         assert!(serde_json::to_value(&e).unwrap().get("val").is_none());
+    }
+
+    #[test]
+    fn groups_report_detection_at_the_highest_severity() {
+        let sev = |s: f64, score: f64| ScoredRun { severity: Some(s), ..r(Split::Test, Some(true), "damper", score) };
+        // Recall 2/3, but the most severe damper run is missed: the table must say so.
+        let runs = vec![
+            sev(0.5, 3.0),
+            sev(0.7, 2.5),
+            sev(0.95, 1.0),
+            ScoredRun { severity: Some(1.6), ..r(Split::Test, Some(true), "tire", 4.0) },
+            ScoredRun { severity: Some(1.6), ..r(Split::Test, Some(true), "tire", 1.5) },
+            r(Split::Test, Some(false), "none", 0.5),
+        ];
+        let e = evaluate_scores(runs, Some(2.0));
+        let g = &e.groups["test"];
+        assert_eq!((g["damper"].detected, g["damper"].max_severity), (2, Some(0.95)));
+        assert_eq!((g["damper"].at_max_severity, g["damper"].detected_at_max_severity), (Some(1), Some(0)));
+        assert_eq!((g["tire"].at_max_severity, g["tire"].detected_at_max_severity), (Some(2), Some(1)));
+        assert_eq!(g["none"].max_severity, None);
+        let table = format_table(&e);
+        assert!(table.contains("detected at the highest severity"), "{table}");
+        assert!(table.contains("0/1 at 0.95") && table.contains("1/2 at 1.6"), "{table}");
+        let json = serde_json::to_value(&e).unwrap();
+        assert_eq!(json["groups"]["test"]["damper"]["detected_at_max_severity"], 0);
+        assert_eq!(json["runs"][2]["severity"], 0.95);
+        // Without severities the table keeps its old columns.
+        let plain = format_table(&evaluate_scores(vec![r(Split::Test, Some(true), "x", 3.0)], Some(2.0)));
+        assert!(!plain.contains("highest severity"), "{plain}");
     }
 }
