@@ -171,6 +171,11 @@ string_enum!(
         Knn => "knn",
         /// `e_exp = 1`: the score is the raw reconstruction error (the paper's ablation).
         None => "none",
+        /// `e_exp[f]` = the reference runs' mean reconstruction error of channel `f`, the same
+        /// at every step: the KNN's limit as `k` grows to the whole reference set. Puts channels
+        /// that are reconstructed well and noisy channels on one scale without the KNN's
+        /// dependence on the latent neighbourhood.
+        Channel => "channel",
     }
 );
 

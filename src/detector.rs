@@ -278,6 +278,7 @@ impl Detector {
         }
         let e_exp = match cfg.score.expected_error {
             ExpectedError::Knn => Some(self.bundle.reference.expected_error_threads(&inf.mu, cfg.score.k, threads)?),
+            ExpectedError::Channel => Some(self.bundle.reference.channel_mean_error(n)),
             ExpectedError::None => None,
         };
         let score = score_run(&e_rec, e_exp.as_deref(), f, &self.params)?;

@@ -172,6 +172,21 @@ impl KnnReference {
         Ok(out.into_iter().map(|i| i as usize).collect())
     }
 
+    /// The mean error vector of the whole reference set `[F]`, repeated for `m` steps: `[m, F]`.
+    /// Equal to [`expected_error`](Self::expected_error) with `k >= N`, without the search.
+    pub fn channel_mean_error(&self, m: usize) -> Vec<f32> {
+        let f = self.f;
+        let mut sum = vec![0f64; f];
+        for row in self.errors.chunks_exact(f) {
+            for (s, e) in sum.iter_mut().zip(row) {
+                *s += *e as f64;
+            }
+        }
+        let n = self.len().max(1) as f64;
+        let mean: Vec<f32> = sum.iter().map(|s| (s / n) as f32).collect();
+        mean.iter().copied().cycle().take(m * f).collect()
+    }
+
     /// Expected error `[M, F]` for `queries` `[M, L]`: for each query the mean of the error
     /// vectors of its `k` nearest reference points (paper eq. 4).
     ///
@@ -473,6 +488,9 @@ mod tests {
         assert_eq!(knn.expected_error(&[1.9], 2).unwrap(), vec![3.0, 30.0]);
         // k > N: the mean over all 4 points.
         assert_eq!(knn.expected_error(&[100.0], 9).unwrap(), vec![3.75, 37.5]);
+        // The channel mode is that mean at every step.
+        assert_eq!(knn.channel_mean_error(2), vec![3.75, 37.5, 3.75, 37.5]);
+        assert!(knn.channel_mean_error(0).is_empty());
         // Query 2.0: 1 and 3 tie at distance 1; k=1 takes the lower index (point 1).
         assert_eq!(knn.neighbours(&[2.0], 1).unwrap(), vec![1]);
         assert_eq!(knn.expected_error(&[2.0], 1).unwrap(), vec![2.0, 20.0]);
