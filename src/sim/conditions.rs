@@ -16,7 +16,10 @@ pub struct TrackParams {
     /// Distance between concrete slab joints, m (0 = asphalt, no joints), and their depth, m.
     pub joint_spacing_m: f64,
     pub joint_depth_m: f64,
-    /// GPS multipath factor (near hangars and fences the noise is larger).
+    /// GPS multipath factor (near hangars and fences the noise is larger). Kept within 1-1.5:
+    /// a proving ground is open sky, and a wider spread (it was 1-2.5) made GPS noise alone the
+    /// top channel of most normal runs' scores, unlike the paper's data whose false positives
+    /// were heavy rain and no target.
     pub gps_multipath: f64,
 }
 
@@ -27,7 +30,7 @@ pub fn track_params(track: u8) -> TrackParams {
     let roughness_gd = 16e-6 * (2.0f64).powf(uniform(&mut r, -2.5, 1.0));
     let (joint_spacing_m, joint_depth_m) =
         if track % 3 == 2 { (uniform(&mut r, 4.5, 6.5), uniform(&mut r, 0.0015, 0.003)) } else { (0.0, 0.0) };
-    let gps_multipath = uniform(&mut r, 1.0, 2.5);
+    let gps_multipath = uniform(&mut r, 1.0, 1.5);
     TrackParams { slope_xy, roughness_gd, joint_spacing_m, joint_depth_m, gps_multipath }
 }
 

@@ -183,6 +183,15 @@ fn weak_damper_raises_that_wheels_slip_under_braking_and_vertical_motion() {
         if sev == 0.95 {
             // That wheel's slip moves more than its neighbour's.
             assert!(m.0 - m0.0 > 2.0 * (m.2 - m0.2).abs(), "{m:?} vs {m0:?}");
+            // Its wheel hops: the load, so the loaded rolling radius, so the measured speed
+            // ripple at cruise (the paper: "the slip of the corresponding wheel").
+            let ripple = |r: &SimRun, c: usize| hf(&win(r, c, 12.0, 18.0));
+            let (own, other) = (ripple(&r, idx::WHEEL_SPEED_RL), ripple(&r, idx::WHEEL_SPEED_RR));
+            let (own0, other0) = (ripple(&n, idx::WHEEL_SPEED_RL), ripple(&n, idx::WHEEL_SPEED_RR));
+            assert!(
+                own > 1.5 * own0 && other < 1.2 * other0,
+                "ripple {own} vs {own0}, other wheel {other} vs {other0}"
+            );
             assert_signature(&n, &r, &[idx::SLIP_RL, idx::ACCEL_Z, idx::WHEEL_SPEED_RL], 1.5, "damper");
         }
     }

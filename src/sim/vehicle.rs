@@ -29,6 +29,9 @@ pub const TRACK: f64 = 1.25;
 pub const R_NOMINAL: f64 = 0.045;
 /// IMU position relative to the platform centre (forward, left), m.
 pub const IMU_POS: [f64; 2] = [0.45, 0.25];
+/// Change of the effective rolling radius per unit of extra tire deflection (about 1/3 for a
+/// solid tire: the contact patch lengthens, the radius to the ground point shortens less).
+const LOADED_RADIUS_FACTOR: f64 = 0.33;
 
 /// All physical parameters of one run's robot.
 #[derive(Debug, Clone)]
@@ -285,10 +288,16 @@ impl Plant {
         [self.fx_sp + G * pitch, self.fy_sp + G * roll, G + az, self.r]
     }
 
-    /// Rolling radius of wheel `i` at its present rotation angle.
+    /// Rolling radius of wheel `i` at its present rotation angle and load.
+    ///
+    /// A full-rubber tire deflects several millimetres under its static load, and its effective
+    /// rolling radius shrinks by about a third of any extra deflection (and grows when the load
+    /// drops). So wheel-load variation shows in that wheel's speed and slip: this is how a corner
+    /// with a weak damper, whose wheel hops at ~25-30 Hz, is visible to the wheel encoder.
     fn rolling_radius(&self, p: &PlantParams, i: usize) -> f64 {
         let ph = self.theta[i] + p.ecc_phase[i];
-        p.radius[i] + p.ecc[i] * (ph.cos() + 0.25 * (2.0 * ph).cos())
+        let extra_deflection = ((self.fz[i] - p.fz_static[i]) / p.qc[i].k_t).clamp(-0.004, 0.004);
+        p.radius[i] + p.ecc[i] * (ph.cos() + 0.25 * (2.0 * ph).cos()) - LOADED_RADIUS_FACTOR * extra_deflection
     }
 
     /// Advances the plant by `dt`.
