@@ -17,9 +17,9 @@ pub struct TrackParams {
     pub joint_spacing_m: f64,
     pub joint_depth_m: f64,
     /// GPS multipath factor (near hangars and fences the noise is larger). Kept within 1-1.5:
-    /// a proving ground is open sky, and a wider spread (it was 1-2.5) made GPS noise alone the
-    /// top channel of most normal runs' scores, unlike the paper's data whose false positives
-    /// were heavy rain and no target.
+    /// a proving ground is open sky, and a wider spread (it was 1-2.5) put GPS lateral velocity,
+    /// mostly noise, among the top three channels of most normal runs' scores, unlike the
+    /// paper's data, whose false positives were heavy rain and no target.
     pub gps_multipath: f64,
 }
 
