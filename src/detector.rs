@@ -547,21 +547,27 @@ pub fn group_stats(runs: &[ScoredRun], threshold: f64) -> std::collections::BTre
         if a {
             e.anomalous += 1;
             e.detected += usize::from(flagged);
+            // Running maximum: a more severe run restarts the counts, an equal one adds to them.
+            if let Some(sev) = r.severity {
+                match e.max_severity {
+                    Some(max) if sev < max => {}
+                    Some(max) if sev == max => {
+                        *e.at_max_severity.get_or_insert(0) += 1;
+                        *e.detected_at_max_severity.get_or_insert(0) += usize::from(flagged);
+                    }
+                    _ => {
+                        e.max_severity = Some(sev);
+                        e.at_max_severity = Some(1);
+                        e.detected_at_max_severity = Some(usize::from(flagged));
+                    }
+                }
+            }
         } else {
             e.false_positives += usize::from(flagged);
         }
     }
-    for (name, g) in m.iter_mut() {
+    for g in m.values_mut() {
         g.recall = (g.anomalous > 0).then(|| g.detected as f64 / g.anomalous as f64);
-        let worst: Vec<&ScoredRun> = runs
-            .iter()
-            .filter(|r| r.anomalous == Some(true) && r.group.as_ref() == Some(name) && r.severity.is_some())
-            .collect();
-        let Some(max) = worst.iter().filter_map(|r| r.severity).max_by(f64::total_cmp) else { continue };
-        let at_max: Vec<&&ScoredRun> = worst.iter().filter(|r| r.severity == Some(max)).collect();
-        g.max_severity = Some(max);
-        g.at_max_severity = Some(at_max.len());
-        g.detected_at_max_severity = Some(at_max.iter().filter(|r| r.score > threshold).count());
     }
     m
 }

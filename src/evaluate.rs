@@ -171,6 +171,8 @@ mod tests {
             sev(0.95, 1.0),
             ScoredRun { severity: Some(1.6), ..r(Split::Test, Some(true), "tire", 4.0) },
             ScoredRun { severity: Some(1.6), ..r(Split::Test, Some(true), "tire", 1.5) },
+            // A milder run after the most severe ones leaves their counts alone.
+            ScoredRun { severity: Some(1.0), ..r(Split::Test, Some(true), "tire", 5.0) },
             r(Split::Test, Some(false), "none", 0.5),
         ];
         let e = evaluate_scores(runs, Some(2.0));

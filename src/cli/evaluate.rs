@@ -30,7 +30,7 @@ pub struct Args {
     /// Dataset folder with val and/or test splits.
     #[arg(long)]
     pub data: PathBuf,
-    /// Print JSON: {"val": {...}, "test": {...}, "groups": {...}, "threshold": x, "runs": [{name, split, anomalous, group, score}, ...]}.
+    /// Print JSON: {"val": {...}, "test": {...}, "groups": {...}, "threshold": x, "runs": [{name, split, anomalous, group, severity, score}, ...]}.
     #[arg(long)]
     pub json: bool,
     /// Score without the KNN (e_exp = 1): the paper's ablation. Same as --set score.expected_error=none.
