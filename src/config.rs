@@ -2,63 +2,62 @@
 //! default, so a run is fully described by one small file plus the `--set section.key=value`
 //! overrides given on the command line.
 //!
-//! Layering: defaults (the [`Default`] impls below, the only place a default is written) <- the
-//! file <- the overrides, then one validation of the result. Validating only after merging lets an
-//! override repair a file value; the errors still name where the offending value came from (file
-//! and line, or the override text).
+//! **One key, one declaration.** Every key is declared once, in the [`settings!`] block below:
+//! its section, name, type, default, doc text, range rule and (where the tuner searches it) its
+//! search-space alias. Everything else is derived from that one list: the section structs and
+//! their `Default`, TOML parsing, `--set`, unknown-key, type and range errors, the commented
+//! `checkup.toml` ([`example_toml`]; a test checks the shipped file equals it), the key list of
+//! `--help` ([`keys_help`]) and the tuner's parameter mapping ([`Config::set_param`], typed
+//! values, no text round trip). Adding a key is one entry in that block plus its use.
 //!
-//! Strictness: an unknown section or key is an error (a typo must not silently fall back to the
-//! default), a value of the wrong type names the key and the expected type, and every range is
-//! checked (`train.lr must be > 0, got -1`).
+//! **Validate once, hand checked types down** (the `ParamGuard` pattern): [`Config`] is the
+//! unchecked, serialisable form; [`Config::check`] runs every range rule and returns a
+//! [`Checked`] configuration, the only way to the typed parameters the pipeline takes
+//! ([`Checked::train_options`], [`Checked::score_params`], [`Checked::model_shape`]). The modules
+//! that train, score and threshold take those types and never see this module.
 //!
-//! The file is parsed by hand from a [`toml::Table`] rather than through serde so those messages
-//! can name the key and line; [`Serialize`]/[`Deserialize`] are still derived (with the same
-//! defaults and unknown-field rejection) so a model bundle can embed the configuration it was
-//! trained with, e.g. as JSON.
+//! Layering: defaults <- the file <- the overrides, then one check of the result. Checking only
+//! after merging lets an override repair a file value; the errors still name where the offending
+//! value came from (file and line, or the override text). An unknown section or key is an error
+//! (a typo must not silently fall back to the default), a value of the wrong type names the key
+//! and the expected type, and every range is checked (`train.lr must be > 0, got -1`).
+//!
+//! **Resource limits.** Every size that allocates (window, hop, hidden, latent, layers, batch,
+//! threads, k, epochs) has an upper bound, written in its doc line, so an absurd value is an
+//! error naming the key rather than an allocation.
 
 use std::collections::BTreeMap;
-use std::fmt;
+use std::ops::Deref;
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
 
-use serde::{Deserialize, Deserializer, Serialize, Serializer};
+use serde::{Deserialize, Serialize};
 use thiserror::Error;
 use toml::Value;
 
 use crate::fsutil::write_bytes_atomic;
+use crate::model::{GruVaeConfig, MAX_HIDDEN, MAX_LATENT, MAX_LAYERS};
 
-/// The example configuration shipped at the repository root: every key with its default and a
-/// comment. A test asserts it parses to [`Config::default`], so it can be written out as a
-/// starting point (e.g. by a CLI `init`) without going stale.
+pub use crate::scaler::ScalerFit;
+pub use crate::score::{ExpectedError, ScoreParams};
+pub use crate::threshold::ThresholdRule;
+pub use crate::train::{Strategy, TrainOptions};
+pub use crate::windows::Mode;
+
+/// The example configuration shipped at the repository root; a test asserts it equals
+/// [`example_toml`], so it never goes stale.
 pub const EXAMPLE_TOML: &str = include_str!("../checkup.toml");
 
-/// Every section and its keys, in file order: the one list that the parser, the overrides, the
-/// validation and the tests walk.
-pub const KEYS: &[(&str, &[&str])] = &[
-    ("data", &["channels", "sample_rate_hz"]),
-    ("model", &["mode", "window", "hop", "hidden", "latent", "layers"]),
-    (
-        "train",
-        &[
-            "strategy",
-            "scaler",
-            "batch",
-            "lr",
-            "kl_weight",
-            "max_epochs",
-            "patience",
-            "min_delta",
-            "holdout_fraction",
-            "max_windows_per_epoch",
-            "seed",
-            "threads",
-        ],
-    ),
-    ("score", &["k", "top_time_fraction", "top_channels", "threshold", "expected_error", "error_floor"]),
-];
-
-/// The largest latent dimension accepted (`model.latent`); the KNN serves `1..=16` with a k-d tree.
-pub const MAX_LATENT: usize = 16;
+/// The longest window (stateless) or TBPTT chunk (stateful), in time steps.
+pub const MAX_WINDOW: usize = 10_000;
+/// The largest mini-batch, in windows.
+pub const MAX_BATCH: usize = 65_536;
+/// The most worker threads.
+pub const MAX_THREADS: usize = 1024;
+/// The most neighbours of the KNN.
+pub const MAX_K: usize = 100_000;
+/// The most epochs of one training phase.
+pub const MAX_EPOCHS: usize = 100_000;
 
 /// Why a configuration could not be loaded or is invalid. `origin` says where the value came
 /// from: `checkup.toml line 12`, `--set model.window=0`, or empty for a value set in code.
@@ -70,9 +69,7 @@ pub enum ConfigError {
     Write { path: PathBuf, source: std::io::Error },
     #[error("{origin}: invalid TOML: {message}")]
     Syntax { origin: String, message: String },
-    #[error(
-        "{origin}: unknown section or top-level key `{section}` (known sections: [data], [model], [train], [score])"
-    )]
+    #[error("{origin}: unknown section or top-level key `{section}` (known sections: {})", section_list())]
     UnknownSection { origin: String, section: String },
     #[error("{origin}: `{section}` must be a table ([{section}]), got {got}")]
     NotATable { origin: String, section: String, got: String },
@@ -84,287 +81,23 @@ pub enum ConfigError {
     Invalid { origin: String, key: String, requirement: String, got: String },
     #[error("malformed override `{text}`: {reason} (expected section.key=value, e.g. model.window=50)")]
     MalformedOverride { text: String, reason: String },
+    #[error("search space parameter `{name}` maps to no config key (use an alias such as `window`, or section.key)")]
+    UnknownParam { name: String },
 }
 
 fn prefix(origin: &str) -> String {
     if origin.is_empty() { String::new() } else { format!("{origin}: ") }
 }
 
-macro_rules! string_enum {
-    ($(#[$m:meta])* $name:ident { $($(#[$vm:meta])* $var:ident => $s:literal),+ $(,)? }) => {
-        $(#[$m])*
-        #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-        pub enum $name {
-            $($(#[$vm])* #[serde(rename = $s)] $var),+
-        }
-
-        impl $name {
-            /// The spelling used in the configuration file.
-            pub fn as_str(self) -> &'static str {
-                match self { $($name::$var => $s),+ }
-            }
-            /// Every accepted spelling, for error messages.
-            pub const NAMES: &'static [&'static str] = &[$($s),+];
-        }
-
-        impl fmt::Display for $name {
-            fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-                f.write_str(self.as_str())
-            }
-        }
-
-        impl FromStr for $name {
-            type Err = String;
-            fn from_str(s: &str) -> Result<Self, String> {
-                match s {
-                    $($s => Ok($name::$var),)+
-                    _ => Err(one_of(Self::NAMES)),
-                }
-            }
-        }
-    };
-}
-
-fn one_of(names: &[&str]) -> String {
-    let quoted: Vec<String> = names.iter().map(|n| format!("\"{n}\"")).collect();
-    format!("one of {}", quoted.join(", "))
-}
-
-string_enum!(
-    /// How the GRU-VAE sees a run (paper section 3.3).
-    Mode {
-        /// Independent windows of `model.window` steps, the hidden state reset for each.
-        Stateless => "stateless",
-        /// The whole run in order, the hidden state carried across truncated-BPTT chunks of
-        /// `model.window` steps.
-        Stateful => "stateful",
-    }
-);
-
-string_enum!(
-    /// Which data the model is trained on (paper section 3.2).
-    Strategy {
-        /// Standard: only the labelled normal runs.
-        Std => "std",
-        /// Pre-training only: only the unlabelled runs.
-        Pt => "pt",
-        /// Pre-training on unlabelled runs, then fine-tuning on the labelled normal runs.
-        Ft => "ft",
-    }
-);
-
-string_enum!(
-    /// Which runs the per-channel standardisation is fitted on.
-    ScalerFit {
-        /// The runs the (final) model is trained on.
-        Train => "train",
-        /// The unlabelled pre-training runs (more data; keeps pre-trained weights meaningful
-        /// when fine-tuning).
-        Pretrain => "pretrain",
-    }
-);
-
-string_enum!(
-    /// Where the denominator of the error ratio comes from.
-    ExpectedError {
-        /// The KNN over the reference latents (the paper's method).
-        Knn => "knn",
-        /// `e_exp = 1`: the score is the raw reconstruction error (the paper's ablation).
-        None => "none",
-        /// `e_exp[f]` = the reference runs' mean reconstruction error of channel `f`, the same
-        /// at every step: the KNN's limit as `k` grows to the whole reference set. Puts channels
-        /// that are reconstructed well and noisy channels on one scale without the KNN's
-        /// dependence on the latent neighbourhood.
-        Channel => "channel",
-    }
-);
-
-/// How the decision threshold on `s_sample` is chosen from labelled scores.
-/// Written `"max_f1"` or `"fpr:<alpha>"` in the file.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum ThresholdRule {
-    /// The cut that maximises F1 on the fit set (needs normal and anomalous runs).
-    MaxF1,
-    /// The lowest cut that keeps the false-positive rate on the normal runs at most `alpha`
-    /// (`0 <= alpha <= 1`); needs only normal runs.
-    Fpr(f64),
-}
-
-impl fmt::Display for ThresholdRule {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self {
-            ThresholdRule::MaxF1 => f.write_str("max_f1"),
-            // `{}` of an f64 is the shortest text that parses back to the same value.
-            ThresholdRule::Fpr(a) => write!(f, "fpr:{a}"),
+fn section_list() -> String {
+    let mut v: Vec<String> = Vec::new();
+    for k in KEYS {
+        let s = format!("[{}]", k.section);
+        if !v.contains(&s) {
+            v.push(s);
         }
     }
-}
-
-const THRESHOLD_SPELLING: &str = "\"max_f1\" or \"fpr:<alpha>\" with 0 <= alpha <= 1";
-
-impl FromStr for ThresholdRule {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        if s == "max_f1" {
-            return Ok(ThresholdRule::MaxF1);
-        }
-        let alpha = s
-            .strip_prefix("fpr:")
-            .and_then(|a| a.trim().parse::<f64>().ok())
-            .ok_or_else(|| THRESHOLD_SPELLING.to_string())?;
-        if (0.0..=1.0).contains(&alpha) { Ok(ThresholdRule::Fpr(alpha)) } else { Err(THRESHOLD_SPELLING.to_string()) }
-    }
-}
-
-impl Serialize for ThresholdRule {
-    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-        s.collect_str(self)
-    }
-}
-
-impl<'de> Deserialize<'de> for ThresholdRule {
-    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-        let s = String::deserialize(d)?;
-        s.parse().map_err(|e: String| serde::de::Error::custom(format!("threshold must be {e}")))
-    }
-}
-
-/// `[data]`: which columns of the run files are the channels.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct DataSection {
-    /// Channel names to use, in this order; empty = every non-time column in file order.
-    pub channels: Vec<String>,
-    /// Sample rate in Hz; `None` = taken from the training data's time column.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub sample_rate_hz: Option<f64>,
-}
-
-// Written out rather than derived so that every default of the file sits in a `Default` impl.
-#[allow(clippy::derivable_impls)]
-impl Default for DataSection {
-    fn default() -> Self {
-        DataSection { channels: Vec::new(), sample_rate_hz: None }
-    }
-}
-
-/// `[model]`: the GRU-VAE's shape.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct ModelSection {
-    pub mode: Mode,
-    /// Window length in steps (stateless) or truncated-BPTT chunk length (stateful).
-    pub window: usize,
-    /// Step between the starts of consecutive stateless windows (`1..=window`).
-    pub hop: usize,
-    /// GRU hidden size.
-    pub hidden: usize,
-    /// Latent dimension `L` (`1..=16`).
-    pub latent: usize,
-    /// GRU depth (the paper does not say; 1).
-    pub layers: usize,
-}
-
-impl Default for ModelSection {
-    fn default() -> Self {
-        ModelSection { mode: Mode::Stateless, window: 20, hop: 1, hidden: 128, latent: 3, layers: 1 }
-    }
-}
-
-/// `[train]`: optimisation and early stopping.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct TrainSection {
-    pub strategy: Strategy,
-    pub scaler: ScalerFit,
-    /// Windows per mini-batch.
-    pub batch: usize,
-    /// Adam learning rate.
-    pub lr: f64,
-    /// Weight of the KL term of the ELBO.
-    pub kl_weight: f64,
-    pub max_epochs: usize,
-    /// Epochs without sufficient hold-out improvement before stopping.
-    pub patience: usize,
-    /// Relative improvement of the hold-out loss that counts as progress.
-    pub min_delta: f64,
-    /// Fraction of whole training runs held out for early stopping (at least 1 run).
-    pub holdout_fraction: f64,
-    /// Cap on windows drawn per epoch (a fresh random subset each epoch); 0 = no cap.
-    /// Default 20 000: hop-1 windows overlap by `W - 1` steps, so an epoch over all of them
-    /// mostly repeats itself; the cap bounds an epoch's time on large sets (the simulator's
-    /// paper preset: ~130 000 training windows, its pretrain split ~670 000) and leaves small
-    /// ones (TEP ~1 100, SKAB ~10 000 after the hold-out) untouched. Measured in the README.
-    pub max_windows_per_epoch: usize,
-    pub seed: u64,
-    /// Worker threads; 0 = all cores.
-    pub threads: usize,
-}
-
-impl Default for TrainSection {
-    fn default() -> Self {
-        TrainSection {
-            strategy: Strategy::Std,
-            scaler: ScalerFit::Train,
-            batch: 128,
-            lr: 1e-3,
-            kl_weight: 0.1,
-            max_epochs: 50,
-            patience: 5,
-            min_delta: 1e-4,
-            holdout_fraction: 0.2,
-            max_windows_per_epoch: 20_000,
-            seed: 0,
-            threads: 0,
-        }
-    }
-}
-
-/// `[score]`: expected error, anomaly score and threshold (paper sections 2.2-2.3).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct ScoreSection {
-    /// Neighbours averaged by the KNN (the paper does not give k). Default 100: the best mean
-    /// validation AUROC over TEP, SKAB and both simulator presets among k in 5..200 (README).
-    pub k: usize,
-    /// Fraction of time steps (the highest ratios) averaged per channel, in `(0, 1]`.
-    pub top_time_fraction: f64,
-    /// Number of channels (the highest scores) averaged into the run score.
-    pub top_channels: usize,
-    pub threshold: ThresholdRule,
-    /// Where `e_exp` comes from. Default `None` (e_exp = 1, the paper's ablation): averaged
-    /// over the data sets we validated on (TEP, SKAB, both simulator presets) it gave a higher
-    /// validation AUROC than the KNN at any k (the KNN won only on the paper preset's
-    /// validation split, and lost there on test), and it is the only setting that beats the
-    /// stats-kNN baseline on both real test sets. `Knn` is the paper's full model; the reference
-    /// set is always stored in the bundle, so `--set score.expected_error=knn` switches at
-    /// scoring time without retraining.
-    pub expected_error: ExpectedError,
-    /// Lower clamp of `e_exp` before dividing, `> 0`.
-    pub error_floor: f64,
-}
-
-impl Default for ScoreSection {
-    fn default() -> Self {
-        ScoreSection {
-            k: 100,
-            top_time_fraction: 0.5,
-            top_channels: 3,
-            threshold: ThresholdRule::MaxF1,
-            expected_error: ExpectedError::None,
-            error_floor: 1e-12,
-        }
-    }
-}
-
-/// The whole configuration.
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct Config {
-    pub data: DataSection,
-    pub model: ModelSection,
-    pub train: TrainSection,
-    pub score: ScoreSection,
+    v.join(", ")
 }
 
 /// What is wrong with one value, before the key's origin is attached.
@@ -374,280 +107,100 @@ enum Problem {
     Invalid(String),
 }
 
-/// Where each key's current value came from (`"model.window"` -> `"checkup.toml line 3"`).
-type Origins = BTreeMap<String, String>;
+/// How a key's Rust type reads from and writes to TOML.
+trait Setting: Sized {
+    fn from_toml(v: &Value) -> Result<Self, Problem>;
+    /// `None` for an unset optional value (written commented out).
+    fn to_toml(&self) -> Option<Value>;
+    /// The value as an error message shows it (`got 0`, `got NaN`).
+    fn shown(&self) -> String;
+}
 
-impl Config {
-    /// Defaults <- the TOML text `s`, validated. `source_name` (usually the file name) names the
-    /// source in error messages.
-    pub fn from_toml_str(s: &str, source_name: &str) -> Result<Config, ConfigError> {
-        let mut cfg = Config::default();
-        let mut origins = Origins::new();
-        cfg.merge_toml(s, source_name, &mut origins)?;
-        cfg.validate_with(&origins)?;
-        Ok(cfg)
+impl Setting for usize {
+    fn from_toml(v: &Value) -> Result<Self, Problem> {
+        count(v)
     }
-
-    /// Defaults <- the file at `path`, validated.
-    pub fn load(path: &Path) -> Result<Config, ConfigError> {
-        Config::from_sources(Some(path), &[] as &[&str])
+    fn to_toml(&self) -> Option<Value> {
+        Some(Value::Integer(i64::try_from(*self).unwrap_or(i64::MAX)))
     }
-
-    /// The CLI's full layering: defaults <- the file (if any) <- the `section.key=value`
-    /// overrides in order, validated once at the end, so an override may repair a file value.
-    pub fn from_sources<S: AsRef<str>>(path: Option<&Path>, overrides: &[S]) -> Result<Config, ConfigError> {
-        let mut cfg = Config::default();
-        let mut origins = Origins::new();
-        if let Some(path) = path {
-            let text = std::fs::read_to_string(path)
-                .map_err(|source| ConfigError::Read { path: path.to_path_buf(), source })?;
-            cfg.merge_toml(&text, &path.display().to_string(), &mut origins)?;
-        }
-        cfg.merge_overrides(overrides, &mut origins)?;
-        cfg.validate_with(&origins)?;
-        Ok(cfg)
+    fn shown(&self) -> String {
+        self.to_string()
     }
+}
 
-    /// Applies `--set section.key=value` overrides in order, then validates. The value is read
-    /// as a TOML value (`50`, `1e-3`, `["a", "b"]`) and, if it is not one, taken as a plain
-    /// string (`stateful`, `fpr:0.05`).
-    pub fn apply_overrides<S: AsRef<str>>(&mut self, overrides: &[S]) -> Result<(), ConfigError> {
-        let mut origins = Origins::new();
-        self.merge_overrides(overrides, &mut origins)?;
-        self.validate_with(&origins)
+impl Setting for u64 {
+    fn from_toml(v: &Value) -> Result<Self, Problem> {
+        count(v)
     }
-
-    /// The configuration as TOML; [`Config::from_toml_str`] reads it back to an equal value.
-    pub fn to_toml_string(&self) -> String {
-        // Plain structs of numbers, strings, arrays and skipped `None`s always serialise; a
-        // failure here is a bug in this module, not bad input.
-        toml::to_string(self).expect("Config is always representable as TOML")
+    fn to_toml(&self) -> Option<Value> {
+        Some(Value::Integer(i64::try_from(*self).unwrap_or(i64::MAX)))
     }
-
-    /// Writes [`Config::to_toml_string`] to `path` atomically.
-    pub fn save(&self, path: &Path) -> Result<(), ConfigError> {
-        write_bytes_atomic(path, self.to_toml_string().as_bytes())
-            .map_err(|source| ConfigError::Write { path: path.to_path_buf(), source })
+    fn shown(&self) -> String {
+        self.to_string()
     }
+}
 
-    /// Checks every range and the cross-key rules (`model.hop <= model.window` in stateless
-    /// mode). Needed after changing fields in code; the loaders call it themselves.
-    pub fn validate(&self) -> Result<(), ConfigError> {
-        self.validate_with(&Origins::new())
+impl Setting for f64 {
+    fn from_toml(v: &Value) -> Result<Self, Problem> {
+        number(v)
     }
-
-    fn validate_with(&self, origins: &Origins) -> Result<(), ConfigError> {
-        let origin = |key: &str| origins.get(key).cloned().unwrap_or_default();
-        for (section, keys) in KEYS {
-            for key in *keys {
-                let full = format!("{section}.{key}");
-                if let Err((requirement, got)) = self.check_key(&full) {
-                    return Err(ConfigError::Invalid { origin: origin(&full), key: full, requirement, got });
-                }
-            }
-        }
-        if self.model.mode == Mode::Stateless && self.model.hop > self.model.window {
-            return Err(ConfigError::Invalid {
-                origin: origin("model.hop"),
-                key: "model.hop".into(),
-                requirement: format!(
-                    "<= model.window ({}) in stateless mode, or time steps would be skipped",
-                    self.model.window
-                ),
-                got: self.model.hop.to_string(),
-            });
-        }
-        Ok(())
+    fn to_toml(&self) -> Option<Value> {
+        Some(Value::Float(*self))
     }
-
-    /// The range rule of one key on the typed value: `Err((requirement, got))`.
-    fn check_key(&self, full: &str) -> Result<(), (String, String)> {
-        fn at_least(v: usize, min: usize) -> Result<(), (String, String)> {
-            if v >= min { Ok(()) } else { Err((format!(">= {min}"), v.to_string())) }
-        }
-        fn float(v: f64, ok: bool, requirement: &str) -> Result<(), (String, String)> {
-            if ok && v.is_finite() { Ok(()) } else { Err((requirement.to_string(), v.to_string())) }
-        }
-        let (d, m, t, s) = (&self.data, &self.model, &self.train, &self.score);
-        match full {
-            "data.channels" => {
-                for (i, c) in d.channels.iter().enumerate() {
-                    if c.trim().is_empty() {
-                        return Err(("a list of non-empty names".into(), format!("{c:?}")));
-                    }
-                    if d.channels[..i].contains(c) {
-                        return Err(("a list without duplicates".into(), format!("{c:?} twice")));
-                    }
-                }
-                Ok(())
-            }
-            "data.sample_rate_hz" => match d.sample_rate_hz {
-                Some(hz) => float(hz, hz > 0.0, "> 0 (or absent: taken from the data)"),
-                None => Ok(()),
-            },
-            "model.window" => at_least(m.window, 1),
-            "model.hop" => at_least(m.hop, 1),
-            "model.hidden" => at_least(m.hidden, 1),
-            "model.latent" => {
-                if (1..=MAX_LATENT).contains(&m.latent) {
-                    Ok(())
-                } else {
-                    Err((format!("in 1..={MAX_LATENT}"), m.latent.to_string()))
-                }
-            }
-            "model.layers" => at_least(m.layers, 1),
-            "train.batch" => at_least(t.batch, 1),
-            "train.lr" => float(t.lr, t.lr > 0.0, "> 0"),
-            "train.kl_weight" => float(t.kl_weight, t.kl_weight >= 0.0, ">= 0"),
-            "train.max_epochs" => at_least(t.max_epochs, 1),
-            "train.patience" => at_least(t.patience, 1),
-            "train.min_delta" => float(t.min_delta, t.min_delta >= 0.0, ">= 0"),
-            "train.holdout_fraction" => {
-                float(t.holdout_fraction, t.holdout_fraction > 0.0 && t.holdout_fraction < 1.0, "in (0, 1)")
-            }
-            "score.k" => at_least(s.k, 1),
-            "score.top_time_fraction" => {
-                float(s.top_time_fraction, s.top_time_fraction > 0.0 && s.top_time_fraction <= 1.0, "in (0, 1]")
-            }
-            "score.top_channels" => at_least(s.top_channels, 1),
-            "score.threshold" => match s.threshold {
-                ThresholdRule::Fpr(a) if !(0.0..=1.0).contains(&a) => {
-                    Err((THRESHOLD_SPELLING.into(), s.threshold.to_string()))
-                }
-                _ => Ok(()),
-            },
-            "score.error_floor" => float(s.error_floor, s.error_floor > 0.0, "> 0"),
-            // Enums, `seed`, `threads` and `max_windows_per_epoch` have no invalid values.
-            _ => Ok(()),
-        }
+    fn shown(&self) -> String {
+        self.to_string()
     }
+}
 
-    /// Merges the TOML document `s` into `self`, recording each key's origin.
-    fn merge_toml(&mut self, s: &str, source_name: &str, origins: &mut Origins) -> Result<(), ConfigError> {
-        let table: toml::Table = s.parse().map_err(|e: toml::de::Error| ConfigError::Syntax {
-            origin: source_name.to_string(),
-            message: e.to_string().trim_end().to_string(),
-        })?;
-        let lines = key_lines(s);
-        let origin_of = |section: &str, key: Option<&str>| -> String {
-            let at = match key {
-                Some(k) => lines.get(&(section.to_string(), k.to_string())),
-                None => lines.get(&(section.to_string(), String::new())),
-            };
-            match at {
-                Some(line) => format!("{source_name} line {line}"),
-                None => source_name.to_string(),
-            }
+impl Setting for Option<f64> {
+    fn from_toml(v: &Value) -> Result<Self, Problem> {
+        number(v).map(Some)
+    }
+    fn to_toml(&self) -> Option<Value> {
+        self.map(Value::Float)
+    }
+    fn shown(&self) -> String {
+        self.map(|v| v.to_string()).unwrap_or_else(|| "unset".into())
+    }
+}
+
+impl Setting for Vec<String> {
+    fn from_toml(v: &Value) -> Result<Self, Problem> {
+        let err = || Problem::Type("an array of strings".into());
+        let Value::Array(items) = v else {
+            return Err(err());
         };
-        for (section, value) in &table {
-            let Some(keys) = section_keys(section) else {
-                return Err(ConfigError::UnknownSection { origin: origin_of(section, None), section: section.clone() });
-            };
-            let Value::Table(entries) = value else {
-                return Err(ConfigError::NotATable {
-                    origin: origin_of(section, None),
-                    section: section.clone(),
-                    got: describe(value),
-                });
-            };
-            for (key, v) in entries {
-                let origin = origin_of(section, Some(key));
-                self.set_reporting(section, key, v, keys, &origin)?;
-                origins.insert(format!("{section}.{key}"), origin);
-            }
-        }
-        Ok(())
+        items.iter().map(|x| x.as_str().map(str::to_string)).collect::<Option<Vec<_>>>().ok_or_else(err)
     }
-
-    fn merge_overrides<S: AsRef<str>>(&mut self, overrides: &[S], origins: &mut Origins) -> Result<(), ConfigError> {
-        for text in overrides {
-            let text = text.as_ref();
-            let malformed =
-                |reason: &str| ConfigError::MalformedOverride { text: text.to_string(), reason: reason.to_string() };
-            let (path, raw) = text.split_once('=').ok_or_else(|| malformed("no `=`"))?;
-            let (section, key) = path.trim().split_once('.').ok_or_else(|| malformed("the key must be section.key"))?;
-            if section.is_empty() || key.is_empty() || key.contains('.') {
-                return Err(malformed("the key must be section.key"));
-            }
-            let origin = format!("--set {text}");
-            let keys = section_keys(section)
-                .ok_or_else(|| ConfigError::UnknownSection { origin: origin.clone(), section: section.to_string() })?;
-            let value = override_value(raw.trim());
-            self.set_reporting(section, key, &value, keys, &origin)?;
-            origins.insert(format!("{section}.{key}"), origin);
-        }
-        Ok(())
+    fn to_toml(&self) -> Option<Value> {
+        Some(Value::Array(self.iter().cloned().map(Value::String).collect()))
     }
-
-    fn set_reporting(
-        &mut self,
-        section: &str,
-        key: &str,
-        v: &Value,
-        keys: &[&str],
-        origin: &str,
-    ) -> Result<(), ConfigError> {
-        self.set_value(section, key, v).map_err(|p| match p {
-            Problem::UnknownKey => ConfigError::UnknownKey {
-                origin: origin.to_string(),
-                section: section.to_string(),
-                key: key.to_string(),
-                known: keys.join(", "),
-            },
-            Problem::Type(expected) => ConfigError::WrongType {
-                origin: origin.to_string(),
-                key: format!("{section}.{key}"),
-                expected,
-                got: describe(v),
-            },
-            Problem::Invalid(requirement) => ConfigError::Invalid {
-                origin: origin.to_string(),
-                key: format!("{section}.{key}"),
-                requirement,
-                got: describe(v),
-            },
-        })
-    }
-
-    /// Converts `v` to the key's type and stores it; ranges are checked later by `validate`.
-    fn set_value(&mut self, section: &str, key: &str, v: &Value) -> Result<(), Problem> {
-        let (d, m, t, s) = (&mut self.data, &mut self.model, &mut self.train, &mut self.score);
-        match (section, key) {
-            ("data", "channels") => d.channels = strings(v)?,
-            ("data", "sample_rate_hz") => d.sample_rate_hz = Some(number(v)?),
-            ("model", "mode") => m.mode = parsed(v)?,
-            ("model", "window") => m.window = count(v)?,
-            ("model", "hop") => m.hop = count(v)?,
-            ("model", "hidden") => m.hidden = count(v)?,
-            ("model", "latent") => m.latent = count(v)?,
-            ("model", "layers") => m.layers = count(v)?,
-            ("train", "strategy") => t.strategy = parsed(v)?,
-            ("train", "scaler") => t.scaler = parsed(v)?,
-            ("train", "batch") => t.batch = count(v)?,
-            ("train", "lr") => t.lr = number(v)?,
-            ("train", "kl_weight") => t.kl_weight = number(v)?,
-            ("train", "max_epochs") => t.max_epochs = count(v)?,
-            ("train", "patience") => t.patience = count(v)?,
-            ("train", "min_delta") => t.min_delta = number(v)?,
-            ("train", "holdout_fraction") => t.holdout_fraction = number(v)?,
-            ("train", "max_windows_per_epoch") => t.max_windows_per_epoch = count(v)?,
-            ("train", "seed") => t.seed = count::<u64>(v)?,
-            ("train", "threads") => t.threads = count(v)?,
-            ("score", "k") => s.k = count(v)?,
-            ("score", "top_time_fraction") => s.top_time_fraction = number(v)?,
-            ("score", "top_channels") => s.top_channels = count(v)?,
-            ("score", "threshold") => s.threshold = parsed(v)?,
-            ("score", "expected_error") => s.expected_error = parsed(v)?,
-            ("score", "error_floor") => s.error_floor = number(v)?,
-            _ => return Err(Problem::UnknownKey),
-        }
-        Ok(())
+    fn shown(&self) -> String {
+        format!("{self:?}")
     }
 }
 
-fn section_keys(section: &str) -> Option<&'static [&'static str]> {
-    KEYS.iter().find(|(s, _)| *s == section).map(|(_, k)| *k)
+/// Keys whose value is one of a set of spellings ([`FromStr`] lists them in its error).
+macro_rules! spelled_setting {
+    ($($t:ty),+) => {$(
+        impl Setting for $t {
+            fn from_toml(v: &Value) -> Result<Self, Problem> {
+                match v {
+                    Value::String(s) => s.parse().map_err(Problem::Invalid),
+                    // No spelling is empty, so parsing "" yields the list of accepted spellings.
+                    _ => Err(Problem::Type(<$t>::from_str("").err().unwrap_or_else(|| "a string".into()))),
+                }
+            }
+            fn to_toml(&self) -> Option<Value> {
+                Some(Value::String(self.to_string()))
+            }
+            fn shown(&self) -> String {
+                self.to_string()
+            }
+        }
+    )+};
 }
+spelled_setting!(Mode, Strategy, ScalerFit, ExpectedError, ThresholdRule);
 
 /// A non-negative integer of the field's type.
 fn count<T: TryFrom<i64>>(v: &Value) -> Result<T, Problem> {
@@ -666,20 +219,556 @@ fn number(v: &Value) -> Result<f64, Problem> {
     }
 }
 
-fn strings(v: &Value) -> Result<Vec<String>, Problem> {
-    let err = || Problem::Type("an array of strings".into());
-    let Value::Array(items) = v else {
-        return Err(err());
-    };
-    items.iter().map(|x| x.as_str().map(str::to_string)).collect::<Option<Vec<_>>>().ok_or_else(err)
+// Range rules: each returns the requirement text when the value breaks it.
+
+fn within(min: usize, max: usize) -> impl Fn(&usize) -> Result<(), String> {
+    move |v| if (min..=max).contains(v) { Ok(()) } else { Err(format!("in {min}..={max}")) }
 }
 
-/// A string parsed by the key's [`FromStr`], whose error text lists the accepted spellings.
-fn parsed<T: FromStr<Err = String>>(v: &Value) -> Result<T, Problem> {
+fn float_rule(ok: fn(f64) -> bool, requirement: &'static str) -> impl Fn(&f64) -> Result<(), String> {
+    move |v| if v.is_finite() && ok(*v) { Ok(()) } else { Err(requirement.to_string()) }
+}
+
+fn positive() -> impl Fn(&f64) -> Result<(), String> {
+    float_rule(|v| v > 0.0, "> 0")
+}
+
+fn non_negative() -> impl Fn(&f64) -> Result<(), String> {
+    float_rule(|v| v >= 0.0, ">= 0")
+}
+
+fn channel_names(v: &[String]) -> Result<(), String> {
+    for (i, c) in v.iter().enumerate() {
+        if c.trim().is_empty() {
+            return Err("a list of non-empty names".into());
+        }
+        if v[..i].contains(c) {
+            return Err(format!("a list without duplicates ({c:?} twice)"));
+        }
+    }
+    Ok(())
+}
+
+fn rate(v: &Option<f64>) -> Result<(), String> {
     match v {
-        Value::String(s) => s.parse().map_err(Problem::Invalid),
-        // No spelling is empty, so parsing "" yields the list of accepted spellings.
-        _ => Err(Problem::Type(T::from_str("").err().unwrap_or_else(|| "a string".into()))),
+        Some(hz) if !(hz.is_finite() && *hz > 0.0) => Err("> 0 (or absent: taken from the data)".into()),
+        _ => Ok(()),
+    }
+}
+
+fn threshold_rule(v: &ThresholdRule) -> Result<(), String> {
+    match v {
+        ThresholdRule::Fpr(a) if !(0.0..=1.0).contains(a) => Err(crate::threshold::THRESHOLD_SPELLING.into()),
+        _ => Ok(()),
+    }
+}
+
+/// One declared key, as the derived parts (help, example file, tuner) see it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct KeySpec {
+    pub section: &'static str,
+    pub key: &'static str,
+    /// The doc text, one line per `\n`.
+    pub doc: &'static str,
+    /// The search-space name the tuner uses for this key (`window` for `model.window`).
+    pub tune: Option<&'static str>,
+    /// The value shown, commented out, in `checkup.toml` for a key whose default is unset.
+    pub example: Option<&'static str>,
+}
+
+impl KeySpec {
+    /// `section.key`.
+    pub fn full(&self) -> String {
+        format!("{}.{}", self.section, self.key)
+    }
+}
+
+macro_rules! opt_literal {
+    () => {
+        None
+    };
+    ($x:literal) => {
+        Some($x)
+    };
+}
+
+macro_rules! check_value {
+    ($v:expr) => {{
+        let _ = $v;
+        Ok(())
+    }};
+    ($v:expr, $check:expr) => {{
+        let v = $v;
+        ($check)(v).map_err(|requirement| (requirement, Setting::shown(v)))
+    }};
+}
+
+/// Declares every section and key (see the module docs): the one place a key is written.
+macro_rules! settings {
+    ($(
+        $(#[doc = $sdoc:literal])*
+        [$section:ident] $Sect:ident {
+            $(
+                $(#[doc = $doc:literal])*
+                $key:ident: $ty:ty = $default:expr
+                    $(; check $check:expr)?
+                    $(; tune $alias:literal)?
+                    $(; example $example:literal)?
+                ,
+            )+
+        }
+    )+) => {
+        $(
+            $(#[doc = $sdoc])*
+            #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+            #[serde(default, deny_unknown_fields)]
+            pub struct $Sect {
+                $( $(#[doc = $doc])* pub $key: $ty, )+
+            }
+
+            impl Default for $Sect {
+                fn default() -> Self {
+                    $Sect { $($key: $default,)+ }
+                }
+            }
+        )+
+
+        /// The whole configuration, unchecked: read it with [`Config::from_sources`] (or build it in
+        /// code) and [`Config::check`] it before use.
+        #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+        #[serde(default, deny_unknown_fields)]
+        pub struct Config {
+            $(pub $section: $Sect,)+
+        }
+
+        /// Every key in file order: what the parser, the overrides, the checks, the example file,
+        /// `--help` and the tuner walk.
+        pub static KEYS: &[KeySpec] = &[$($(
+            KeySpec {
+                section: stringify!($section),
+                key: stringify!($key),
+                doc: concat!($($doc, "\n",)*),
+                tune: opt_literal!($($alias)?),
+                example: opt_literal!($($example)?),
+            },
+        )+)+];
+
+        impl Config {
+            /// Converts `v` to the key's type and stores it; ranges are checked by `check`.
+            fn set_value(&mut self, section: &str, key: &str, v: &Value) -> Result<(), Problem> {
+                match (section, key) {
+                    $($((stringify!($section), stringify!($key)) => self.$section.$key = Setting::from_toml(v)?,)+)+
+                    _ => return Err(Problem::UnknownKey),
+                }
+                Ok(())
+            }
+
+            /// The key's value as TOML (`None`: unset optional, or an unknown key).
+            fn value_of(&self, section: &str, key: &str) -> Option<Value> {
+                match (section, key) {
+                    $($((stringify!($section), stringify!($key)) => Setting::to_toml(&self.$section.$key),)+)+
+                    _ => None,
+                }
+            }
+
+            /// The range rule of one key on the typed value: `Err((requirement, got))`.
+            fn check_key(&self, section: &str, key: &str) -> Result<(), (String, String)> {
+                match (section, key) {
+                    $($((stringify!($section), stringify!($key)) => check_value!(&self.$section.$key $(, $check)?),)+)+
+                    _ => Ok(()),
+                }
+            }
+        }
+    };
+}
+
+settings! {
+    /// `[data]`: which columns of the run files are the channels.
+    [data] DataSection {
+        /// Channels (column names) to use, in this order; [] = every non-time column in file order.
+        channels: Vec<String> = Vec::new(); check channel_names,
+        /// Sample rate in Hz, > 0; leave unset to take it from the training data's time column.
+        sample_rate_hz: Option<f64> = None; check rate; example "100.0",
+    }
+
+    /// `[model]`: the GRU-VAE's shape (paper section 2.1).
+    [model] ModelSection {
+        /// "stateless": independent windows, hidden state reset per window; "stateful": whole runs,
+        /// hidden state carried across truncated-BPTT chunks of `window` steps.
+        mode: Mode = Mode::Stateless,
+        /// Window length in time steps (stateless), or TBPTT chunk length (stateful); 1..=10000.
+        window: usize = 20; check within(1, MAX_WINDOW); tune "window",
+        /// Step between the starts of consecutive stateless windows, 1..=window.
+        hop: usize = 1; check within(1, MAX_WINDOW); tune "hop",
+        /// GRU hidden size, 1..=4096.
+        hidden: usize = 128; check within(1, MAX_HIDDEN); tune "hidden",
+        /// Latent dimension L, 1..=16 (paper: 3).
+        latent: usize = 3; check within(1, MAX_LATENT); tune "latent",
+        /// GRU depth, 1..=8 (the paper does not say).
+        layers: usize = 1; check within(1, MAX_LAYERS); tune "layers",
+    }
+
+    /// `[train]`: optimisation and early stopping (paper section 5).
+    [train] TrainSection {
+        /// "std": train on labelled normal runs; "pt": on unlabelled runs only;
+        /// "ft": pre-train on unlabelled runs, then fine-tune on labelled normal runs.
+        strategy: Strategy = Strategy::Std,
+        /// Fit the per-channel standardisation on the "train" runs or on the "pretrain" runs.
+        scaler: ScalerFit = ScalerFit::Train,
+        /// Windows per mini-batch, 1..=65536 (paper: 128).
+        batch: usize = 128; check within(1, MAX_BATCH); tune "batch",
+        /// Adam learning rate, > 0.
+        lr: f64 = 1e-3; check positive(); tune "lr",
+        /// Weight of the KL divergence in the loss, >= 0.
+        kl_weight: f64 = 0.1; check non_negative(); tune "kl_weight",
+        /// Maximum number of epochs, 1..=100000 (paper: 50).
+        max_epochs: usize = 50; check within(1, MAX_EPOCHS),
+        /// Epochs without enough hold-out improvement before early stopping, 1..=100000 (paper: 5).
+        patience: usize = 5; check within(1, MAX_EPOCHS),
+        /// Relative improvement of the hold-out loss that counts as progress, >= 0.
+        min_delta: f64 = 1e-4; check non_negative(),
+        /// Fraction of whole training runs held out for early stopping, in [0, 1); at least 1 run
+        /// when > 0 and there are two or more runs; 0 = no hold-out (the training loss decides).
+        holdout_fraction: f64 = 0.2; check float_rule(|v| (0.0..1.0).contains(&v), "in [0, 1)"),
+        /// Cap on the windows drawn per epoch (a fresh random subset each epoch); 0 = no cap. Hop-1
+        /// windows overlap almost entirely; the cap bounds an epoch's time on large sets (README).
+        max_windows_per_epoch: usize = 20_000; tune "max_windows_per_epoch",
+        /// Seed of every random choice: same seed + same data = same model.
+        seed: u64 = 0,
+        /// Worker threads, 0..=1024; 0 = all cores.
+        threads: usize = 0; check within(0, MAX_THREADS),
+    }
+
+    /// `[score]`: expected error, anomaly score and threshold (paper sections 2.2-2.3).
+    [score] ScoreSection {
+        /// Neighbours averaged by the KNN for the expected error (paper eq. 2, which does not give
+        /// k), 1..=100000; 100 had the best mean validation AUROC over the development data (README).
+        k: usize = 100; check within(1, MAX_K); tune "k",
+        /// Fraction of time steps (highest error ratios) averaged per channel, in (0, 1] (paper: 0.5).
+        top_time_fraction: f64 = 0.5; check float_rule(|v| v > 0.0 && v <= 1.0, "in (0, 1]"),
+        /// Number of channels (highest channel scores) averaged into the run score (paper: 3).
+        top_channels: usize = 3; check within(1, usize::MAX),
+        /// Threshold rule: "max_f1" (best F1 on labelled runs) or "fpr:<alpha>" (false-positive rate
+        /// at most alpha on the normal runs, e.g. "fpr:0.05").
+        threshold: ThresholdRule = ThresholdRule::MaxF1; check threshold_rule,
+        /// "knn": expected error from the KNN (the paper's full model, eq. 2); "none": e_exp = 1, the
+        /// raw error (checkup's own variant); "channel": e_exp = each channel's mean error over the
+        /// KNN set (the KNN with k = all). The KNN set is stored in every model, so
+        /// `--set score.expected_error=knn` switches without retraining (README, "Choosing the defaults").
+        expected_error: ExpectedError = ExpectedError::None,
+        /// Lower clamp of the expected error before dividing, > 0.
+        error_floor: f64 = 1e-12; check positive(),
+    }
+}
+
+/// A configuration whose every key passed its check ([`Config::check`]): the only way to the
+/// typed parameters the training, scoring and threshold code take, which trust them.
+#[derive(Debug, Clone, PartialEq, Default, Serialize)]
+#[serde(transparent)]
+pub struct Checked(Config);
+
+impl Deref for Checked {
+    type Target = Config;
+    fn deref(&self) -> &Config {
+        &self.0
+    }
+}
+
+impl Checked {
+    /// The plain configuration, to change and check again.
+    pub fn into_inner(self) -> Config {
+        self.0
+    }
+
+    /// The training loop's options.
+    pub fn train_options(&self) -> TrainOptions {
+        let (m, t) = (&self.model, &self.train);
+        TrainOptions {
+            mode: m.mode,
+            window: m.window,
+            hop: m.hop,
+            batch: t.batch,
+            lr: t.lr,
+            kl_weight: t.kl_weight,
+            max_epochs: t.max_epochs,
+            patience: t.patience,
+            min_delta: t.min_delta,
+            holdout_fraction: t.holdout_fraction,
+            max_windows_per_epoch: (t.max_windows_per_epoch > 0).then_some(t.max_windows_per_epoch),
+            seed: t.seed,
+            threads: t.threads,
+        }
+    }
+
+    /// The score's parameters.
+    pub fn score_params(&self) -> ScoreParams {
+        let s = &self.score;
+        ScoreParams {
+            top_time_fraction: s.top_time_fraction,
+            top_channels: s.top_channels,
+            error_floor: s.error_floor,
+            expected_error: s.expected_error,
+            k: s.k,
+        }
+    }
+
+    /// What the runs of a data set trained with this configuration must satisfy (`[data]`).
+    pub fn read_options(&self) -> crate::data::ReadOptions {
+        crate::data::ReadOptions {
+            channels: (!self.data.channels.is_empty()).then(|| self.data.channels.clone()),
+            sample_rate_hz: self.data.sample_rate_hz,
+            min_len: None,
+        }
+    }
+
+    /// The GRU-VAE shape for `features` channels.
+    pub fn model_shape(&self, features: usize) -> GruVaeConfig {
+        let m = &self.model;
+        GruVaeConfig { features, hidden: m.hidden, latent: m.latent, layers: m.layers }
+    }
+}
+
+/// Where each key's current value came from (`"model.window"` -> `"checkup.toml line 3"`).
+type Origins = BTreeMap<String, String>;
+
+impl Config {
+    /// Defaults <- the TOML text `s`, checked. `source_name` (usually the file name) names the
+    /// source in error messages.
+    pub fn from_toml_str(s: &str, source_name: &str) -> Result<Checked, ConfigError> {
+        let mut cfg = Config::default();
+        let mut origins = Origins::new();
+        cfg.merge_toml(s, source_name, &mut origins)?;
+        cfg.check_with(&origins)
+    }
+
+    /// Defaults <- the file at `path`, checked.
+    pub fn load(path: &Path) -> Result<Checked, ConfigError> {
+        Config::from_sources(Some(path), &[] as &[&str])
+    }
+
+    /// The CLI's full layering: defaults <- the file (if any) <- the `section.key=value`
+    /// overrides in order, checked once at the end, so an override may repair a file value.
+    pub fn from_sources<S: AsRef<str>>(path: Option<&Path>, overrides: &[S]) -> Result<Checked, ConfigError> {
+        let mut cfg = Config::default();
+        let mut origins = Origins::new();
+        if let Some(path) = path {
+            let text = std::fs::read_to_string(path)
+                .map_err(|source| ConfigError::Read { path: path.to_path_buf(), source })?;
+            cfg.merge_toml(&text, &path.display().to_string(), &mut origins)?;
+        }
+        cfg.merge_overrides(overrides, &mut origins)?;
+        cfg.check_with(&origins)
+    }
+
+    /// This configuration with `--set section.key=value` overrides applied in order, checked.
+    /// The value is read as a TOML value (`50`, `1e-3`, `["a", "b"]`) and, if it is not one,
+    /// taken as a plain string (`stateful`, `fpr:0.05`).
+    pub fn with_overrides<S: AsRef<str>>(mut self, overrides: &[S]) -> Result<Checked, ConfigError> {
+        let mut origins = Origins::new();
+        self.merge_overrides(overrides, &mut origins)?;
+        self.check_with(&origins)
+    }
+
+    /// Sets the key a search-space parameter names (its alias, e.g. `window`, or `section.key`)
+    /// to a typed value. Not checked: [`Config::check`] the result.
+    pub fn set_param(&mut self, name: &str, value: Value) -> Result<&'static KeySpec, ConfigError> {
+        let spec = param_key(name)?;
+        let origin = format!("search space parameter `{name}`");
+        self.set_reporting(spec.section, spec.key, &value, &origin)?;
+        Ok(spec)
+    }
+
+    /// The configuration as TOML; [`Config::from_toml_str`] reads it back to an equal value.
+    pub fn to_toml_string(&self) -> String {
+        let mut out = String::new();
+        let mut section = "";
+        for k in KEYS {
+            if k.section != section {
+                section = k.section;
+                out += &format!("{}[{section}]\n", if out.is_empty() { "" } else { "\n" });
+            }
+            if let Some(v) = self.value_of(k.section, k.key) {
+                out += &format!("{} = {}\n", k.key, toml_text(&v));
+            }
+        }
+        out
+    }
+
+    /// Writes [`Config::to_toml_string`] to `path` atomically.
+    pub fn save(&self, path: &Path) -> Result<(), ConfigError> {
+        write_bytes_atomic(path, self.to_toml_string().as_bytes())
+            .map_err(|source| ConfigError::Write { path: path.to_path_buf(), source })
+    }
+
+    /// Checks every range and the cross-key rules (`model.hop <= model.window` in stateless
+    /// mode): the one place they are checked.
+    pub fn check(self) -> Result<Checked, ConfigError> {
+        self.check_with(&Origins::new())
+    }
+
+    fn check_with(self, origins: &Origins) -> Result<Checked, ConfigError> {
+        let origin = |key: &str| origins.get(key).cloned().unwrap_or_default();
+        for k in KEYS {
+            if let Err((requirement, got)) = self.check_key(k.section, k.key) {
+                let full = k.full();
+                return Err(ConfigError::Invalid { origin: origin(&full), key: full, requirement, got });
+            }
+        }
+        if self.model.mode == Mode::Stateless && self.model.hop > self.model.window {
+            return Err(ConfigError::Invalid {
+                origin: origin("model.hop"),
+                key: "model.hop".into(),
+                requirement: format!(
+                    "<= model.window ({}) in stateless mode, or time steps would be skipped",
+                    self.model.window
+                ),
+                got: self.model.hop.to_string(),
+            });
+        }
+        Ok(Checked(self))
+    }
+
+    /// Merges the TOML document `s` into `self`, recording each key's origin.
+    fn merge_toml(&mut self, s: &str, source_name: &str, origins: &mut Origins) -> Result<(), ConfigError> {
+        let table: toml::Table = s.parse().map_err(|e: toml::de::Error| ConfigError::Syntax {
+            origin: source_name.to_string(),
+            message: e.to_string().trim_end().to_string(),
+        })?;
+        let lines = key_lines(s);
+        let origin_of = |section: &str, key: Option<&str>| -> String {
+            match lines.get(&(section.to_string(), key.unwrap_or("").to_string())) {
+                Some(line) => format!("{source_name} line {line}"),
+                None => source_name.to_string(),
+            }
+        };
+        for (section, value) in &table {
+            if !KEYS.iter().any(|k| k.section == section) {
+                return Err(ConfigError::UnknownSection { origin: origin_of(section, None), section: section.clone() });
+            }
+            let Value::Table(entries) = value else {
+                return Err(ConfigError::NotATable {
+                    origin: origin_of(section, None),
+                    section: section.clone(),
+                    got: describe(value),
+                });
+            };
+            for (key, v) in entries {
+                let origin = origin_of(section, Some(key));
+                self.set_reporting(section, key, v, &origin)?;
+                origins.insert(format!("{section}.{key}"), origin);
+            }
+        }
+        Ok(())
+    }
+
+    fn merge_overrides<S: AsRef<str>>(&mut self, overrides: &[S], origins: &mut Origins) -> Result<(), ConfigError> {
+        for text in overrides {
+            let text = text.as_ref();
+            let (section, key, value) = parse_override(text)?;
+            let origin = format!("--set {text}");
+            if !KEYS.iter().any(|k| k.section == section) {
+                return Err(ConfigError::UnknownSection { origin, section: section.to_string() });
+            }
+            self.set_reporting(section, key, &value, &origin)?;
+            origins.insert(format!("{section}.{key}"), origin);
+        }
+        Ok(())
+    }
+
+    fn set_reporting(&mut self, section: &str, key: &str, v: &Value, origin: &str) -> Result<(), ConfigError> {
+        self.set_value(section, key, v).map_err(|p| match p {
+            Problem::UnknownKey => ConfigError::UnknownKey {
+                origin: origin.to_string(),
+                section: section.to_string(),
+                key: key.to_string(),
+                known: KEYS.iter().filter(|k| k.section == section).map(|k| k.key).collect::<Vec<_>>().join(", "),
+            },
+            Problem::Type(expected) => ConfigError::WrongType {
+                origin: origin.to_string(),
+                key: format!("{section}.{key}"),
+                expected,
+                got: describe(v),
+            },
+            Problem::Invalid(requirement) => ConfigError::Invalid {
+                origin: origin.to_string(),
+                key: format!("{section}.{key}"),
+                requirement,
+                got: describe(v),
+            },
+        })
+    }
+}
+
+/// The key a search-space parameter names: a declared alias (`window`) or `section.key`.
+pub fn param_key(name: &str) -> Result<&'static KeySpec, ConfigError> {
+    KEYS.iter()
+        .find(|k| k.tune == Some(name) || k.full() == name)
+        .ok_or_else(|| ConfigError::UnknownParam { name: name.to_string() })
+}
+
+/// The `section.key` an override names, without applying it (`--set model.hidden=16` ->
+/// `model.hidden`): how `tune` learns which keys the user fixed.
+pub fn override_key(text: &str) -> Result<String, ConfigError> {
+    let (section, key, _) = parse_override(text)?;
+    Ok(format!("{section}.{key}"))
+}
+
+fn parse_override(text: &str) -> Result<(&str, &str, Value), ConfigError> {
+    let malformed =
+        |reason: &str| ConfigError::MalformedOverride { text: text.to_string(), reason: reason.to_string() };
+    let (path, raw) = text.split_once('=').ok_or_else(|| malformed("no `=`"))?;
+    let (section, key) = path.trim().split_once('.').ok_or_else(|| malformed("the key must be section.key"))?;
+    if section.is_empty() || key.is_empty() || key.contains('.') {
+        return Err(malformed("the key must be section.key"));
+    }
+    Ok((section, key, override_value(raw.trim())))
+}
+
+/// The commented `checkup.toml`: every key with its default, derived from the declarations.
+pub fn example_toml() -> String {
+    let defaults = Config::default();
+    let mut out = String::from(
+        "# checkup configuration: every key with its default. Keys left out keep these defaults;\n\
+         # `checkup ... --set section.key=value` overrides any of them on the command line.\n\
+         # Defaults marked (paper) are those of Meyer et al.; the others were chosen on validation data\n\
+         # (README, \"Choosing the defaults\"). Generated from src/config.rs (`KEYS`); a test keeps it equal.\n",
+    );
+    let mut section = "";
+    for k in KEYS {
+        if k.section != section {
+            section = k.section;
+            out += &format!("\n[{section}]\n");
+        }
+        for line in k.doc.lines() {
+            out += &format!("#{}\n", line.trim_end());
+        }
+        match defaults.value_of(k.section, k.key) {
+            Some(v) => out += &format!("{} = {}\n", k.key, toml_text(&v)),
+            None => out += &format!("# {} = {}\n", k.key, k.example.unwrap_or("...")),
+        }
+    }
+    out
+}
+
+/// One line per key (`section.key = default   first doc line`), for `--help`.
+pub fn keys_help() -> String {
+    let defaults = Config::default();
+    KEYS.iter()
+        .map(|k| {
+            let v = defaults.value_of(k.section, k.key).map(|v| toml_text(&v)).unwrap_or_else(|| "(unset)".into());
+            let first = k.doc.lines().next().unwrap_or("").trim();
+            format!("  {:<32} {first}", format!("{} = {v}", k.full()))
+        })
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+/// A value as TOML text; small and large floats in exponent form (`1e-12`, not `0.000000000001`).
+fn toml_text(v: &Value) -> String {
+    match v {
+        Value::Float(f) if *f != 0.0 && f.is_finite() && !(1e-3..1e6).contains(&f.abs()) => format!("{f:e}"),
+        Value::Float(f) if f.is_finite() && f.fract() == 0.0 => format!("{f:.1}"),
+        _ => v.to_string(),
     }
 }
 
@@ -733,15 +822,29 @@ mod tests {
     }
 
     #[test]
+    fn example_file_is_generated_from_the_declarations() {
+        let generated = example_toml();
+        if std::env::var_os("CHECKUP_BLESS").is_some() {
+            std::fs::write(concat!(env!("CARGO_MANIFEST_DIR"), "/checkup.toml"), &generated).unwrap();
+        }
+        assert_eq!(
+            EXAMPLE_TOML, generated,
+            "checkup.toml differs from the declarations in src/config.rs; regenerate it with \
+             `CHECKUP_BLESS=1 cargo test --lib config::tests::example_file`"
+        );
+    }
+
+    #[test]
     fn example_file_equals_defaults_and_documents_every_key() {
         let cfg = Config::from_toml_str(EXAMPLE_TOML, "checkup.toml").unwrap();
-        assert_eq!(cfg, Config::default());
+        assert_eq!(*cfg, Config::default());
         // Every key appears, set or (for an unset Option) commented out, with a comment line
         // directly above it.
         let lines: Vec<&str> = EXAMPLE_TOML.lines().collect();
-        for (section, keys) in KEYS {
+        for spec in KEYS {
+            let (section, key) = (spec.section, spec.key);
             assert!(lines.contains(&format!("[{section}]").as_str()), "[{section}] missing");
-            for key in *keys {
+            {
                 let pos = lines
                     .iter()
                     .position(|l| {
@@ -764,7 +867,7 @@ mod tests {
         assert_eq!(c.train.patience, 5);
         // Not the paper's: chosen on validation (see the field's docs).
         assert_eq!(c.score.expected_error, ExpectedError::None);
-        c.validate().unwrap();
+        c.check().unwrap();
     }
 
     #[test]
@@ -801,10 +904,10 @@ expected_error = "none"
         let back = Config::from_toml_str(&c.to_toml_string(), "round-trip").unwrap();
         assert_eq!(back, c);
         let def = Config::default();
-        assert_eq!(Config::from_toml_str(&def.to_toml_string(), "rt").unwrap(), def);
+        assert_eq!(*Config::from_toml_str(&def.to_toml_string(), "rt").unwrap(), def);
         // The serde path (used to embed the config in a bundle) agrees too.
         let json = serde_json::to_string(&c).unwrap();
-        assert_eq!(serde_json::from_str::<Config>(&json).unwrap(), c);
+        assert_eq!(serde_json::from_str::<Config>(&json).unwrap(), *c);
         assert!(json.contains("\"fpr:0.05\""), "{json}");
     }
 
@@ -848,14 +951,18 @@ expected_error = "none"
     fn ranges_are_checked_with_origin() {
         assert_eq!(err("[train]\nlr = -1\n"), "test.toml line 2: train.lr must be > 0, got -1");
         for (text, needle) in [
-            ("[model]\nwindow = 0", "model.window must be >= 1, got 0"),
+            ("[model]\nwindow = 0", "model.window must be in 1..=10000, got 0"),
             ("[model]\nlatent = 17", "model.latent must be in 1..=16, got 17"),
-            ("[train]\nholdout_fraction = 1.0", "train.holdout_fraction must be in (0, 1)"),
+            ("[model]\nhidden = 100000", "model.hidden must be in 1..=4096"),
+            ("[train]\nthreads = 1125899906842624", "train.threads must be in 0..=1024"),
+            ("[train]\nbatch = 4611686018427387904", "train.batch must be in 1..=65536"),
+            ("[score]\nk = 1000000000", "score.k must be in 1..=100000"),
+            ("[train]\nholdout_fraction = 1.0", "train.holdout_fraction must be in [0, 1)"),
             ("[train]\nkl_weight = nan", "train.kl_weight must be >= 0, got NaN"),
             ("[score]\ntop_time_fraction = 0", "score.top_time_fraction must be in (0, 1]"),
             ("[score]\nerror_floor = 0.0", "score.error_floor must be > 0"),
             ("[score]\nthreshold = \"fpr:1.5\"", "score.threshold must be"),
-            ("[score]\nk = 0", "score.k must be >= 1"),
+            ("[score]\nk = 0", "score.k must be in 1..=100000"),
             ("[data]\nsample_rate_hz = -5", "data.sample_rate_hz must be > 0"),
             ("[data]\nchannels = [\"a\", \"a\"]", "without duplicates"),
             ("[model]\nwindow = 5\nhop = 6", "model.hop must be <= model.window (5)"),
@@ -868,22 +975,22 @@ expected_error = "none"
         // A value set in code is validated without an origin.
         let mut c = Config::default();
         c.train.batch = 0;
-        assert_eq!(c.validate().unwrap_err().to_string(), "train.batch must be >= 1, got 0");
+        assert_eq!(c.check().unwrap_err().to_string(), "train.batch must be in 1..=65536, got 0");
     }
 
     #[test]
     fn overrides_parse_toml_or_fall_back_to_string() {
-        let mut c = Config::default();
-        c.apply_overrides(&[
-            "score.threshold=fpr:0.05",
-            "model.window=50",
-            "data.channels=[\"a\",\"b\"]",
-            "model.mode=stateful",
-            "train.lr=1e-2",
-            " train.seed = 7 ",
-            "data.sample_rate_hz=50",
-        ])
-        .unwrap();
+        let c = Config::default()
+            .with_overrides(&[
+                "score.threshold=fpr:0.05",
+                "model.window=50",
+                "data.channels=[\"a\",\"b\"]",
+                "model.mode=stateful",
+                "train.lr=1e-2",
+                " train.seed = 7 ",
+                "data.sample_rate_hz=50",
+            ])
+            .unwrap();
         assert_eq!(c.score.threshold, ThresholdRule::Fpr(0.05));
         assert_eq!(c.model.window, 50);
         assert_eq!(c.data.channels, vec!["a", "b"]);
@@ -892,22 +999,22 @@ expected_error = "none"
         assert_eq!(c.train.seed, 7);
         assert_eq!(c.data.sample_rate_hz, Some(50.0));
 
-        let mut c = Config::default();
-        let e = c.apply_overrides(&["model.windw=5"]).unwrap_err().to_string();
+        let c = Config::default();
+        let e = c.clone().with_overrides(&["model.windw=5"]).unwrap_err().to_string();
         assert!(e.contains("--set model.windw=5: unknown key model.windw"), "{e}");
-        let e = c.apply_overrides(&["modl.window=5"]).unwrap_err().to_string();
+        let e = c.clone().with_overrides(&["modl.window=5"]).unwrap_err().to_string();
         assert!(e.contains("`modl`"), "{e}");
         for bad in ["model.window", "window=5", "model.=5", "a.b.c=1"] {
-            let e = c.apply_overrides(&[bad]).unwrap_err();
+            let e = c.clone().with_overrides(&[bad]).unwrap_err();
             assert!(matches!(e, ConfigError::MalformedOverride { .. }), "{bad}: {e}");
             assert!(e.to_string().contains(bad), "{e}");
         }
-        let e = c.apply_overrides(&["model.window=abc"]).unwrap_err().to_string();
+        let e = c.clone().with_overrides(&["model.window=abc"]).unwrap_err().to_string();
         assert_eq!(e, "--set model.window=abc: model.window must be an integer, got string \"abc\"");
         // A value that smuggles a second key is just a (wrongly typed) string.
-        let e = c.apply_overrides(&["model.window=1\nhop = 2"]).unwrap_err();
+        let e = c.clone().with_overrides(&["model.window=1\nhop = 2"]).unwrap_err();
         assert!(matches!(e, ConfigError::WrongType { .. }), "{e}");
-        let e = c.apply_overrides(&["train.lr=-1"]).unwrap_err().to_string();
+        let e = c.clone().with_overrides(&["train.lr=-1"]).unwrap_err().to_string();
         assert_eq!(e, "--set train.lr=-1: train.lr must be > 0, got -1");
     }
 
@@ -939,8 +1046,10 @@ expected_error = "none"
         let mut c = Config::default();
         c.score.threshold = ThresholdRule::Fpr(0.1);
         c.model.latent = 8;
+        c.data.sample_rate_hz = Some(100.0);
+        c.score.error_floor = 1e-12;
         c.save(&p).unwrap();
-        assert_eq!(Config::load(&p).unwrap(), c);
+        assert_eq!(*Config::load(&p).unwrap(), c);
     }
 
     #[test]
@@ -952,5 +1061,31 @@ expected_error = "none"
             assert!(bad.parse::<ThresholdRule>().is_err(), "{bad}");
         }
         assert_eq!(ThresholdRule::Fpr(0.05).to_string(), "fpr:0.05");
+    }
+
+    #[test]
+    fn tuner_parameters_set_typed_values_by_alias_or_key() {
+        let mut c = Config::default();
+        assert_eq!(c.set_param("window", Value::Integer(50)).unwrap().full(), "model.window");
+        c.set_param("lr", Value::Float(2.508e-5)).unwrap();
+        c.set_param("score.k", Value::Integer(7)).unwrap();
+        assert_eq!((c.model.window, c.train.lr, c.score.k), (50, 2.508e-5, 7));
+        assert!(matches!(c.set_param("bogus", Value::Integer(1)), Err(ConfigError::UnknownParam { .. })));
+        let e = c.set_param("window", Value::String("big".into())).unwrap_err().to_string();
+        assert!(e.contains("search space parameter `window`: model.window must be an integer"), "{e}");
+        // Out of range is caught by the one check.
+        c.set_param("hidden", Value::Integer(0)).unwrap();
+        assert!(c.check().unwrap_err().to_string().contains("model.hidden must be in 1..=4096"));
+        assert_eq!(override_key(" model.hidden = 16").unwrap(), "model.hidden");
+    }
+
+    #[test]
+    fn every_key_is_documented_and_listed_in_help() {
+        let help = keys_help();
+        for k in KEYS {
+            assert!(!k.doc.trim().is_empty(), "{} has no doc", k.full());
+            assert!(help.contains(&k.full()), "{} not in help", k.full());
+        }
+        assert!(help.contains("model.window = 20"), "{help}");
     }
 }

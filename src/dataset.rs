@@ -6,80 +6,39 @@
 //! folder of logs should not have to rerun once per broken file.
 
 use std::collections::BTreeMap;
-use std::fmt;
 use std::path::{Path, PathBuf};
-use std::str::FromStr;
-
-use serde::{Deserialize, Serialize};
 
 use crate::data::{self, DataError, ReadOptions, Run};
 
 /// File name of the manifest inside a dataset folder.
 pub const MANIFEST: &str = "manifest.csv";
 
-/// Which part of the paper's protocol a run belongs to.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Split {
-    /// Unlabeled runs of any trajectory, for pre-training and the `ps` scaler.
-    Pretrain,
-    /// Known-normal runs for standard training and fine-tuning.
-    Train,
-    /// Known-normal runs of other robot instances: the KNN reference set.
-    Knn,
-    /// Labeled runs for hyper-parameter search and threshold selection.
-    Val,
-    /// Labeled runs for the final metrics.
-    Test,
-}
-
-impl Split {
-    pub const ALL: [Split; 5] = [Split::Pretrain, Split::Train, Split::Knn, Split::Val, Split::Test];
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Split::Pretrain => "pretrain",
-            Split::Train => "train",
-            Split::Knn => "knn",
-            Split::Val => "val",
-            Split::Test => "test",
-        }
+crate::string_enum!(
+    /// Which part of the paper's protocol a run belongs to.
+    Split {
+        /// Unlabeled runs of any trajectory, for pre-training and the `ps` scaler.
+        Pretrain => "pretrain",
+        /// Known-normal runs for standard training and fine-tuning.
+        Train => "train",
+        /// Known-normal runs of other robot instances: the KNN reference set.
+        Knn => "knn",
+        /// Labeled runs for hyper-parameter search and threshold selection.
+        Val => "val",
+        /// Labeled runs for the final metrics.
+        Test => "test",
     }
-}
+);
 
-impl fmt::Display for Split {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.as_str())
+crate::string_enum!(
+    /// Ground truth of a run, where known.
+    Label {
+        Normal => "normal",
+        Anomalous => "anomalous",
+        Unknown => "unknown",
     }
-}
-
-impl FromStr for Split {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        Split::ALL
-            .into_iter()
-            .find(|x| x.as_str() == s)
-            .ok_or_else(|| format!("unknown split `{s}` (expected pretrain, train, knn, val or test)"))
-    }
-}
-
-/// Ground truth of a run, where known.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Label {
-    Normal,
-    Anomalous,
-    Unknown,
-}
+);
 
 impl Label {
-    pub const ALL: [Label; 3] = [Label::Normal, Label::Anomalous, Label::Unknown];
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Label::Normal => "normal",
-            Label::Anomalous => "anomalous",
-            Label::Unknown => "unknown",
-        }
-    }
     /// `Some(true)` for anomalous, `Some(false)` for normal, `None` when unknown.
     pub fn is_anomalous(self) -> Option<bool> {
         match self {
@@ -87,22 +46,6 @@ impl Label {
             Label::Anomalous => Some(true),
             Label::Unknown => None,
         }
-    }
-}
-
-impl fmt::Display for Label {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.as_str())
-    }
-}
-
-impl FromStr for Label {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        Label::ALL
-            .into_iter()
-            .find(|x| x.as_str() == s)
-            .ok_or_else(|| format!("unknown label `{s}` (expected normal, anomalous or unknown)"))
     }
 }
 
@@ -205,8 +148,12 @@ impl Manifest {
             if let Some(prev) = seen.insert(p.clone(), line) {
                 return Err(bad(line, format!("run `{p}` is listed twice (also on line {prev})")));
             }
-            let split = field(sc).parse().map_err(|m| bad(line, format!("column `split`: {m}")))?;
-            let label = field(lc).parse().map_err(|m| bad(line, format!("column `label`: {m}")))?;
+            let split = field(sc)
+                .parse()
+                .map_err(|m| bad(line, format!("column `split`: unknown split `{}`, expected {m}", field(sc))))?;
+            let label = field(lc)
+                .parse()
+                .map_err(|m| bad(line, format!("column `label`: unknown label `{}`, expected {m}", field(lc))))?;
             let meta = extra.iter().map(|(i, h)| (h.clone(), field(*i).to_string())).collect();
             entries.push(ManifestEntry { path: p, split, label, meta, line });
         }
@@ -243,12 +190,9 @@ impl Manifest {
 /// What [`Dataset::load`] checks every run against.
 #[derive(Debug, Clone, Default)]
 pub struct LoadOptions {
-    /// Channels and their order; `None`: those of the first run loaded, in file order.
-    pub channels: Option<Vec<String>>,
-    /// Expected sample rate; `None`: the rate of the first run loaded (training runs first).
-    pub sample_rate_hz: Option<f64>,
-    /// Minimum run length (the window).
-    pub min_len: Option<usize>,
+    /// What every run must satisfy. Unset channels: those of the first run loaded (training
+    /// runs first), in file order; unset rate: that run's rate.
+    pub read: ReadOptions,
     /// Load only these splits; `None`: all.
     pub splits: Option<Vec<Split>>,
 }
@@ -289,8 +233,7 @@ impl Dataset {
                 _ => 2,
             })
             .unwrap_or(0);
-        let mut base =
-            ReadOptions { channels: opts.channels.clone(), sample_rate_hz: opts.sample_rate_hz, min_len: opts.min_len };
+        let mut base = opts.read.clone();
         let first_run = match data::read_run(&manifest.run_path(&entries[first]), &base) {
             Ok(r) => r,
             Err(_) => {
@@ -300,7 +243,7 @@ impl Dataset {
             }
         };
         let channels = first_run.channels.clone();
-        let rate = opts.sample_rate_hz.or_else(|| first_run.sample_rate_hz()).unwrap_or(f64::NAN);
+        let rate = opts.read.sample_rate_hz.or_else(|| first_run.sample_rate_hz()).unwrap_or(f64::NAN);
         base.channels = Some(channels.clone());
         base.sample_rate_hz = rate.is_finite().then_some(rate);
         let results = load_parallel(&manifest, &entries, &base);

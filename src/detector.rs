@@ -14,23 +14,23 @@
 //!   has no anomalous run, `fpr:0.05` on its normal runs is used instead; without a `val` split
 //!   there is no threshold and verdicts are not given (both noted).
 
+use std::ops::ControlFlow;
 use std::path::Path;
-use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
-use serde::{Deserialize, Serialize};
-
 use crate::bundle::{Bundle, BundleHeader, Provenance, TrainingPhase, sha256_hex};
-use crate::config::{Config, ExpectedError, Mode, ScalerFit, Strategy, ThresholdRule};
+use crate::config::{Checked, Config};
 use crate::data::{DataError, ReadOptions, Run, read_run};
-use crate::dataset::{Dataset, DatasetError, LoadOptions, ManifestEntry, Split};
+use crate::dataset::{Dataset, DatasetError, LoadOptions, Split};
+use crate::evaluate::{Evaluation, ScoredRun, auroc_of, evaluate_scores, labelled};
 use crate::knn::KnnReference;
-use crate::metrics::BinaryMetrics;
-use crate::model::{GruVae, GruVaeConfig, infer};
-use crate::scaler::StandardScaler;
-use crate::score::{RunScore, ScoreParams, score_run};
-use crate::threshold::{Threshold, ThresholdError, choose_threshold};
-use crate::train::{self, TrainObserver, TrainOptions};
+use crate::model::{GruVae, infer};
+use crate::progress::{Event, Phase, Sink, Stop};
+use crate::scaler::{ScalerFit, StandardScaler};
+use crate::score::{ExpectedError, RunScore, ScoreParams, score_run};
+use crate::threshold::{Threshold, ThresholdError, choose_on_val};
+use crate::train::{self, Strategy};
+use crate::windows::Mode;
 
 /// Everything that can go wrong fitting or applying a detector.
 #[derive(Debug, thiserror::Error)]
@@ -59,16 +59,6 @@ pub enum DetectorError {
     Invalid(String),
 }
 
-/// Progress of a fit: the training callbacks plus phase changes and notes.
-pub trait FitObserver: TrainObserver {
-    /// A phase starts (`"pretrain"`, `"train"`, `"reference"`, `"threshold"`).
-    fn phase(&self, _name: &str, _runs: usize) {}
-    /// Something the user should know (a fallback taken).
-    fn note(&self, _message: &str) {}
-    /// One run of a phase's inference finished.
-    fn run_done(&self, _done: usize, _total: usize) {}
-}
-
 /// What [`Detector::fit`] returns besides the detector.
 #[derive(Debug, Clone, Default)]
 pub struct FitReport {
@@ -78,19 +68,16 @@ pub struct FitReport {
     pub val: Vec<ScoredRun>,
     /// Validation AUROC (`None` without both classes in val).
     pub val_auroc: Option<f64>,
-    /// Training was stopped by the observer ([`TrainObserver::keep_going`]).
-    pub stopped_by_observer: bool,
+    /// Why the sink stopped training, if it did (the model then has the best weights so far,
+    /// and an interrupted fit is recorded in the bundle's provenance).
+    pub stopped: Option<Stop>,
 }
-
-/// An observer that ignores everything.
-pub struct SilentFit;
-impl TrainObserver for SilentFit {}
-impl FitObserver for SilentFit {}
 
 /// A fitted detector: the contents of a model bundle, ready to score.
 #[derive(Debug)]
 pub struct Detector {
     pub bundle: Bundle,
+    /// The `[score]` parameters of the bundle's (checked) configuration.
     params: ScoreParams,
 }
 
@@ -108,77 +95,62 @@ pub struct RunAnalysis {
     pub mu: Vec<f32>,
 }
 
-/// One scored run of a dataset.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct ScoredRun {
-    pub name: String,
-    pub split: Split,
-    /// `Some(true)` anomalous, `Some(false)` normal, `None` unknown.
-    pub anomalous: Option<bool>,
-    pub group: Option<String>,
-    /// Defect severity from the manifest's `severity` column, where it has a number (simulated
-    /// data sets do): lets the evaluation say whether the most severe case of each defect was
-    /// caught, which recall over a range of severities hides.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub severity: Option<f64>,
-    pub score: f64,
-}
-
-impl ScoredRun {
-    /// The scored run of manifest entry `e`: its group is the `defect` column, else `group`.
-    pub fn of_entry(e: &ManifestEntry, score: f64) -> Self {
-        ScoredRun {
-            name: e.name(),
-            split: e.split,
-            anomalous: e.label.is_anomalous(),
-            group: e.meta("defect").or_else(|| e.meta("group")).map(str::to_string),
-            severity: e.meta("severity").and_then(|v| v.parse::<f64>().ok()).filter(|v| v.is_finite()),
-            score,
-        }
-    }
-}
-
-fn labelled(runs: &[ScoredRun]) -> (Vec<f64>, Vec<bool>) {
-    runs.iter().filter_map(|r| r.anomalous.map(|a| (r.score, a))).unzip()
-}
-
-/// Chooses a threshold on validation scores with the fallbacks described in the module docs.
-/// Returns the threshold (if any) and a note when a fallback was taken.
-pub fn threshold_on_val(rule: &ThresholdRule, val: &[ScoredRun]) -> (Option<Threshold>, Option<String>) {
-    let (s, l) = labelled(val);
-    if s.is_empty() {
-        return (None, Some("no labelled val runs: no threshold, scores are given without a verdict".into()));
-    }
-    match choose_threshold(rule, &s, &l) {
-        Ok(t) => (Some(t), None),
-        Err(ThresholdError::NeedBothClasses { n_normal, .. }) if n_normal > 0 => {
-            let fb = ThresholdRule::Fpr(0.05);
-            let t = choose_threshold(&fb, &s, &l).ok();
-            (
-                t,
-                Some(format!(
-                    "val has no anomalous run: threshold chosen by fpr:0.05 on its {n_normal} normal runs instead of {rule}"
-                )),
-            )
-        }
-        Err(e) => (None, Some(format!("no threshold: {e}"))),
-    }
-}
-
 /// Which runs a strategy trains on, in phase order.
-fn phases(strategy: Strategy) -> &'static [(&'static str, Split)] {
+pub fn phases(strategy: Strategy) -> &'static [(Phase, Split)] {
     match strategy {
-        Strategy::Std => &[("train", Split::Train)],
-        Strategy::Pt => &[("pretrain", Split::Pretrain)],
-        Strategy::Ft => &[("pretrain", Split::Pretrain), ("finetune", Split::Train)],
+        Strategy::Std => &[(Phase::Train, Split::Train)],
+        Strategy::Pt => &[(Phase::Pretrain, Split::Pretrain)],
+        Strategy::Ft => &[(Phase::Pretrain, Split::Pretrain), (Phase::Finetune, Split::Train)],
     }
+}
+
+/// The model's raw outputs on one run, before the score: what the reference set is built from
+/// and what [`Detector::analyze_values`] scores.
+struct Outputs {
+    /// First scored time step.
+    first: usize,
+    /// Reconstruction of the scored steps, scaled units, `[n, F]`.
+    recon: Vec<f32>,
+    /// Squared reconstruction error, scaled units, `[n, F]`.
+    e_rec: Vec<f32>,
+    /// Latent means, `[n, L]`.
+    mu: Vec<f32>,
+}
+
+/// Runs the GRU-VAE over one run's scaled values `x` `[T, F]` in the configured mode and
+/// returns the scored steps' outputs (stateless: every window's last step; stateful: every step).
+fn model_outputs(model: &GruVae, x: &[f32], config: &Config) -> Result<Outputs, DetectorError> {
+    let f = model.config.features;
+    let t_len = x.len() / f;
+    let (window, threads) = (config.model.window, config.train.threads);
+    let inf = match config.model.mode {
+        Mode::Stateless => {
+            if t_len < window {
+                return Err(DetectorError::Invalid(format!(
+                    "the run has {t_len} time steps, shorter than the window of {window}"
+                )));
+            }
+            infer::stateless(model, x, window, threads)
+        }
+        Mode::Stateful => infer::stateful(model, x, threads),
+    };
+    let n = inf.n_steps(f);
+    let mut e_rec = vec![0f32; n * f];
+    for i in 0..n {
+        let xs = &x[(inf.first + i) * f..(inf.first + i + 1) * f];
+        for c in 0..f {
+            let d = inf.recon[i * f + c] - xs[c];
+            e_rec[i * f + c] = d * d;
+        }
+    }
+    Ok(Outputs { first: inf.first, recon: inf.recon, e_rec, mu: inf.mu })
 }
 
 impl Detector {
-    /// Wraps a bundle (validating its score settings).
+    /// Wraps a bundle; its embedded configuration is checked exactly like a configuration file.
     pub fn from_bundle(bundle: Bundle) -> Result<Detector, DetectorError> {
-        let params = ScoreParams::from_config(&bundle.header.config.score)?;
-        Ok(Detector { bundle, params })
+        let checked = bundle.header.config.clone().check()?;
+        Ok(Detector { params: checked.score_params(), bundle })
     }
 
     pub fn load(path: &Path) -> Result<Detector, DetectorError> {
@@ -198,12 +170,23 @@ impl Detector {
     pub fn threshold(&self) -> Option<&Threshold> {
         self.bundle.header.threshold.as_ref()
     }
+    /// The score parameters in use.
+    pub fn score_params(&self) -> &ScoreParams {
+        &self.params
+    }
 
-    /// Replaces the `[score]` settings (k, fractions, expected error) without retraining; the
-    /// stored threshold belongs to the old settings, so callers re-choose it on val.
-    pub fn set_score_section(&mut self, s: crate::config::ScoreSection) -> Result<(), DetectorError> {
-        self.params = ScoreParams::from_config(&s)?;
-        self.bundle.header.config.score = s;
+    /// Applies `--set score.key=value` overrides (k, fractions, expected error) without
+    /// retraining; only `[score]` keys may change. The stored threshold belongs to the old
+    /// settings: [`Detector::evaluate`] re-chooses it on val.
+    pub fn set_score_overrides<S: AsRef<str>>(&mut self, sets: &[S]) -> Result<(), DetectorError> {
+        if let Some(bad) = sets.iter().map(AsRef::as_ref).find(|s| !s.trim_start().starts_with("score.")) {
+            return Err(DetectorError::Invalid(format!(
+                "--set {bad}: only [score] keys can change after training (retrain for the others)"
+            )));
+        }
+        let checked = self.config().clone().with_overrides(sets)?;
+        self.params = checked.score_params();
+        self.bundle.header.config = checked.into_inner();
         Ok(())
     }
 
@@ -235,11 +218,7 @@ impl Detector {
 
     /// Loads a dataset's runs for this model (channels, rate and length checked).
     pub fn load_dataset(&self, dir: &Path, splits: Option<Vec<Split>>) -> Result<Dataset, DatasetError> {
-        let o = self.read_options();
-        Dataset::load(
-            dir,
-            &LoadOptions { channels: o.channels, sample_rate_hz: o.sample_rate_hz, min_len: o.min_len, splits },
-        )
+        Dataset::load(dir, &LoadOptions { read: self.read_options(), splits })
     }
 
     /// The verdict for a score: `None` without a threshold.
@@ -252,39 +231,20 @@ impl Detector {
         let h = &self.bundle.header;
         let f = h.channels.len();
         let x = h.scaler.transform(values)?;
-        let t_len = x.len() / f;
-        let cfg = &h.config;
-        let threads = cfg.train.threads;
-        let inf = match cfg.model.mode {
-            Mode::Stateless => {
-                if t_len < cfg.model.window {
-                    return Err(DetectorError::Invalid(format!(
-                        "the run has {t_len} time steps, shorter than the window of {}",
-                        cfg.model.window
-                    )));
-                }
-                infer::stateless(&self.bundle.model, &x, cfg.model.window, threads)
+        let out = model_outputs(&self.bundle.model, &x, &h.config)?;
+        let n = out.e_rec.len() / f;
+        let p = &self.params;
+        let e_exp = match p.expected_error {
+            ExpectedError::Knn => {
+                Some(self.bundle.reference.expected_error_threads(&out.mu, p.k, h.config.train.threads)?)
             }
-            Mode::Stateful => infer::stateful(&self.bundle.model, &x, threads),
-        };
-        let n = inf.n_steps(f);
-        let mut e_rec = vec![0f32; n * f];
-        for i in 0..n {
-            let xs = &x[(inf.first + i) * f..(inf.first + i + 1) * f];
-            for c in 0..f {
-                let d = inf.recon[i * f + c] - xs[c];
-                e_rec[i * f + c] = d * d;
-            }
-        }
-        let e_exp = match cfg.score.expected_error {
-            ExpectedError::Knn => Some(self.bundle.reference.expected_error_threads(&inf.mu, cfg.score.k, threads)?),
             ExpectedError::Channel => Some(self.bundle.reference.channel_mean_error(n)),
             ExpectedError::None => None,
         };
-        let score = score_run(&e_rec, e_exp.as_deref(), f, &self.params)?;
-        let mut recon = inf.recon;
+        let score = score_run(&out.e_rec, e_exp.as_deref(), f, p)?;
+        let mut recon = out.recon;
         h.scaler.inverse_in_place(&mut recon)?;
-        Ok(RunAnalysis { first: inf.first, score, recon, e_rec, mu: inf.mu })
+        Ok(RunAnalysis { first: out.first, score, recon, e_rec: out.e_rec, mu: out.mu })
     }
 
     pub fn analyze(&self, run: &Run) -> Result<RunAnalysis, DetectorError> {
@@ -320,68 +280,86 @@ impl Detector {
         Ok(out)
     }
 
-    /// Fits a detector on a dataset with `config` (see the module docs for each stage).
-    pub fn fit(
+    /// Scores `ds`'s val and test runs and evaluates them at the model's threshold; with
+    /// `rechoose_threshold` (after [`Detector::set_score_overrides`]) the threshold is first chosen
+    /// again on val by the configured rule. Returns the evaluation and notes on fallbacks taken.
+    pub fn evaluate(
+        &mut self,
         ds: &Dataset,
-        config: &Config,
-        obs: &dyn FitObserver,
-        cancel: &AtomicBool,
-    ) -> Result<(Detector, FitReport), DetectorError> {
-        config.validate()?;
+        rechoose_threshold: bool,
+        progress: &dyn Fn(usize, usize),
+    ) -> Result<(Evaluation, Vec<String>), DetectorError> {
+        let runs = self.score_dataset(ds, &[Split::Val, Split::Test], progress)?;
+        let mut notes = Vec::new();
+        if rechoose_threshold {
+            let val: Vec<ScoredRun> = runs.iter().filter(|r| r.split == Split::Val).cloned().collect();
+            let (s, l) = labelled(&val);
+            let (t, note) = choose_on_val(&self.config().score.threshold, &s, &l);
+            notes.extend(note);
+            notes.push("[score] changed: threshold re-chosen on val".into());
+            self.set_threshold(t);
+        }
+        let thr = self.threshold().map(|t| t.value);
+        Ok((evaluate_scores(runs, thr), notes))
+    }
+
+    /// Fits a detector on a dataset with `config` (see the module docs for each stage). The sink
+    /// hears every phase, epoch and batch; when it stops training, the best weights so far are
+    /// kept and the detector is completed from them (reference set, threshold).
+    pub fn fit(ds: &Dataset, config: &Checked, sink: &dyn Sink) -> Result<(Detector, FitReport), DetectorError> {
         let t_start = Instant::now();
-        let mut notes_early = Vec::new();
+        let mut notes = Vec::new();
+        let mut note = |m: String| {
+            let _ = sink.event(&Event::Note(&m));
+            notes.push(m);
+        };
         for (_, s) in phases(config.train.strategy) {
             need(ds, *s, &format!("train.strategy = \"{}\"", config.train.strategy))?;
         }
         if config.train.scaler == ScalerFit::Pretrain && !ds.has_split(Split::Pretrain) {
-            let m = "no pretrain split: the ps scaler is fit on train + knn".to_string();
-            obs.note(&m);
-            notes_early.push(m);
+            note("no pretrain split: the ps scaler is fit on train + knn".to_string());
         }
         let scaler = Detector::fit_scaler(ds, config)?;
         let scaled: Vec<Vec<f32>> = ds.runs.iter().map(|r| scaler.transform(&r.values)).collect::<Result<_, _>>()?;
-        let mcfg = model_config(ds, config);
-        let mut model = GruVae::new(mcfg, config.train.seed)?;
-        let topts = TrainOptions::from_config(config)?;
+        let mut model = GruVae::new(config.model_shape(ds.channels.len()), config.train.seed)?;
+        let topts = config.train_options();
         let mut history = Vec::new();
-        let mut interrupted = false;
-        let mut stopped_by_observer = false;
-        let mut notes = notes_early;
-        for (name, split) in phases(config.train.strategy) {
+        let mut stopped = None;
+        for (phase, split) in phases(config.train.strategy) {
             let runs: Vec<&[f32]> = ds.indices(*split).into_iter().map(|i| scaled[i].as_slice()).collect();
-            obs.phase(name, runs.len());
-            let out = train::train(model, &runs, &topts, obs, cancel)?;
-            model = out.model;
-            interrupted |= out.interrupted;
-            stopped_by_observer |= out.stopped_by_observer;
-            history.push(TrainingPhase {
-                name: name.to_string(),
-                history: out.history,
-                best_epoch: out.best_epoch,
-                stopped_early: out.stopped_early,
-            });
-            if interrupted {
-                let m = format!("training interrupted during {name}: the best weights so far are kept");
-                obs.note(&m);
-                notes.push(m);
-                break;
+            if let ControlFlow::Break(stop) = sink.event(&Event::Phase { phase: *phase, runs: runs.len() }) {
+                stopped = Some(stop);
+            } else {
+                let out = train::train(model, &runs, &topts, sink)?;
+                model = out.model;
+                stopped = out.stopped;
+                history.push(TrainingPhase {
+                    name: phase.to_string(),
+                    history: out.history,
+                    best_epoch: out.best_epoch,
+                    stopped_early: out.stopped_early,
+                });
             }
-            if stopped_by_observer {
-                break;
+            match stopped {
+                Some(Stop::Interrupted) => {
+                    note(format!("training interrupted during {phase}: the best weights so far are kept"));
+                    break;
+                }
+                Some(Stop::Pruned) => break,
+                None => {}
             }
         }
-        let (mut det, val, more) = Detector::assemble(ds, config, scaler, model, obs)?;
+        let (mut det, val, more) = Detector::assemble(ds, config, scaler, model, sink)?;
         notes.extend(more);
         let h = &mut det.bundle.header;
         h.phases = history;
-        h.provenance.interrupted = interrupted;
+        h.provenance.interrupted = stopped == Some(Stop::Interrupted);
         h.provenance.threads = topts.threads;
         h.provenance.training_seconds = t_start.elapsed().as_secs_f64();
         h.provenance.trained_at_unix =
             std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
-        let (s, l) = labelled(&val);
-        let val_auroc = crate::metrics::auroc(&s, &l);
-        Ok((det, FitReport { notes, val, val_auroc, stopped_by_observer }))
+        let val_auroc = auroc_of(&val);
+        Ok((det, FitReport { notes, val, val_auroc, stopped }))
     }
 
     /// The scaler `config.train.scaler` asks for: fit on the train split (`ts`), or on the
@@ -401,33 +379,46 @@ impl Detector {
         Ok(StandardScaler::fit(runs, ds.channels.len())?)
     }
 
-    /// Turns a trained model into a detector: builds the KNN reference set and chooses the
-    /// threshold on val. Returns the detector, the val runs' scores and notes on fallbacks taken.
-    /// Also used per epoch by the tuner's pruner, to judge a model mid-training.
+    /// Turns a trained model into a detector: builds the KNN reference set, then the detector
+    /// (complete: no placeholder), and chooses the threshold on val. Returns the detector, the val
+    /// runs' scores and notes on fallbacks taken. Also used per epoch by the tuner's pruner, to
+    /// judge a model mid-training. Stops asked by the sink here are ignored: a detector is only
+    /// useful complete.
     pub fn assemble(
         ds: &Dataset,
-        config: &Config,
+        config: &Checked,
         scaler: StandardScaler,
         model: GruVae,
-        obs: &dyn FitObserver,
+        sink: &dyn Sink,
     ) -> Result<(Detector, Vec<ScoredRun>, Vec<String>), DetectorError> {
         let mut notes = Vec::new();
         let mut note = |m: String| {
-            obs.note(&m);
+            let _ = sink.event(&Event::Note(&m));
             notes.push(m);
         };
         let f = ds.channels.len();
-        let mcfg = model.config;
+        let shape = model.config;
         let ref_split = if ds.has_split(Split::Knn) {
             Split::Knn
         } else {
             note("the dataset has no `knn` split: the KNN reference set is built from the training runs (optimistic expected errors)".into());
             Split::Train
         };
+        let ref_idx = ds.indices(ref_split);
+        let _ = sink.event(&Event::Phase { phase: Phase::Reference, runs: ref_idx.len() });
+        let (mut lat, mut err) = (Vec::new(), Vec::new());
+        for (k, &i) in ref_idx.iter().enumerate() {
+            let x = scaler.transform(&ds.runs[i].values)?;
+            let out = model_outputs(&model, &x, config)?;
+            lat.extend_from_slice(&out.mu);
+            err.extend_from_slice(&out.e_rec);
+            let _ = sink.event(&Event::RunDone { done: k + 1, total: ref_idx.len() });
+        }
+        let reference = KnnReference::new(lat, err, shape.latent, f)?;
         let mut det = Detector::from_bundle(Bundle {
             header: BundleHeader {
-                config: config.clone(),
-                model: mcfg,
+                config: (**config).clone(),
+                model: shape,
                 channels: ds.channels.clone(),
                 sample_rate_hz: ds.sample_rate_hz,
                 scaler,
@@ -446,27 +437,16 @@ impl Detector {
                 },
             },
             model,
-            // Placeholder point, replaced below before the detector is used.
-            reference: KnnReference::new(vec![0.0; mcfg.latent], vec![1.0; f], mcfg.latent, f)?,
+            reference,
         })?;
-        let ref_idx = ds.indices(ref_split);
-        obs.phase("reference", ref_idx.len());
-        let (mut lat, mut err) = (Vec::new(), Vec::new());
-        let saved = det.bundle.header.config.score.expected_error;
-        det.bundle.header.config.score.expected_error = ExpectedError::None;
-        for (k, &i) in ref_idx.iter().enumerate() {
-            let a = det.analyze_values(&ds.runs[i].values)?;
-            lat.extend_from_slice(&a.mu);
-            err.extend_from_slice(&a.e_rec);
-            obs.run_done(k + 1, ref_idx.len());
-        }
-        det.bundle.header.config.score.expected_error = saved;
-        det.bundle.reference = KnnReference::new(lat, err, mcfg.latent, f)?;
         let mut val = Vec::new();
         if ds.has_split(Split::Val) {
-            obs.phase("threshold", ds.indices(Split::Val).len());
-            val = det.score_dataset(ds, &[Split::Val], &|d, t| obs.run_done(d, t))?;
-            let (t, n) = threshold_on_val(&config.score.threshold, &val);
+            let _ = sink.event(&Event::Phase { phase: Phase::Threshold, runs: ds.indices(Split::Val).len() });
+            val = det.score_dataset(ds, &[Split::Val], &|done, total| {
+                let _ = sink.event(&Event::RunDone { done, total });
+            })?;
+            let (s, l) = labelled(&val);
+            let (t, n) = choose_on_val(&config.score.threshold, &s, &l);
             det.bundle.header.threshold = t;
             if let Some(n) = n {
                 note(n);
@@ -475,16 +455,6 @@ impl Detector {
             note("the dataset has no `val` split: no threshold, scores are given without a verdict".into());
         }
         Ok((det, val, notes))
-    }
-}
-
-/// The GRU-VAE shape `config` asks for on `ds`'s channels.
-pub fn model_config(ds: &Dataset, config: &Config) -> GruVaeConfig {
-    GruVaeConfig {
-        features: ds.channels.len(),
-        hidden: config.model.hidden,
-        latent: config.model.latent,
-        layers: config.model.layers,
     }
 }
 
@@ -497,84 +467,4 @@ fn need(ds: &Dataset, split: Split, why: &str) -> Result<(), DetectorError> {
             ds.manifest.dir.display()
         )))
     }
-}
-
-/// AUROC of scored runs' labelled members.
-pub fn auroc_of(runs: &[ScoredRun]) -> Option<f64> {
-    let (s, l) = labelled(runs);
-    crate::metrics::auroc(&s, &l)
-}
-
-/// Metrics of one split plus per-group detection counts.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct GroupStats {
-    pub n: usize,
-    pub anomalous: usize,
-    /// Anomalous runs scored above the threshold.
-    pub detected: usize,
-    /// `detected / anomalous`; `None` for a group without anomalous runs.
-    pub recall: Option<f64>,
-    /// Normal runs scored above the threshold.
-    pub false_positives: usize,
-    /// Highest severity among the group's anomalous runs (`None` without severities).
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub max_severity: Option<f64>,
-    /// Anomalous runs at that highest severity, and how many of them were detected.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub at_max_severity: Option<usize>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub detected_at_max_severity: Option<usize>,
-}
-
-/// Per-group counts (group = the manifest's `defect` column, else `group`) at `threshold`.
-pub fn group_stats(runs: &[ScoredRun], threshold: f64) -> std::collections::BTreeMap<String, GroupStats> {
-    let mut m = std::collections::BTreeMap::new();
-    for r in runs {
-        let Some(g) = &r.group else { continue };
-        let Some(a) = r.anomalous else { continue };
-        let e = m.entry(g.clone()).or_insert(GroupStats {
-            n: 0,
-            anomalous: 0,
-            detected: 0,
-            recall: None,
-            false_positives: 0,
-            max_severity: None,
-            at_max_severity: None,
-            detected_at_max_severity: None,
-        });
-        e.n += 1;
-        let flagged = r.score > threshold;
-        if a {
-            e.anomalous += 1;
-            e.detected += usize::from(flagged);
-            // Running maximum: a more severe run restarts the counts, an equal one adds to them.
-            if let Some(sev) = r.severity {
-                match e.max_severity {
-                    Some(max) if sev < max => {}
-                    Some(max) if sev == max => {
-                        *e.at_max_severity.get_or_insert(0) += 1;
-                        *e.detected_at_max_severity.get_or_insert(0) += usize::from(flagged);
-                    }
-                    _ => {
-                        e.max_severity = Some(sev);
-                        e.at_max_severity = Some(1);
-                        e.detected_at_max_severity = Some(usize::from(flagged));
-                    }
-                }
-            }
-        } else {
-            e.false_positives += usize::from(flagged);
-        }
-    }
-    for g in m.values_mut() {
-        g.recall = (g.anomalous > 0).then(|| g.detected as f64 / g.anomalous as f64);
-    }
-    m
-}
-
-/// `BinaryMetrics` of the labelled runs of one split (`None` when the split has none).
-pub fn split_metrics(runs: &[ScoredRun], split: Split, threshold: f64) -> Option<BinaryMetrics> {
-    let sub: Vec<ScoredRun> = runs.iter().filter(|r| r.split == split).cloned().collect();
-    let (s, l) = labelled(&sub);
-    (!s.is_empty()).then(|| BinaryMetrics::compute(&s, &l, threshold))
 }

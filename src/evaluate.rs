@@ -3,13 +3,130 @@
 
 use std::collections::BTreeMap;
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::baseline::StatsKnn;
-use crate::config::ThresholdRule;
-use crate::dataset::{Dataset, Split};
-use crate::detector::{GroupStats, ScoredRun, group_stats, split_metrics, threshold_on_val};
+use crate::dataset::{Dataset, ManifestEntry, Split};
 use crate::metrics::BinaryMetrics;
+use crate::threshold::{ThresholdRule, choose_on_val};
+
+/// Neighbours of the stats-kNN baseline (`checkup evaluate --baseline stats-knn`).
+pub const BASELINE_K: usize = 5;
+
+/// One scored run of a dataset.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ScoredRun {
+    pub name: String,
+    pub split: Split,
+    /// `Some(true)` anomalous, `Some(false)` normal, `None` unknown.
+    pub anomalous: Option<bool>,
+    pub group: Option<String>,
+    /// Defect severity from the manifest's `severity` column, where it has a number (simulated
+    /// data sets do): lets the evaluation say whether the most severe case of each defect was
+    /// caught, which recall over a range of severities hides.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub severity: Option<f64>,
+    pub score: f64,
+}
+
+impl ScoredRun {
+    /// The scored run of manifest entry `e`: its group is the `defect` column, else `group`.
+    pub fn of_entry(e: &ManifestEntry, score: f64) -> Self {
+        ScoredRun {
+            name: e.name(),
+            split: e.split,
+            anomalous: e.label.is_anomalous(),
+            group: e.meta("defect").or_else(|| e.meta("group")).map(str::to_string),
+            severity: e.meta("severity").and_then(|v| v.parse::<f64>().ok()).filter(|v| v.is_finite()),
+            score,
+        }
+    }
+}
+
+/// The labelled runs' scores and labels (`true` = anomalous).
+pub fn labelled(runs: &[ScoredRun]) -> (Vec<f64>, Vec<bool>) {
+    runs.iter().filter_map(|r| r.anomalous.map(|a| (r.score, a))).unzip()
+}
+
+/// AUROC of scored runs' labelled members.
+pub fn auroc_of(runs: &[ScoredRun]) -> Option<f64> {
+    let (s, l) = labelled(runs);
+    crate::metrics::auroc(&s, &l)
+}
+
+/// Metrics of one split plus per-group detection counts.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GroupStats {
+    pub n: usize,
+    pub anomalous: usize,
+    /// Anomalous runs scored above the threshold.
+    pub detected: usize,
+    /// `detected / anomalous`; `None` for a group without anomalous runs.
+    pub recall: Option<f64>,
+    /// Normal runs scored above the threshold.
+    pub false_positives: usize,
+    /// Highest severity among the group's anomalous runs (`None` without severities).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub max_severity: Option<f64>,
+    /// Anomalous runs at that highest severity, and how many of them were detected.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub at_max_severity: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub detected_at_max_severity: Option<usize>,
+}
+
+/// Per-group counts (group = the manifest's `defect` column, else `group`) at `threshold`.
+pub fn group_stats(runs: &[ScoredRun], threshold: f64) -> BTreeMap<String, GroupStats> {
+    let mut m = BTreeMap::new();
+    for r in runs {
+        let Some(g) = &r.group else { continue };
+        let Some(a) = r.anomalous else { continue };
+        let e = m.entry(g.clone()).or_insert(GroupStats {
+            n: 0,
+            anomalous: 0,
+            detected: 0,
+            recall: None,
+            false_positives: 0,
+            max_severity: None,
+            at_max_severity: None,
+            detected_at_max_severity: None,
+        });
+        e.n += 1;
+        let flagged = r.score > threshold;
+        if a {
+            e.anomalous += 1;
+            e.detected += usize::from(flagged);
+            // Running maximum: a more severe run restarts the counts, an equal one adds to them.
+            if let Some(sev) = r.severity {
+                match e.max_severity {
+                    Some(max) if sev < max => {}
+                    Some(max) if sev == max => {
+                        *e.at_max_severity.get_or_insert(0) += 1;
+                        *e.detected_at_max_severity.get_or_insert(0) += usize::from(flagged);
+                    }
+                    _ => {
+                        e.max_severity = Some(sev);
+                        e.at_max_severity = Some(1);
+                        e.detected_at_max_severity = Some(usize::from(flagged));
+                    }
+                }
+            }
+        } else {
+            e.false_positives += usize::from(flagged);
+        }
+    }
+    for g in m.values_mut() {
+        g.recall = (g.anomalous > 0).then(|| g.detected as f64 / g.anomalous as f64);
+    }
+    m
+}
+
+/// `BinaryMetrics` of the labelled runs of one split (`None` when the split has none).
+pub fn split_metrics(runs: &[ScoredRun], split: Split, threshold: f64) -> Option<BinaryMetrics> {
+    let sub: Vec<ScoredRun> = runs.iter().filter(|r| r.split == split).cloned().collect();
+    let (s, l) = labelled(&sub);
+    (!s.is_empty()).then(|| BinaryMetrics::compute(&s, &l, threshold))
+}
 
 /// What `checkup evaluate` reports; splits absent from the data set are absent here.
 #[derive(Debug, Clone, Serialize)]
@@ -72,7 +189,8 @@ pub fn stats_knn(
         runs.push(ScoredRun::of_entry(e, model.score(&r.values)?));
     }
     let val: Vec<ScoredRun> = runs.iter().filter(|r| r.split == Split::Val).cloned().collect();
-    let (t, note) = threshold_on_val(rule, &val);
+    let (s, l) = labelled(&val);
+    let (t, note) = choose_on_val(rule, &s, &l);
     Ok((evaluate_scores(runs, t.map(|t| t.value)), note))
 }
 

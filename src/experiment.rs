@@ -13,21 +13,29 @@
 //!   (study file, model bundles, per-model evaluation JSON), so a rerun resumes.
 
 use std::cell::Cell;
+use std::collections::BTreeSet;
+use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::{Config, Mode, ScalerFit, Strategy};
+use crate::config::{Checked, Config, ScalerFit, Strategy, param_key};
 use crate::dataset::{Dataset, Split};
-use crate::detector::{Detector, DetectorError, FitObserver, auroc_of};
-use crate::evaluate::{Evaluation, evaluate_scores};
+use crate::detector::{Detector, DetectorError, phases};
+use crate::evaluate::{Evaluation, auroc_of, evaluate_scores};
 use crate::metrics::BinaryMetrics;
-use crate::train::{EpochRecord, TrainObserver};
+use crate::progress::{Event, Phase, Sink, Stop};
 use crate::tune::{
     Direction, MedianPruner, Outcome, ParamValue, Params, SearchSpace, Study, StudyError, TpeSettings, Trial,
 };
+use crate::windows::Mode;
+
+/// Failed trials after which `checkup tune` / `experiment` give up (`--max-failures`).
+pub const DEFAULT_MAX_FAILURES: usize = 5;
+
+/// The message of a trial interrupted by the user (its state is FAILED; a rerun resumes).
+const INTERRUPTED: &str = "interrupted by the user";
 
 /// Errors of tuning and of the protocol.
 #[derive(Debug, thiserror::Error)]
@@ -40,138 +48,122 @@ pub enum ExperimentError {
     Config(#[from] crate::config::ConfigError),
     #[error("{path}: {source}")]
     Io { path: PathBuf, source: std::io::Error },
+    #[error("interrupted: rerun the same command to resume")]
+    Interrupted,
     #[error("{0}")]
     Invalid(String),
 }
 
-/// The config with a trial's parameters applied. Known names map to their keys (`window` →
-/// `model.window`, `hidden` → `model.hidden`, `kl_weight` → `train.kl_weight`, `lr` →
-/// `train.lr`, `latent`, `layers`, `batch`, `k` → `score.k`); a name with a dot is a key itself.
-pub fn apply_params(base: &Config, params: &Params) -> Result<Config, ExperimentError> {
-    let mut sets = Vec::new();
-    for (name, v) in params {
-        let key = match name.as_str() {
-            "window" | "hidden" | "latent" | "layers" | "hop" => format!("model.{name}"),
-            "kl_weight" | "lr" | "batch" | "max_windows_per_epoch" => format!("train.{name}"),
-            "k" => "score.k".to_string(),
-            other if other.contains('.') => other.to_string(),
-            other => {
-                return Err(ExperimentError::Invalid(format!(
-                    "search space parameter `{other}` maps to no config key (use section.key)"
-                )));
-            }
-        };
-        let val = match v {
-            ParamValue::Int(i) => i.to_string(),
-            ParamValue::Float(f) => format!("{f:e}"),
-            ParamValue::Str(s) => format!("\"{s}\""),
-        };
-        sets.push(format!("{key}={val}"));
-    }
+/// The config with a trial's parameters applied, checked. Each name is a key's search-space
+/// alias (`window` → `model.window`, `hidden`, `latent`, `layers`, `hop`, `kl_weight`, `lr`,
+/// `batch`, `max_windows_per_epoch`, `k` → `score.k`: declared beside each key in
+/// [`crate::config`]) or `section.key`; values are set typed, without a text round trip.
+pub fn apply_params(base: &Config, params: &Params) -> Result<Checked, ExperimentError> {
     let mut c = base.clone();
-    c.apply_overrides(&sets)?;
-    Ok(c)
+    for (name, v) in params {
+        let value = match v {
+            ParamValue::Int(i) => toml::Value::Integer(*i),
+            ParamValue::Float(f) => toml::Value::Float(*f),
+            ParamValue::Str(s) => toml::Value::String(s.clone()),
+        };
+        c.set_param(name, value)?;
+    }
+    Ok(c.check()?)
 }
 
-/// Reports per-epoch val AUROC to the study and asks the median pruner.
-struct PruneObserver<'a> {
-    inner: &'a dyn FitObserver,
+/// `space` without the parameters whose keys the user fixed (`--set` or `--config`): a fixed key
+/// is not searched. Returns the narrowed space and the names taken out.
+pub fn without_fixed(
+    space: &SearchSpace,
+    fixed: &BTreeSet<String>,
+) -> Result<(SearchSpace, Vec<String>), ExperimentError> {
+    let mut out = SearchSpace::new();
+    let mut removed = Vec::new();
+    for (name, dist) in space.iter() {
+        if fixed.contains(&param_key(name)?.full()) {
+            removed.push(name.to_string());
+        } else {
+            out = out.add(name, dist.clone()).map_err(|e| ExperimentError::Invalid(e.to_string()))?;
+        }
+    }
+    if out.is_empty() {
+        return Err(ExperimentError::Invalid(format!(
+            "every search-space parameter is fixed by --set/--config ({}): nothing to search",
+            removed.join(", ")
+        )));
+    }
+    Ok((out, removed))
+}
+
+/// Reports per-epoch val AUROC to the study and asks the median pruner; beats the trial's
+/// heartbeat once per epoch.
+struct PruneSink<'a> {
     ds: &'a Dataset,
-    config: &'a Config,
+    config: &'a Checked,
     scaler: crate::scaler::StandardScaler,
     study: &'a Study,
     trial: u64,
-    pruner: MedianPruner,
-    /// Only the final phase is judged (a pre-training phase has no comparable AUROC).
-    judge: Cell<bool>,
+    pruner: Option<MedianPruner>,
+    /// The phase whose epochs are judged: the one that trains on the train split (or the only
+    /// phase); a pre-training phase has no comparable AUROC.
+    judged: Phase,
+    judging: Cell<bool>,
 }
 
-struct Quiet;
-impl TrainObserver for Quiet {}
-impl FitObserver for Quiet {}
-
-impl TrainObserver for PruneObserver<'_> {
-    fn epoch_start(&self, e: usize, b: usize) {
-        self.inner.epoch_start(e, b)
-    }
-    fn batch(&self, d: usize, l: f64) {
-        self.inner.batch(d, l)
-    }
-    fn epoch_end(&self, r: &EpochRecord, i: bool) {
-        self.inner.epoch_end(r, i)
-    }
-    fn keep_going(&self, model: &crate::model::GruVae, rec: &EpochRecord) -> bool {
-        if !self.judge.get() {
-            return true;
+impl Sink for PruneSink<'_> {
+    fn event(&self, e: &Event<'_>) -> ControlFlow<Stop> {
+        match e {
+            Event::Phase { phase, .. } => self.judging.set(*phase == self.judged),
+            Event::EpochEnd { record, model, .. } => {
+                let _ = self.study.heartbeat(self.trial);
+                let Some(pruner) = &self.pruner else { return ControlFlow::Continue(()) };
+                if !self.judging.get() {
+                    return ControlFlow::Continue(());
+                }
+                let Ok((_, val, _)) =
+                    Detector::assemble(self.ds, self.config, self.scaler.clone(), (*model).clone(), &())
+                else {
+                    return ControlFlow::Continue(());
+                };
+                let auroc = auroc_of(&val).unwrap_or(f64::NAN);
+                if self.study.report(self.trial, record.epoch as u64, auroc).is_ok()
+                    && self.study.should_prune(self.trial, pruner).unwrap_or(false)
+                {
+                    return ControlFlow::Break(Stop::Pruned);
+                }
+            }
+            _ => {}
         }
-        let Ok((_, val, _)) = Detector::assemble(self.ds, self.config, self.scaler.clone(), model.clone(), &Quiet)
-        else {
-            return true;
-        };
-        let auroc = auroc_of(&val).unwrap_or(f64::NAN);
-        if self.study.report(self.trial, rec.epoch as u64, auroc).is_err() {
-            return true;
-        }
-        !self.study.should_prune(self.trial, &self.pruner).unwrap_or(false)
-    }
-}
-
-impl FitObserver for PruneObserver<'_> {
-    fn phase(&self, name: &str, runs: usize) {
-        // Judge only the phase that trains on the train split (or the only phase).
-        let last = match self.config.train.strategy {
-            Strategy::Std => "train",
-            Strategy::Pt => "pretrain",
-            Strategy::Ft => "finetune",
-        };
-        if name == last {
-            self.judge.set(true);
-        } else if name == "reference" {
-            self.judge.set(false);
-        }
-        self.inner.phase(name, runs)
-    }
-    fn note(&self, m: &str) {
-        self.inner.note(m)
-    }
-    fn run_done(&self, d: usize, t: usize) {
-        self.inner.run_done(d, t)
+        ControlFlow::Continue(())
     }
 }
 
-/// Runs one trial: fit with the trial's parameters, return val AUROC (or pruned).
+/// Runs one trial: fit with the trial's parameters, return val AUROC (or pruned, or interrupted).
 pub fn run_trial(
     ds: &Dataset,
     base: &Config,
     study: &Study,
     trial: &Trial,
     pruner: Option<&MedianPruner>,
-    obs: &dyn FitObserver,
-    cancel: &AtomicBool,
+    sink: &dyn Sink,
 ) -> Result<Outcome, ExperimentError> {
     let cfg = apply_params(base, &trial.params)?;
     let t0 = Instant::now();
-    let (det, rep) = match pruner {
-        None => Detector::fit(ds, &cfg, obs, cancel)?,
-        Some(p) => {
-            let po = PruneObserver {
-                inner: obs,
-                ds,
-                config: &cfg,
-                scaler: Detector::fit_scaler(ds, &cfg)?,
-                study,
-                trial: trial.number,
-                pruner: *p,
-                judge: Cell::new(false),
-            };
-            Detector::fit(ds, &cfg, &po, cancel)?
-        }
+    let judge = PruneSink {
+        ds,
+        config: &cfg,
+        scaler: Detector::fit_scaler(ds, &cfg)?,
+        study,
+        trial: trial.number,
+        pruner: pruner.copied(),
+        judged: phases(cfg.train.strategy).last().map(|(p, _)| *p).unwrap_or(Phase::Train),
+        judging: Cell::new(false),
     };
-    if det.bundle.header.provenance.interrupted {
-        return Err(ExperimentError::Invalid("interrupted by the user".into()));
-    }
-    if rep.stopped_by_observer {
-        return Ok(Outcome::Pruned);
+    let (det, rep) = Detector::fit(ds, &cfg, &(sink, judge))?;
+    match rep.stopped {
+        Some(Stop::Interrupted) => return Ok(Outcome::Interrupted(INTERRUPTED.into())),
+        Some(Stop::Pruned) => return Ok(Outcome::Pruned),
+        None => {}
     }
     let value = rep.val_auroc.ok_or_else(|| {
         ExperimentError::Invalid("validation AUROC is undefined: the val split needs normal and anomalous runs".into())
@@ -183,51 +175,42 @@ pub fn run_trial(
     })
 }
 
-/// Progress of a tuning run.
-pub trait TuneObserver {
-    fn trial_start(&self, _study: &str, _trial: &Trial) {}
-    fn trial_end(&self, _study: &str, _trial: &Trial) {}
-    /// The observer for the trial's training.
-    fn fit(&self) -> &dyn FitObserver;
+/// How much of a search to run.
+#[derive(Debug, Clone, Copy)]
+pub struct TuneBudget {
+    /// Finished trials the study should reach.
+    pub trials: usize,
+    /// Failed trials in this call after which tuning gives up.
+    pub max_failures: usize,
+    pub pruner: Option<MedianPruner>,
 }
 
-/// Tunes `base` on `ds` until the study has `trials` finished trials; returns the best trial.
-#[allow(clippy::too_many_arguments)]
+/// Tunes `base` on `ds` until the study has `budget.trials` finished trials; returns the best
+/// trial. The sink hears every trial's start and end and its training; a stop before or during
+/// a trial marks it FAILED and ends the search with [`ExperimentError::Interrupted`].
 pub fn tune(
     ds: &Dataset,
     base: &Config,
     study: &Study,
-    trials: usize,
-    pruner: Option<&MedianPruner>,
-    max_failures: usize,
-    obs: &dyn TuneObserver,
-    cancel: &AtomicBool,
+    budget: &TuneBudget,
+    sink: &dyn Sink,
 ) -> Result<Option<Trial>, ExperimentError> {
-    let mut failures = 0;
-    while let Some(trial) = study.ask(Some(trials))? {
-        if cancel.load(std::sync::atomic::Ordering::Relaxed) {
-            study.fail(trial.number, "interrupted by the user before it started")?;
-            break;
-        }
-        obs.trial_start(study.name(), &trial);
-        match run_trial(ds, base, study, &trial, pruner, obs.fit(), cancel) {
-            Ok(Outcome::Complete { value, attrs }) => {
-                study.tell(trial.number, value, attrs)?;
+    let name = study.name().to_string();
+    let summary = study.optimize(
+        budget.trials,
+        budget.max_failures,
+        |study, trial| {
+            if sink.event(&Event::TrialStart { study: &name, trial }).is_break() {
+                return Ok(Outcome::Interrupted(format!("{INTERRUPTED} before it started")));
             }
-            Ok(Outcome::Pruned) => study.prune(trial.number)?,
-            Err(e) => {
-                study.fail(trial.number, &e.to_string())?;
-                failures += 1;
-                if cancel.load(std::sync::atomic::Ordering::Relaxed) {
-                    obs.trial_end(study.name(), &study.trial(trial.number)?);
-                    break;
-                }
-                if failures > max_failures {
-                    return Err(ExperimentError::Invalid(format!("{failures} trials failed; the last: {e}")));
-                }
-            }
-        }
-        obs.trial_end(study.name(), &study.trial(trial.number)?);
+            run_trial(ds, base, study, trial, budget.pruner.as_ref(), sink)
+        },
+        &mut |trial| {
+            let _ = sink.event(&Event::TrialEnd { study: &name, trial });
+        },
+    )?;
+    if summary.interrupted {
+        return Err(ExperimentError::Interrupted);
     }
     Ok(study.best()?)
 }
@@ -326,16 +309,9 @@ pub struct ResultRow {
 /// Budget and settings of the protocol.
 #[derive(Debug, Clone)]
 pub struct ExperimentOptions {
-    pub trials: usize,
+    pub budget: TuneBudget,
     pub space: SearchSpace,
     pub seed: u64,
-    pub pruner: Option<MedianPruner>,
-    pub max_failures: usize,
-}
-
-/// Progress of the protocol.
-pub trait ExperimentObserver: TuneObserver {
-    fn stage(&self, _message: &str) {}
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> ExperimentError + '_ {
@@ -348,13 +324,14 @@ pub fn run_protocol(
     base: &Config,
     out: &Path,
     opts: &ExperimentOptions,
-    obs: &dyn ExperimentObserver,
-    cancel: &AtomicBool,
+    sink: &dyn Sink,
 ) -> Result<Vec<ResultRow>, ExperimentError> {
+    let stage = |m: &str| sink.event(&Event::Stage(m));
     std::fs::create_dir_all(out.join("models")).map_err(io(out))?;
     let has_pt = ds.has_split(Split::Pretrain);
     if !has_pt {
-        obs.stage("the data set has no pretrain split: pt and ft are skipped, and the ps scaler is fit on train + knn");
+        let _ =
+            stage("the data set has no pretrain split: pt and ft are skipped, and the ps scaler is fit on train + knn");
     }
     let study_path = out.join("study.sqlite");
     let mut rows = Vec::new();
@@ -363,14 +340,12 @@ pub fn run_protocol(
         let name = v.name();
         let tuned = v.tuned_from();
         if v.strategy == Strategy::Std {
-            obs.stage(&format!("tuning {name}: {} trials", opts.trials));
+            if stage(&format!("tuning {name}: {} trials", opts.budget.trials)).is_break() {
+                return Err(ExperimentError::Interrupted);
+            }
             let study =
                 Study::open(&study_path, &name, &opts.space, Direction::Maximize, TpeSettings::with_seed(opts.seed))?;
-            let best =
-                tune(ds, &v.apply(base), &study, opts.trials, opts.pruner.as_ref(), opts.max_failures, obs, cancel)?;
-            if cancel.load(std::sync::atomic::Ordering::Relaxed) {
-                return Err(ExperimentError::Invalid("interrupted: rerun the same command to resume".into()));
-            }
+            let best = tune(ds, &v.apply(base), &study, &opts.budget, sink)?;
             let best = best.ok_or_else(|| ExperimentError::Invalid(format!("{name}: no trial completed")))?;
             let cfg = apply_params(&v.apply(base), &best.params)?;
             cfg.save(&out.join(format!("{name}.best.toml")))?;
@@ -384,15 +359,17 @@ pub fn run_protocol(
             && let Ok(row) = serde_json::from_slice::<ResultRow>(&bytes)
             && model_path.exists()
         {
-            obs.stage(&format!("{name}: done earlier, kept"));
+            let _ = stage(&format!("{name}: done earlier, kept"));
             rows.push(row);
             continue;
         }
-        obs.stage(&format!("training {name} with the tuned parameters of {}", tuned.name()));
+        if stage(&format!("training {name} with the tuned parameters of {}", tuned.name())).is_break() {
+            return Err(ExperimentError::Interrupted);
+        }
         let t0 = Instant::now();
-        let (det, _) = Detector::fit(ds, &cfg, obs.fit(), cancel)?;
-        if det.bundle.header.provenance.interrupted {
-            return Err(ExperimentError::Invalid("interrupted: rerun the same command to resume".into()));
+        let (det, rep) = Detector::fit(ds, &cfg, sink)?;
+        if rep.stopped.is_some() {
+            return Err(ExperimentError::Interrupted);
         }
         let train_seconds = t0.elapsed().as_secs_f64();
         det.save(&model_path)?;
@@ -477,12 +454,66 @@ pub fn results_csv(rows: &[ResultRow]) -> String {
     s
 }
 
+/// An upper bound of the protocol's time: measures this machine's training throughput once (a
+/// few batches at a small shape), scales it by `window * hidden²` to every point of the space
+/// (averaging over the choices), and multiplies by windows per epoch, epochs and trials.
+pub fn estimate_seconds(ds: &Dataset, base: &Config, space: &SearchSpace, trials: usize) -> f64 {
+    use crate::model::vae::Engine;
+    use crate::model::{GruVae, GruVaeConfig};
+    let f = ds.channels.len();
+    let (w0, h0, b) = (20usize, 64usize, 64usize);
+    let Ok(m) = GruVae::new(GruVaeConfig { features: f, hidden: h0, latent: 3, layers: 1 }, 0) else {
+        return f64::NAN;
+    };
+    let mut eng = Engine::new(base.train.threads);
+    let x = vec![0.1f32; b * w0 * f];
+    let eps = vec![0.0f32; b * w0 * 3];
+    eng.step(&m, &x, b, w0, Some(&eps), None, 0.1, true);
+    let t = Instant::now();
+    for _ in 0..4 {
+        eng.step(&m, &x, b, w0, Some(&eps), None, 0.1, true);
+    }
+    let unit = t.elapsed().as_secs_f64() / 4.0 / (b * w0 * (h0 * h0 + h0 * f)) as f64;
+    let mean = |name: &str| -> f64 {
+        match space.iter().find(|(n, _)| *n == name).map(|(_, d)| d) {
+            Some(crate::tune::Distribution::Categorical { choices }) => {
+                choices
+                    .iter()
+                    .filter_map(|c| if let ParamValue::Int(i) = c { Some(*i as f64) } else { None })
+                    .sum::<f64>()
+                    / choices.len().max(1) as f64
+            }
+            _ => 0.0,
+        }
+    };
+    let (w, h) = (mean("window").max(1.0), mean("hidden").max(1.0));
+    let per_split =
+        |s: Split| -> f64 { ds.indices(s).iter().map(|&i| (ds.runs[i].len() as f64 - w + 1.0).max(0.0)).sum() };
+    let cap =
+        if base.train.max_windows_per_epoch == 0 { f64::INFINITY } else { base.train.max_windows_per_epoch as f64 };
+    let train_w = per_split(Split::Train).min(cap);
+    let pre_w = per_split(Split::Pretrain).min(cap);
+    let infer_w = per_split(Split::Knn).max(per_split(Split::Train)) + per_split(Split::Val) + per_split(Split::Test);
+    let step = unit * w * (h * h + h * f as f64);
+    let epoch = |n: f64| n * step * base.train.max_epochs as f64;
+    // Inference is a third of a training step per window.
+    let infer = infer_w * step / 3.0;
+    let ts = trials as f64 * (epoch(train_w) + infer);
+    // Per mode: ts and ps tuning, each then retrained once.
+    let mut total = 2.0 * 2.0 * (ts + epoch(train_w) + infer);
+    if ds.has_split(Split::Pretrain) {
+        // Per mode: pt (pre-training) and ft (pre-training + fine-tuning).
+        total += 2.0 * (epoch(pre_w) + epoch(pre_w) + epoch(train_w) + 2.0 * infer);
+    }
+    total
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
     #[test]
-    fn params_map_to_config_keys() {
+    fn params_map_to_config_keys_and_fixed_keys_are_not_searched() {
         let mut p = Params::new();
         p.insert("window".into(), ParamValue::Int(50));
         p.insert("hidden".into(), ParamValue::Int(256));
@@ -495,6 +526,13 @@ mod tests {
         assert_eq!(c.train.lr, 2.508e-5);
         p.insert("bogus".into(), ParamValue::Int(1));
         assert!(apply_params(&Config::default(), &p).is_err());
+        let fixed: BTreeSet<String> = ["model.hidden".to_string()].into();
+        let (narrow, removed) = without_fixed(&SearchSpace::paper(), &fixed).unwrap();
+        assert_eq!(removed, ["hidden"]);
+        assert!(narrow.get("hidden").is_none() && narrow.get("window").is_some());
+        let all: BTreeSet<String> =
+            ["model.hidden", "model.window", "train.lr", "train.kl_weight"].map(String::from).into();
+        assert!(without_fixed(&SearchSpace::paper(), &all).is_err());
     }
 
     #[test]

@@ -25,8 +25,9 @@ use std::thread;
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use thiserror::Error;
 
-/// The largest latent dimension served by a k-d tree; larger ones use the brute-force scan.
-pub const MAX_TREE_DIM: usize = 16;
+/// The largest latent dimension served by a k-d tree ([`crate::model::MAX_LATENT`]); larger ones
+/// use the brute-force scan.
+pub const MAX_TREE_DIM: usize = crate::model::MAX_LATENT;
 
 /// Below this many queries per thread a batch is not worth splitting.
 const MIN_QUERIES_PER_THREAD: usize = 1024;

@@ -20,6 +20,8 @@ pub mod fsutil;
 pub mod knn;
 pub mod metrics;
 pub mod model;
+pub mod names;
+pub mod progress;
 pub mod report;
 pub mod scaler;
 pub mod score;

@@ -11,6 +11,17 @@
 
 use serde::{Deserialize, Serialize};
 
+crate::string_enum!(
+    /// Which runs the per-channel standardisation is fitted on (paper section 5: `ts` / `ps`).
+    ScalerFit {
+        /// The runs the (final) model is trained on.
+        Train => "train",
+        /// The unlabelled pre-training runs (more data; keeps pre-trained weights meaningful
+        /// when fine-tuning).
+        Pretrain => "pretrain",
+    }
+);
+
 /// Errors of fitting or applying a scaler.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum ScalerError {

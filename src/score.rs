@@ -17,13 +17,25 @@
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-use crate::config::ScoreSection;
+crate::string_enum!(
+    /// Where the denominator `e_exp` of the error ratio comes from.
+    ExpectedError {
+        /// The KNN over the reference latents (the paper's full model, eq. 2).
+        Knn => "knn",
+        /// `e_exp = 1`: the score is the raw reconstruction error (checkup's own variant; the
+        /// paper always uses the KNN).
+        None => "none",
+        /// `e_exp[f]` = the reference runs' mean reconstruction error of channel `f`, the same
+        /// at every step: the KNN's limit as `k` grows to the whole reference set. Puts channels
+        /// that are reconstructed well and noisy channels on one scale without the KNN's
+        /// dependence on the latent neighbourhood.
+        Channel => "channel",
+    }
+);
 
 /// Bad parameters or inputs of [`score_run`].
 #[derive(Debug, Error, Clone, PartialEq)]
 pub enum ScoreError {
-    #[error("score parameter {name} must be {requirement}, got {got}")]
-    Param { name: &'static str, requirement: &'static str, got: String },
     #[error("score needs at least one channel, got F = 0")]
     ZeroChannels,
     #[error("score needs at least one time step, got an empty run")]
@@ -36,66 +48,29 @@ pub enum ScoreError {
     BadValue { which: &'static str, t: usize, f: usize, value: f32 },
 }
 
-/// The three constants of the score, validated on construction.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// The score's parameters: the `[score]` keys of `checkup.toml`, already checked.
+///
+/// Built by [`crate::config::Checked::score`], which checks every range once (the fraction in
+/// `(0, 1]`, at least one channel, a positive floor, `k >= 1`); the scoring code trusts them.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ScoreParams {
-    top_time_fraction: f64,
-    top_channels: usize,
-    error_floor: f64,
+    /// Fraction of time steps (highest ratios) averaged per channel (paper eq. 3: 50 %).
+    pub top_time_fraction: f64,
+    /// Channels (highest `s_f`) averaged into `s_sample` (paper eq. 4: 3).
+    pub top_channels: usize,
+    /// Lower clamp of `e_exp` before dividing.
+    pub error_floor: f64,
+    /// Where `e_exp` comes from.
+    pub expected_error: ExpectedError,
+    /// Neighbours averaged by the KNN (eq. 2) when `expected_error` is `Knn`.
+    pub k: usize,
 }
 
 impl ScoreParams {
-    /// `top_time_fraction` in `(0, 1]`, `top_channels >= 1`, `error_floor > 0` (all finite).
-    pub fn new(top_time_fraction: f64, top_channels: usize, error_floor: f64) -> Result<Self, ScoreError> {
-        if !(top_time_fraction > 0.0 && top_time_fraction <= 1.0) {
-            return Err(ScoreError::Param {
-                name: "top_time_fraction",
-                requirement: "in (0, 1]",
-                got: top_time_fraction.to_string(),
-            });
-        }
-        if top_channels == 0 {
-            return Err(ScoreError::Param { name: "top_channels", requirement: ">= 1", got: "0".into() });
-        }
-        if !(error_floor > 0.0 && error_floor.is_finite()) {
-            return Err(ScoreError::Param {
-                name: "error_floor",
-                requirement: "finite and > 0",
-                got: error_floor.to_string(),
-            });
-        }
-        Ok(ScoreParams { top_time_fraction, top_channels, error_floor })
-    }
-
-    /// The parameters of a `[score]` section.
-    pub fn from_config(s: &ScoreSection) -> Result<Self, ScoreError> {
-        ScoreParams::new(s.top_time_fraction, s.top_channels, s.error_floor)
-    }
-
-    pub fn top_time_fraction(&self) -> f64 {
-        self.top_time_fraction
-    }
-
-    pub fn top_channels(&self) -> usize {
-        self.top_channels
-    }
-
-    pub fn error_floor(&self) -> f64 {
-        self.error_floor
-    }
-
     /// `|T_top|` for a run of `t >= 1` steps: `max(1, round_half_even(fraction * t))`.
     pub fn n_top_time(&self, t: usize) -> usize {
         let n = (self.top_time_fraction * t as f64).round_ties_even() as usize;
         n.clamp(1, t.max(1))
-    }
-}
-
-impl Default for ScoreParams {
-    /// The paper's constants (50 %, 3 channels) with the default floor, as in `[score]`.
-    fn default() -> Self {
-        let s = ScoreSection::default();
-        ScoreParams { top_time_fraction: s.top_time_fraction, top_channels: s.top_channels, error_floor: s.error_floor }
     }
 }
 
@@ -178,7 +153,18 @@ mod tests {
     use super::*;
 
     fn params(frac: f64, top: usize, floor: f64) -> ScoreParams {
-        ScoreParams::new(frac, top, floor).unwrap()
+        ScoreParams { top_time_fraction: frac, top_channels: top, error_floor: floor, ..paper() }
+    }
+
+    /// The paper's constants (50 %, 3 channels) with the default floor.
+    fn paper() -> ScoreParams {
+        ScoreParams {
+            top_time_fraction: 0.5,
+            top_channels: 3,
+            error_floor: 1e-12,
+            expected_error: ExpectedError::Knn,
+            k: 100,
+        }
     }
 
     // T = 4, F = 3, row-major [t][f].
@@ -237,7 +223,7 @@ mod tests {
         assert_eq!(s.ratio, vec![2.0, 4.0]);
         assert_eq!(s.s_sample, 3.0);
         // With the default tiny floor a zero expected error gives a huge but finite ratio.
-        let s = score_run(&[1.0], Some(&[0.0]), 1, &ScoreParams::default()).unwrap();
+        let s = score_run(&[1.0], Some(&[0.0]), 1, &paper()).unwrap();
         assert_eq!(s.s_sample, 1e12);
     }
 
@@ -268,7 +254,7 @@ mod tests {
 
     #[test]
     fn bad_inputs_are_errors() {
-        let p = ScoreParams::default();
+        let p = paper();
         let e = score_run(&[1.0, f32::NAN, 0.0, 1.0], None, 2, &p).unwrap_err();
         assert!(matches!(e, ScoreError::BadValue { which: "e_rec", t: 0, f: 1, .. }));
         let e = score_run(&[1.0, 1.0], Some(&[1.0, f32::NAN]), 1, &p).unwrap_err();
@@ -279,22 +265,5 @@ mod tests {
         assert_eq!(score_run(&[1.0], None, 0, &p), Err(ScoreError::ZeroChannels));
         assert_eq!(score_run(&[1.0; 3], None, 2, &p), Err(ScoreError::RecShape { len: 3, f: 2 }));
         assert_eq!(score_run(&[1.0; 4], Some(&[1.0; 2]), 2, &p), Err(ScoreError::ExpShape { len: 2, expected: 4 }));
-    }
-
-    #[test]
-    fn params_are_validated() {
-        for (frac, top, floor) in [
-            (0.0, 3, 1e-12),
-            (1.5, 3, 1e-12),
-            (f64::NAN, 3, 1e-12),
-            (0.5, 0, 1e-12),
-            (0.5, 3, 0.0),
-            (0.5, 3, f64::INFINITY),
-        ] {
-            assert!(ScoreParams::new(frac, top, floor).is_err(), "{frac} {top} {floor}");
-        }
-        let p = ScoreParams::from_config(&ScoreSection::default()).unwrap();
-        assert_eq!(p, ScoreParams::default());
-        assert_eq!((p.top_time_fraction(), p.top_channels(), p.error_floor()), (0.5, 3, 1e-12));
     }
 }

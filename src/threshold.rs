@@ -19,11 +19,68 @@
 //!   next higher normal score. Needs at least one normal run; anomalous runs, if any, only enter
 //!   the reported F1.
 
-use serde::{Deserialize, Serialize};
+use std::fmt;
+use std::str::FromStr;
+
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
 use thiserror::Error;
 
-use crate::config::ThresholdRule;
 use crate::metrics::Confusion;
+
+/// How the decision threshold on `s_sample` is chosen from labelled scores.
+/// Written `"max_f1"` or `"fpr:<alpha>"` in the file.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ThresholdRule {
+    /// The cut that maximises F1 on the fit set (needs normal and anomalous runs).
+    MaxF1,
+    /// The lowest cut that keeps the false-positive rate on the normal runs at most `alpha`
+    /// (`0 <= alpha <= 1`); needs only normal runs.
+    Fpr(f64),
+}
+
+/// The false-positive rate of the fallback rule, used when `val` has no anomalous run so
+/// `max_f1` cannot be fitted: at most 5 % of the normal validation runs above the threshold.
+pub const FALLBACK_FPR: f64 = 0.05;
+
+impl fmt::Display for ThresholdRule {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            ThresholdRule::MaxF1 => f.write_str("max_f1"),
+            // `{}` of an f64 is the shortest text that parses back to the same value.
+            ThresholdRule::Fpr(a) => write!(f, "fpr:{a}"),
+        }
+    }
+}
+
+/// The accepted spellings of a [`ThresholdRule`], for error messages.
+pub const THRESHOLD_SPELLING: &str = "\"max_f1\" or \"fpr:<alpha>\" with 0 <= alpha <= 1";
+
+impl FromStr for ThresholdRule {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        if s == "max_f1" {
+            return Ok(ThresholdRule::MaxF1);
+        }
+        let alpha = s
+            .strip_prefix("fpr:")
+            .and_then(|a| a.trim().parse::<f64>().ok())
+            .ok_or_else(|| THRESHOLD_SPELLING.to_string())?;
+        if (0.0..=1.0).contains(&alpha) { Ok(ThresholdRule::Fpr(alpha)) } else { Err(THRESHOLD_SPELLING.to_string()) }
+    }
+}
+
+impl Serialize for ThresholdRule {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_str(self)
+    }
+}
+
+impl<'de> Deserialize<'de> for ThresholdRule {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let s = String::deserialize(d)?;
+        s.parse().map_err(|e: String| serde::de::Error::custom(format!("threshold must be {e}")))
+    }
+}
 
 /// A fitted threshold and how it did on the runs it was fitted on.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -54,6 +111,29 @@ pub enum ThresholdError {
     NoNormalRuns { alpha: f64 },
     #[error("threshold rule fpr:{0}: alpha must be in [0, 1]")]
     BadAlpha(f64),
+}
+
+/// Chooses a threshold on validation scores: by `rule`; when `rule` is `max_f1` and val has no
+/// anomalous run, by `fpr:`[`FALLBACK_FPR`] on its normal runs; without labelled runs, none.
+/// Returns the threshold (if any) and a note when a fallback was taken.
+pub fn choose_on_val(rule: &ThresholdRule, scores: &[f64], labels: &[bool]) -> (Option<Threshold>, Option<String>) {
+    if scores.is_empty() {
+        return (None, Some("no labelled val runs: no threshold, scores are given without a verdict".into()));
+    }
+    match choose_threshold(rule, scores, labels) {
+        Ok(t) => (Some(t), None),
+        Err(ThresholdError::NeedBothClasses { n_normal, .. }) if n_normal > 0 => {
+            let fallback = ThresholdRule::Fpr(FALLBACK_FPR);
+            let t = choose_threshold(&fallback, scores, labels).ok();
+            (
+                t,
+                Some(format!(
+                    "val has no anomalous run: threshold chosen by {fallback} on its {n_normal} normal runs instead of {rule}"
+                )),
+            )
+        }
+        Err(e) => (None, Some(format!("no threshold: {e}"))),
+    }
 }
 
 /// Fits a threshold to run `scores` with `labels` (`true` = anomalous) by `rule`.

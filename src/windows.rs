@@ -16,6 +16,17 @@ use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 
+crate::string_enum!(
+    /// How the GRU-VAE sees a run (paper section 5, "state management").
+    Mode {
+        /// Independent windows of `model.window` steps, the hidden state reset for each.
+        Stateless => "stateless",
+        /// The whole run in order, the hidden state carried across truncated-BPTT chunks of
+        /// `model.window` steps.
+        Stateful => "stateful",
+    }
+);
+
 /// One window: run index and first time step.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub struct WindowRef {

@@ -8,7 +8,7 @@ use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{stderr, stdout, strings, tiny_sets, write_dataset};
+use common::{stderr, stdout, strings, tiny_sets_except, write_dataset};
 
 /// `(number, state, value)` of every trial, read straight from the SQLite file so the test does
 /// not depend on the library's view of the study.
@@ -36,7 +36,7 @@ fn tune_args(data: &Path, study: &Path, trials: usize, seed: u64) -> Vec<String>
         &seed.to_string(),
         "-q",
     ]);
-    a.extend(tiny_sets());
+    a.extend(tiny_sets_except(&["model.window", "model.hidden"]));
     // Long enough per trial (tens of epochs) that the kill lands inside one.
     for s in ["train.max_epochs=30", "train.patience=30", "train.min_delta=0", "train.threads=1"] {
         a.push("--set".into());
@@ -157,7 +157,7 @@ fn experiment_rows(pretrain: bool) -> Vec<String> {
         "8",
         "-q",
     ]);
-    args.extend(tiny_sets());
+    args.extend(tiny_sets_except(&["model.window", "model.hidden"]));
     let o = common::checkup_s(&args);
     assert!(o.status.success(), "experiment failed: {}", stderr(&o));
     let csv = std::fs::read_to_string(out.join("results.csv")).unwrap();
@@ -187,4 +187,45 @@ fn experiment_runs_four_std_rows_without_pretrain_and_eight_with() {
     for strat in ["std", "pt", "ft"] {
         assert!(with.iter().any(|r| r.ends_with(&format!("_{strat}"))), "no {strat} row: {with:?}");
     }
+}
+
+#[test]
+fn a_key_fixed_by_set_is_not_searched_and_the_command_says_so() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = write_dataset(&tmp.path().join("ds"), false);
+    let study = tmp.path().join("study.sqlite");
+    let mut args = strings(&[
+        "tune",
+        "--data",
+        &data.display().to_string(),
+        "--study",
+        &study.display().to_string(),
+        "--trials",
+        "2",
+        "--window",
+        "4,6",
+        "-q",
+    ]);
+    // TINY fixes model.hidden=8 (and model.window, taken out here because --window searches it).
+    args.extend(tiny_sets_except(&["model.window"]));
+    let o = common::checkup_s(&args);
+    assert!(o.status.success(), "tune failed: {}", stderr(&o));
+    assert!(stderr(&o).contains("not searched (fixed by --set/--config): hidden"), "{}", stderr(&o));
+    let conn = rusqlite::Connection::open(&study).unwrap();
+    let names: Vec<String> = conn
+        .prepare("SELECT DISTINCT name FROM trial_params ORDER BY name")
+        .unwrap()
+        .query_map([], |r| r.get(0))
+        .unwrap()
+        .map(|r| r.unwrap())
+        .collect();
+    assert!(!names.contains(&"hidden".to_string()) && names.contains(&"window".to_string()), "{names:?}");
+    let best = std::fs::read_to_string(tmp.path().join("study.sqlite.best.toml")).unwrap();
+    assert!(best.contains("hidden = 8"), "{best}");
+    // Fixing and searching the same key is an error, not a silent choice.
+    let mut both = args.clone();
+    both.extend(strings(&["--hidden", "8,16"]));
+    let o = common::checkup_s(&both);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("model.hidden is fixed by --set/--config and searched by --hidden"), "{}", stderr(&o));
 }

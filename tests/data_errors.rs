@@ -263,7 +263,11 @@ fn dataset_reports_all_bad_files_at_once() {
         "path,split,label\nruns/ok.csv,train,normal\nruns/nan.csv,val,normal\nruns/short.csv,val,anomalous\n\
          runs/rate.csv,test,normal\nruns/nochan.csv,test,normal\nruns/missing.csv,test,normal\n",
     );
-    let err = Dataset::load(d.path(), &LoadOptions { min_len: Some(10), ..Default::default() }).unwrap_err();
+    let err = Dataset::load(
+        d.path(),
+        &LoadOptions { read: ReadOptions { min_len: Some(10), ..Default::default() }, ..Default::default() },
+    )
+    .unwrap_err();
     let msg = err.to_string();
     match &err {
         DatasetError::BadRuns { errors, .. } => assert_eq!(errors.len(), 5, "{msg}"),

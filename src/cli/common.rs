@@ -3,12 +3,15 @@
 use std::cell::RefCell;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::{Duration, Instant};
+use std::time::Duration;
+
+use std::collections::BTreeSet;
+use std::ops::ControlFlow;
 
 use anyhow::{Context, Result};
-use checkup::config::Config;
-use checkup::detector::FitObserver;
-use checkup::train::{EpochRecord, TrainObserver};
+use checkup::config::{Checked, Config, override_key};
+use checkup::progress::{Event, Phase, Sink, Stop};
+use checkup::train::EpochRecord;
 use indicatif::{ProgressBar, ProgressStyle};
 
 /// `--config FILE` and repeated `--set section.key=value`.
@@ -23,13 +26,33 @@ pub struct ConfigArgs {
 }
 
 impl ConfigArgs {
-    pub fn load(&self) -> Result<Config> {
+    pub fn load(&self) -> Result<Checked> {
         Ok(Config::from_sources(self.config.as_deref(), &self.set)?)
     }
 
-    /// Whether a `--set` names `key` (`section.key`), so a command's own choice must yield.
+    /// The keys (`section.key`) the user set, by `--config` file or `--set`: a command's own
+    /// choice for them must yield, and the tuner does not search them.
+    pub fn fixed_keys(&self) -> Result<BTreeSet<String>> {
+        let mut keys = BTreeSet::new();
+        if let Some(path) = &self.config {
+            let text =
+                std::fs::read_to_string(path).with_context(|| format!("cannot read config {}", path.display()))?;
+            let table: toml::Table = text.parse().with_context(|| format!("{}: invalid TOML", path.display()))?;
+            for (section, v) in &table {
+                if let Some(t) = v.as_table() {
+                    keys.extend(t.keys().map(|k| format!("{section}.{k}")));
+                }
+            }
+        }
+        for s in &self.set {
+            keys.insert(override_key(s)?);
+        }
+        Ok(keys)
+    }
+
+    /// Whether the user set `key` (`section.key`), so a command's own choice must yield.
     pub fn sets(&self, key: &str) -> bool {
-        self.set.iter().any(|s| s.starts_with(key))
+        self.set.iter().any(|s| override_key(s).is_ok_and(|k| k == key))
     }
 }
 
@@ -61,50 +84,25 @@ pub fn bar(len: u64, template: &str) -> ProgressBar {
 }
 
 /// Shows training and fitting progress on stderr: a bar per epoch (batches), a line per epoch
-/// with its losses and throughput, a bar per inference phase, and notes.
-#[derive(Default)]
+/// with its losses and throughput, a bar per inference phase, notes, experiment stages and trial
+/// lines; and stops the work at the next event after Ctrl-C.
 pub struct Progress {
     pb: RefCell<Option<ProgressBar>>,
-    epoch_start: RefCell<Option<Instant>>,
     phase: RefCell<String>,
     pub quiet: bool,
+    cancel: &'static AtomicBool,
 }
 
 impl Progress {
     pub fn new(quiet: bool) -> Self {
-        Progress { quiet, ..Default::default() }
+        Progress { pb: RefCell::new(None), phase: RefCell::new(String::new()), quiet, cancel: cancel_flag() }
     }
     fn finish(&self) {
         if let Some(pb) = self.pb.borrow_mut().take() {
             pb.finish_and_clear();
         }
     }
-}
-
-impl TrainObserver for Progress {
-    fn epoch_start(&self, epoch: usize, batches: usize) {
-        self.finish();
-        if self.quiet {
-            return;
-        }
-        let pb = bar(batches as u64, "{prefix} [{bar:30}] {pos}/{len} batches {msg} ({elapsed}, eta {eta})");
-        pb.set_prefix(format!("{} epoch {epoch}", self.phase.borrow()));
-        *self.pb.borrow_mut() = Some(pb);
-        *self.epoch_start.borrow_mut() = Some(Instant::now());
-    }
-    fn batch(&self, done: usize, loss: f64) {
-        if let Some(pb) = self.pb.borrow().as_ref() {
-            pb.set_position(done as u64);
-            if done.is_multiple_of(8) {
-                pb.set_message(format!("loss {loss:.4}"));
-            }
-        }
-    }
-    fn epoch_end(&self, r: &EpochRecord, improved: bool) {
-        self.finish();
-        if self.quiet {
-            return;
-        }
+    fn epoch_line(&self, r: &EpochRecord, improved: bool) {
         let hold = r
             .holdout_loss
             .map(|h| format!("  hold-out {h:.4}{}", if improved { " *" } else { "" }))
@@ -122,33 +120,77 @@ impl TrainObserver for Progress {
     }
 }
 
-impl FitObserver for Progress {
-    fn phase(&self, name: &str, runs: usize) {
-        self.finish();
-        *self.phase.borrow_mut() = name.to_string();
-        if self.quiet {
-            return;
-        }
-        match name {
-            "reference" | "threshold" => {
-                let what = if name == "reference" { "KNN reference set" } else { "val scores for the threshold" };
-                let pb = bar(runs as u64, "{prefix} [{bar:30}] {pos}/{len} runs ({elapsed}, eta {eta})");
-                pb.set_prefix(what.to_string());
-                *self.pb.borrow_mut() = Some(pb);
+impl Sink for Progress {
+    fn event(&self, e: &Event<'_>) -> ControlFlow<Stop> {
+        match *e {
+            Event::Phase { phase, runs } => {
+                self.finish();
+                *self.phase.borrow_mut() = phase.to_string();
+                if !self.quiet {
+                    match phase {
+                        Phase::Reference | Phase::Threshold => {
+                            let what = if phase == Phase::Reference {
+                                "KNN reference set"
+                            } else {
+                                "val scores for the threshold"
+                            };
+                            let pb = bar(runs as u64, "{prefix} [{bar:30}] {pos}/{len} runs ({elapsed}, eta {eta})");
+                            pb.set_prefix(what.to_string());
+                            *self.pb.borrow_mut() = Some(pb);
+                        }
+                        _ => eprintln!("{phase}: {runs} runs"),
+                    }
+                }
             }
-            _ => eprintln!("{name}: {runs} runs"),
-        }
-    }
-    fn note(&self, message: &str) {
-        self.finish();
-        eprintln!("note: {message}");
-    }
-    fn run_done(&self, done: usize, total: usize) {
-        if let Some(pb) = self.pb.borrow().as_ref() {
-            pb.set_position(done as u64);
-            if done == total {
-                pb.finish_and_clear();
+            Event::Note(m) => {
+                self.finish();
+                eprintln!("note: {m}");
             }
+            Event::RunDone { done, total } => {
+                if let Some(pb) = self.pb.borrow().as_ref() {
+                    pb.set_position(done as u64);
+                    if done == total {
+                        pb.finish_and_clear();
+                    }
+                }
+            }
+            Event::EpochStart { epoch, batches } => {
+                self.finish();
+                if !self.quiet {
+                    let pb =
+                        bar(batches as u64, "{prefix} [{bar:30}] {pos}/{len} batches {msg} ({elapsed}, eta {eta})");
+                    pb.set_prefix(format!("{} epoch {epoch}", self.phase.borrow()));
+                    *self.pb.borrow_mut() = Some(pb);
+                }
+            }
+            Event::Batch { done, loss } => {
+                if let Some(pb) = self.pb.borrow().as_ref() {
+                    pb.set_position(done as u64);
+                    if done.is_multiple_of(8) {
+                        pb.set_message(format!("loss {loss:.4}"));
+                    }
+                }
+            }
+            Event::EpochEnd { record, improved, .. } => {
+                self.finish();
+                if !self.quiet {
+                    self.epoch_line(record, improved);
+                }
+            }
+            Event::Stage(m) => {
+                self.finish();
+                eprintln!("== {m}");
+            }
+            Event::TrialStart { study, trial } => {
+                let p: Vec<String> = trial.params.iter().map(|(k, v)| format!("{k}={v}")).collect();
+                eprintln!("{study} trial #{} starts: {}", trial.number, p.join(" "));
+            }
+            Event::TrialEnd { study, trial } => println!("{study} {}", trial.summary_line()),
+        }
+        if self.cancel.load(Ordering::Relaxed) {
+            ControlFlow::Break(Stop::Interrupted)
+        } else {
+            ControlFlow::Continue(())
         }
     }
 }

@@ -36,7 +36,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     eprintln!("1/4 simulating the small preset into {}", data.display());
     let s = super::simulate::simulate(Preset::Small, a.seed, &data, false)?;
     eprintln!("    {} runs", s.runs);
-    let mut cfg: Config = a.cfg.load()?;
+    let mut cfg: Config = a.cfg.load()?.into_inner();
     if !a.cfg.sets("train.seed") {
         cfg.train.seed = a.seed;
     }
@@ -54,9 +54,9 @@ pub fn run(a: Args) -> Result<ExitCode> {
         "2/4 training the default detector ({} {}, window {}, hidden {})",
         cfg.model.mode, cfg.train.strategy, cfg.model.window, cfg.model.hidden
     );
+    let cfg = cfg.check()?;
     let ds = Dataset::load(&data, &LoadOptions::default())?;
-    let progress = Progress::new(false);
-    let (det, _) = Detector::fit(&ds, &cfg, &progress, common::cancel_flag())?;
+    let (det, _) = Detector::fit(&ds, &cfg, &Progress::new(false))?;
     let model = a.out.join("model.checkup");
     det.save(&model)?;
     let curve = report::build::training_curve(&det.bundle.header.phases);

@@ -5,9 +5,9 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::{Result, bail};
-use checkup::config::{Config, ExpectedError};
+use checkup::config::ExpectedError;
 use checkup::dataset::{Dataset, LoadOptions, Split};
-use checkup::detector::{Detector, threshold_on_val};
+use checkup::detector::Detector;
 use checkup::evaluate::{self, Evaluation};
 use checkup::report;
 
@@ -15,7 +15,8 @@ use super::common;
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug)]
 pub enum Baseline {
-    /// Per-channel mean/std/min/max features, mean distance to the 5 nearest train+knn runs.
+    /// Per-channel mean/std/min/max features, mean distance to the 5 nearest train+knn runs
+    /// (`evaluate::BASELINE_K`).
     StatsKnn,
 }
 
@@ -56,7 +57,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
                 bail!("--knn, --no-knn and --set apply to a model, not to --baseline");
             }
             let ds = Dataset::load(&a.data, &LoadOptions::default())?;
-            let (e, note) = evaluate::stats_knn(&ds, 5, &checkup::config::ThresholdRule::MaxF1)?;
+            let (e, note) = evaluate::stats_knn(&ds, evaluate::BASELINE_K, &checkup::config::ThresholdRule::MaxF1)?;
             if let Some(n) = note {
                 eprintln!("note: {n}");
             }
@@ -96,30 +97,19 @@ fn evaluate_model(path: &std::path::Path, a: &Args) -> Result<Evaluation> {
     if a.knn {
         sets.push("score.expected_error=knn".into());
     }
-    if let Some(bad) = sets.iter().find(|s| !s.trim_start().starts_with("score.")) {
-        bail!("--set {bad}: only [score] keys can change at evaluate time (retrain for the others)");
-    }
     let changed = !sets.is_empty();
     if changed {
-        let mut cfg: Config = det.config().clone();
-        cfg.apply_overrides(&sets)?;
-        det.set_score_section(cfg.score)?;
-        if det.config().score.expected_error == ExpectedError::None {
+        det.set_score_overrides(&sets)?;
+        if det.score_params().expected_error == ExpectedError::None {
             eprintln!("note: scoring without the KNN (e_exp = 1)");
         }
     }
     let ds = det.load_dataset(&a.data, Some(vec![Split::Val, Split::Test]))?;
     let pb = common::bar(ds.runs.len() as u64, "scoring [{bar:30}] {pos}/{len} runs ({elapsed}, eta {eta})");
-    let runs = det.score_dataset(&ds, &[Split::Val, Split::Test], &|d, _| pb.set_position(d as u64))?;
+    let (eval, notes) = det.evaluate(&ds, changed, &|d, _| pb.set_position(d as u64))?;
     pb.finish_and_clear();
-    if changed {
-        let val: Vec<_> = runs.iter().filter(|r| r.split == Split::Val).cloned().collect();
-        let (t, note) = threshold_on_val(&det.config().score.threshold, &val);
-        if let Some(n) = note {
-            eprintln!("note: {n}");
-        }
-        eprintln!("note: [score] changed: threshold re-chosen on val");
-        det.set_threshold(t);
+    for n in notes {
+        eprintln!("note: {n}");
     }
-    Ok(evaluate::evaluate_scores(runs, det.threshold().map(|t| t.value)))
+    Ok(eval)
 }

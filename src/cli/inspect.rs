@@ -26,7 +26,10 @@ pub fn run(a: Args) -> Result<ExitCode> {
     if a.path.is_dir() {
         let ds = Dataset::load(
             &a.path,
-            &LoadOptions { channels: a.channels, sample_rate_hz: a.sample_rate, min_len: a.window, splits: None },
+            &LoadOptions {
+                read: ReadOptions { channels: a.channels, sample_rate_hz: a.sample_rate, min_len: a.window },
+                splits: None,
+            },
         )?;
         print!("{}", describe_dataset(&ds));
     } else {
@@ -55,7 +58,7 @@ fn describe_dataset(ds: &Dataset) -> String {
         "split", "normal", "anomalous", "unknown", "total"
     );
     let mut totals = [0usize; 4];
-    for split in Split::ALL {
+    for &split in Split::ALL {
         let idx = ds.indices(split);
         if idx.is_empty() {
             continue;

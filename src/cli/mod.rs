@@ -3,7 +3,7 @@
 
 use std::process::ExitCode;
 
-use clap::{Parser, Subcommand};
+use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
 
 mod bench;
 mod common;
@@ -56,8 +56,23 @@ enum Command {
     Bench(bench::Args),
 }
 
+/// The configuration keys, listed under every subcommand that takes `--set` (`--help`), derived
+/// from their declarations.
+fn with_keys_help(mut cmd: clap::Command) -> clap::Command {
+    let keys =
+        format!("Configuration keys (--set section.key=value; defaults shown):\n{}", checkup::config::keys_help());
+    for name in ["train", "tune", "experiment", "demo"] {
+        cmd = cmd.mut_subcommand(name, |c| c.after_long_help(keys.clone()));
+    }
+    cmd
+}
+
 pub fn main() -> ExitCode {
-    let cli = Cli::parse();
+    let matches = with_keys_help(Cli::command()).get_matches();
+    let cli = match Cli::from_arg_matches(&matches) {
+        Ok(c) => c,
+        Err(e) => e.exit(),
+    };
     init_logging(cli.verbose);
     let result = match cli.command {
         Command::Inspect(a) => inspect::run(a),

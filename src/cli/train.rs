@@ -30,16 +30,8 @@ pub struct Args {
 
 pub fn run(a: Args) -> Result<ExitCode> {
     let cfg = a.cfg.load()?;
-    let opts = LoadOptions {
-        channels: (!cfg.data.channels.is_empty()).then(|| cfg.data.channels.clone()),
-        sample_rate_hz: cfg.data.sample_rate_hz,
-        min_len: None,
-        splits: None,
-    };
-    let ds = Dataset::load(&a.data, &opts)?;
-    let progress = Progress::new(a.quiet);
-    let cancel = common::cancel_flag();
-    let (det, _notes) = Detector::fit(&ds, &cfg, &progress, cancel)?;
+    let ds = Dataset::load(&a.data, &LoadOptions { read: cfg.read_options(), splits: None })?;
+    let (det, _report) = Detector::fit(&ds, &cfg, &Progress::new(a.quiet))?;
     det.save(&a.out)?;
     let h = &det.bundle.header;
     let curve = report::build::training_curve(&h.phases);

@@ -5,9 +5,8 @@ use std::process::ExitCode;
 
 use anyhow::{Result, bail};
 use checkup::dataset::{Dataset, LoadOptions};
-use checkup::detector::FitObserver;
-use checkup::experiment::{self, TuneObserver, apply_params};
-use checkup::tune::{Direction, MedianPruner, Study, TpeSettings, Trial};
+use checkup::experiment::{self, DEFAULT_MAX_FAILURES, TuneBudget, apply_params};
+use checkup::tune::{Direction, MedianPruner, SearchSpace, Study, TpeSettings};
 
 use super::common::{self, ConfigArgs, Progress};
 
@@ -29,9 +28,28 @@ pub struct SpaceArgs {
 }
 
 impl SpaceArgs {
-    pub fn space(&self) -> Result<checkup::tune::SearchSpace> {
+    /// The space to search: the paper's, narrowed by these flags, without the keys the user
+    /// fixed with `--set` or `--config` (said on stderr).
+    pub fn space(&self, cfg: &ConfigArgs) -> Result<SearchSpace> {
+        let fixed_keys = cfg.fixed_keys()?;
+        for (flag, given, key) in [
+            ("--window", self.window.is_some(), "model.window"),
+            ("--hidden", self.hidden.is_some(), "model.hidden"),
+            ("--kl-weight", self.kl_weight.is_some(), "train.kl_weight"),
+            ("--lr", self.lr.is_some(), "train.lr"),
+        ] {
+            if given && fixed_keys.contains(key) {
+                bail!("{key} is fixed by --set/--config and searched by {flag}: give one of them");
+            }
+        }
         let pair = |v: &Option<Vec<f64>>| v.as_ref().map(|v| (v[0], v[1]));
-        Ok(experiment::space(self.window.as_deref(), self.hidden.as_deref(), pair(&self.kl_weight), pair(&self.lr))?)
+        let full =
+            experiment::space(self.window.as_deref(), self.hidden.as_deref(), pair(&self.kl_weight), pair(&self.lr))?;
+        let (space, fixed) = experiment::without_fixed(&full, &fixed_keys)?;
+        if !fixed.is_empty() {
+            eprintln!("not searched (fixed by --set/--config): {}", fixed.join(", "));
+        }
+        Ok(space)
     }
 }
 
@@ -62,27 +80,17 @@ pub struct Args {
     #[arg(long)]
     pub out_config: Option<PathBuf>,
     /// Stop after this many failed trials.
-    #[arg(long, default_value_t = 5)]
+    #[arg(long, default_value_t = DEFAULT_MAX_FAILURES)]
     pub max_failures: usize,
+    /// Also write every trial as CSV (one row per trial, one column per parameter) to this file.
+    #[arg(long, value_name = "FILE")]
+    pub csv: Option<PathBuf>,
+    /// Before tuning, mark FAILED every RUNNING trial whose heartbeat (beaten once per epoch) is
+    /// older than this many seconds: the cure for trials of a worker on another machine that died.
+    #[arg(long, value_name = "SECONDS")]
+    pub fail_stale: Option<u64>,
     #[arg(long, short)]
     pub quiet: bool,
-}
-
-pub struct TuneProgress {
-    pub fit: Progress,
-}
-
-impl TuneObserver for TuneProgress {
-    fn trial_start(&self, study: &str, t: &Trial) {
-        let p: Vec<String> = t.params.iter().map(|(k, v)| format!("{k}={v}")).collect();
-        eprintln!("{study} trial #{} starts: {}", t.number, p.join(" "));
-    }
-    fn trial_end(&self, study: &str, t: &Trial) {
-        println!("{study} {}", t.summary_line());
-    }
-    fn fit(&self) -> &dyn FitObserver {
-        &self.fit
-    }
 }
 
 pub fn run(a: Args) -> Result<ExitCode> {
@@ -90,15 +98,8 @@ pub fn run(a: Args) -> Result<ExitCode> {
     if a.trials == 0 {
         bail!("--trials must be at least 1");
     }
-    let space = a.space.space()?;
-    let ds = Dataset::load(
-        &a.data,
-        &LoadOptions {
-            channels: (!base.data.channels.is_empty()).then(|| base.data.channels.clone()),
-            sample_rate_hz: base.data.sample_rate_hz,
-            ..Default::default()
-        },
-    )?;
+    let space = a.space.space(&a.cfg)?;
+    let ds = Dataset::load(&a.data, &LoadOptions { read: base.read_options(), splits: None })?;
     let seed = a.seed.unwrap_or(base.train.seed);
     let study = Study::open(&a.study, &a.name, &space, Direction::Maximize, TpeSettings::with_seed(seed))?;
     let c = study.counts()?;
@@ -112,10 +113,19 @@ pub fn run(a: Args) -> Result<ExitCode> {
             c.running
         );
     }
-    let obs = TuneProgress { fit: Progress::new(a.quiet) };
-    let pruner = a.prune.then(MedianPruner::default);
-    let best =
-        experiment::tune(&ds, &base, &study, a.trials, pruner.as_ref(), a.max_failures, &obs, common::cancel_flag())?;
+    if let Some(secs) = a.fail_stale {
+        let failed = study.fail_stale(std::time::Duration::from_secs(secs))?;
+        if !failed.is_empty() {
+            eprintln!("marked FAILED (no heartbeat for {secs} s): trials {failed:?}");
+        }
+    }
+    let budget =
+        TuneBudget { trials: a.trials, max_failures: a.max_failures, pruner: a.prune.then(MedianPruner::default) };
+    let best = experiment::tune(&ds, &base, &study, &budget, &Progress::new(a.quiet))?;
+    if let Some(path) = &a.csv {
+        study.export_csv(path)?;
+        println!("trials written to {}", path.display());
+    }
     let c = study.counts()?;
     println!("study `{}`: {} finished ({} pruned), {} failed", a.name, c.finished(), c.pruned, c.failed);
     match best {

@@ -55,20 +55,29 @@ pub enum ModelError {
     Io { path: String, source: std::io::Error },
 }
 
+/// The largest channel count a model accepts.
+pub const MAX_FEATURES: usize = 4096;
+/// The largest GRU hidden size a model accepts (the paper searches 128..512).
+pub const MAX_HIDDEN: usize = 4096;
+/// The largest latent dimension (paper: 3); the KNN serves up to this many with a k-d tree.
+pub const MAX_LATENT: usize = 16;
+/// The deepest GRU stack a model accepts.
+pub const MAX_LAYERS: usize = 8;
+
 impl GruVaeConfig {
+    /// The shape rule of a model, the one place it is written: `1..=MAX_*` for every size. Checked
+    /// when a model is built or read from a bundle (a configuration reaches here already checked,
+    /// by the same limits, in [`crate::config`]).
     pub fn validate(&self) -> Result<(), ModelError> {
-        let bad = |m: String| Err(ModelError::Shape(m));
-        if self.features == 0 {
-            return bad("features must be at least 1".into());
-        }
-        if self.hidden == 0 || self.hidden > 8192 {
-            return bad(format!("hidden must be in 1..=8192, got {}", self.hidden));
-        }
-        if self.latent == 0 || self.latent > 64 {
-            return bad(format!("latent must be in 1..=64, got {}", self.latent));
-        }
-        if self.layers == 0 || self.layers > 8 {
-            return bad(format!("layers must be in 1..=8, got {}", self.layers));
+        for (name, v, max) in [
+            ("features", self.features, MAX_FEATURES),
+            ("hidden", self.hidden, MAX_HIDDEN),
+            ("latent", self.latent, MAX_LATENT),
+            ("layers", self.layers, MAX_LAYERS),
+        ] {
+            if !(1..=max).contains(&v) {
+                return Err(ModelError::Shape(format!("{name} must be in 1..={max}, got {v}")));
+            }
         }
         Ok(())
     }

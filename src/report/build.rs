@@ -4,7 +4,7 @@
 use super::types::{ChannelScore, ChannelTrace, EpochRecord, RunReport, ScoredRun, TrainingCurve};
 use crate::bundle::TrainingPhase;
 use crate::data::Run;
-use crate::detector::{self, Detector, RunAnalysis};
+use crate::detector::{Detector, RunAnalysis};
 
 /// Subsystem and unit of a channel, where checkup knows them (the simulator's channel table);
 /// other data sets' channels have none.
@@ -66,7 +66,7 @@ pub fn run_report(det: &Detector, model_name: &str, run: &Run, a: &RunAnalysis) 
 }
 
 /// Scored dataset runs as the evaluation report draws them.
-pub fn scored_runs(runs: &[detector::ScoredRun]) -> Vec<ScoredRun> {
+pub fn scored_runs(runs: &[crate::evaluate::ScoredRun]) -> Vec<ScoredRun> {
     runs.iter()
         .map(|r| ScoredRun { name: r.name.clone(), group: r.group.clone(), anomalous: r.anomalous, score: r.score })
         .collect()

@@ -3,71 +3,37 @@
 //! reproducible description of a dataset.
 
 use super::SimError;
-use std::fmt;
-use std::str::FromStr;
 
-macro_rules! named_enum {
-    ($(#[$m:meta])* $name:ident { $($(#[$vm:meta])* $var:ident = $s:literal),* $(,)? }) => {
-        $(#[$m])*
-        #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
-        pub enum $name { $($(#[$vm])* $var),* }
-        impl $name {
-            /// Every variant, in declaration order.
-            pub const ALL: &'static [$name] = &[$($name::$var),*];
-            /// The name used in manifests.
-            pub fn as_str(self) -> &'static str { match self { $($name::$var => $s),* } }
-        }
-        impl fmt::Display for $name {
-            fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result { f.write_str(self.as_str()) }
-        }
-        impl FromStr for $name {
-            type Err = SimError;
-            fn from_str(s: &str) -> Result<Self, SimError> {
-                match s { $($s => Ok($name::$var),)* _ => Err(SimError::InvalidSpec {
-                    field: stringify!($name),
-                    reason: format!("unknown value {s:?}; expected one of {}", [$($s),*].join(", ")),
-                }) }
-            }
-        }
-    };
-}
+pub use crate::dataset::{Label, Split};
 
-named_enum!(
-    /// Which part of the protocol a run belongs to.
-    Split { Pretrain = "pretrain", Train = "train", Knn = "knn", Val = "val", Test = "test" }
-);
-named_enum!(
-    /// Ground-truth label as the manifest gives it (`unknown` for pre-training runs).
-    Label { Normal = "normal", Anomalous = "anomalous", Unknown = "unknown" }
-);
-named_enum!(
+crate::string_enum!(
     /// Road surface state: sets the friction coefficient (and wind, brake pad friction).
-    Weather { Dry = "dry", Wet = "wet", Rain = "rain" }
+    Weather { Dry => "dry", Wet => "wet", Rain => "rain" }
 );
-named_enum!(
+crate::string_enum!(
     /// Time of year: sets the ambient temperature, which moves battery resistance, tire stiffness,
     /// rolling resistance and air density.
-    Season { Winter = "winter", Spring = "spring", Summer = "summer", Autumn = "autumn" }
+    Season { Winter => "winter", Spring => "spring", Summer => "summer", Autumn => "autumn" }
 );
-named_enum!(
+crate::string_enum!(
     /// A wheel position.
-    Corner { Fl = "fl", Fr = "fr", Rl = "rl", Rr = "rr" }
+    Corner { Fl => "fl", Fr => "fr", Rl => "rl", Rr => "rr" }
 );
-named_enum!(
+crate::string_enum!(
     /// The six defect classes of the paper.
     DefectKind {
         /// Play in the steering linkage; severity = play in mm (paper: 0.8, severe 1.6).
-        Steering = "steering",
+        Steering => "steering",
         /// Unevenly worn tire; severity = radius eccentricity in mm.
-        Tire = "tire",
+        Tire => "tire",
         /// Insufficient damper pressure; severity = fraction of pressure lost (0..1).
-        Damper = "damper",
+        Damper => "damper",
         /// Rear wheel-speed sensor drift; severity = gain drift at the end of the run in %.
-        RearWss = "rear_wss",
+        RearWss => "rear_wss",
         /// Loose front wheel-speed sensor; severity = looseness (0..1).
-        FrontWss = "front_wss",
+        FrontWss => "front_wss",
         /// Short circuit in one battery cell; severity = fraction of the cell's voltage lost (0..1).
-        Battery = "battery",
+        Battery => "battery",
     }
 );
 
@@ -298,8 +264,8 @@ mod tests {
         for s in Split::ALL {
             assert_eq!(s.to_string().parse::<Split>().unwrap(), *s);
         }
-        let e = "snow".parse::<Weather>().unwrap_err().to_string();
-        assert!(e.contains("snow") && e.contains("rain"), "{e}");
+        let e = "snow".parse::<Weather>().unwrap_err();
+        assert!(e.contains("\"rain\""), "{e}");
     }
 
     #[test]

@@ -14,12 +14,12 @@
 //! * **Determinism.** The window order, the subset drawn under `max_windows_per_epoch` and the
 //!   reparameterisation noise all come from ChaCha8 streams keyed by `(seed, epoch)`, and the
 //!   engine's row split is fixed by the thread count: same seed, data and threads, same bytes.
-//! * **Interruption.** A caller-owned flag is checked after every batch; when set, training ends
-//!   with the best weights so far and `interrupted = true`.
+//! * **Stopping.** The [`Sink`] hears every epoch start, batch and epoch end; when it answers
+//!   `Break`, training ends there with the best weights so far and `stopped = Some(reason)`.
 
 pub mod adam;
 
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::ops::ControlFlow;
 use std::time::Instant;
 
 use rand::SeedableRng;
@@ -28,13 +28,37 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
-use crate::config::{Config, Mode};
 use crate::model::GruVae;
 use crate::model::vae::{Engine, Norm};
-use crate::windows::{self, LaneSchedule, WindowRef};
+pub use crate::progress::EpochRecord;
+use crate::progress::{Event, Sink, Stop};
+use crate::windows::{self, LaneSchedule, Mode, WindowRef};
 use adam::Adam;
 
-/// Everything the training loop needs, validated on construction.
+// Salts of the random streams derived from `train.seed`, one per use, so the streams are
+// independent of each other (changing one changes no other, and none changes the model's bytes
+// for a given seed).
+/// Which runs are held out (`"holdout"` in ASCII).
+const SALT_HOLDOUT: u64 = 0x0068_6f6c_646f_7574;
+/// Which hold-out windows are kept when they exceed the cap.
+const SALT_HOLDOUT_WINDOWS: u64 = 0x5eed;
+/// The reparameterisation noise of each epoch.
+const SALT_NOISE: u64 = 0xe95;
+
+crate::string_enum!(
+    /// Which data the model is trained on (paper section 5, "training strategy").
+    Strategy {
+        /// Standard: only the labelled normal runs.
+        Std => "std",
+        /// Pre-training only: only the unlabelled runs.
+        Pt => "pt",
+        /// Pre-training on unlabelled runs, then fine-tuning on the labelled normal runs.
+        Ft => "ft",
+    }
+);
+
+/// Everything the training loop needs; built from a checked configuration
+/// ([`crate::config::Checked::train_options`]), whose ranges it trusts.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TrainOptions {
     pub mode: Mode,
@@ -57,80 +81,12 @@ pub struct TrainOptions {
 /// Invalid training input.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum TrainError {
-    #[error("invalid training option: {0}")]
-    Option(String),
     #[error("no training windows: every run is shorter than the window of {window} steps")]
     NoWindows { window: usize },
     #[error("training run {run} has {found} values, not a multiple of {features} channels")]
     Shape { run: usize, found: usize, features: usize },
     #[error("training diverged at epoch {epoch}: the loss is not finite (try a lower train.lr)")]
     Diverged { epoch: usize },
-}
-
-impl TrainOptions {
-    pub fn from_config(c: &Config) -> Result<Self, TrainError> {
-        let t = &c.train;
-        TrainOptions {
-            mode: c.model.mode,
-            window: c.model.window,
-            hop: c.model.hop,
-            batch: t.batch,
-            lr: t.lr,
-            kl_weight: t.kl_weight,
-            max_epochs: t.max_epochs,
-            patience: t.patience,
-            min_delta: t.min_delta,
-            holdout_fraction: t.holdout_fraction,
-            max_windows_per_epoch: (t.max_windows_per_epoch > 0).then_some(t.max_windows_per_epoch),
-            seed: t.seed,
-            threads: t.threads,
-        }
-        .validated()
-    }
-
-    pub fn validated(self) -> Result<Self, TrainError> {
-        let bad = |m: String| Err(TrainError::Option(m));
-        if self.window == 0 {
-            return bad("window must be at least 1".into());
-        }
-        if self.hop == 0 {
-            return bad("hop must be at least 1".into());
-        }
-        if self.batch == 0 {
-            return bad("batch must be at least 1".into());
-        }
-        if !(self.lr > 0.0 && self.lr.is_finite()) {
-            return bad(format!("lr must be > 0, got {}", self.lr));
-        }
-        if !(self.kl_weight >= 0.0 && self.kl_weight.is_finite()) {
-            return bad(format!("kl_weight must be >= 0, got {}", self.kl_weight));
-        }
-        if self.patience == 0 {
-            return bad("patience must be at least 1".into());
-        }
-        if !(0.0..1.0).contains(&self.holdout_fraction) {
-            return bad(format!("holdout_fraction must be in [0, 1), got {}", self.holdout_fraction));
-        }
-        if self.min_delta.is_nan() || self.min_delta < 0.0 {
-            return bad(format!("min_delta must be >= 0, got {}", self.min_delta));
-        }
-        Ok(self)
-    }
-}
-
-/// One epoch's figures.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct EpochRecord {
-    /// 1-based.
-    pub epoch: usize,
-    /// Mean over the epoch's batches of `mse + beta * kl`.
-    pub train_loss: f64,
-    pub train_recon: f64,
-    pub train_kl: f64,
-    /// Hold-out loss (`z = mu`); `None` without a hold-out.
-    pub holdout_loss: Option<f64>,
-    pub windows: usize,
-    pub seconds: f64,
 }
 
 /// What [`train`] returns.
@@ -142,30 +98,11 @@ pub struct TrainOutcome {
     /// 1-based epoch whose weights were kept (0: none finished).
     pub best_epoch: usize,
     pub stopped_early: bool,
-    pub interrupted: bool,
-    /// Stopped because [`TrainObserver::keep_going`] said so.
-    pub stopped_by_observer: bool,
+    /// Why the sink stopped training before its end, if it did (the best weights are kept).
+    pub stopped: Option<Stop>,
     /// Indices (into the runs passed in) used for early stopping.
     pub holdout_runs: Vec<usize>,
 }
-
-/// Progress callbacks; every method has a no-op default.
-pub trait TrainObserver {
-    /// An epoch starts; it will run `batches` batches.
-    fn epoch_start(&self, _epoch: usize, _batches: usize) {}
-    /// A batch finished with this loss.
-    fn batch(&self, _done: usize, _loss: f64) {}
-    fn epoch_end(&self, _record: &EpochRecord, _improved: bool) {}
-    /// Called after every epoch with the current weights; returning `false` stops training
-    /// (e.g. a pruner judging the trial hopeless). The best weights so far are kept.
-    fn keep_going(&self, _model: &GruVae, _record: &EpochRecord) -> bool {
-        true
-    }
-}
-
-/// An observer that ignores everything.
-pub struct Silent;
-impl TrainObserver for Silent {}
 
 /// Which runs are held out for early stopping: `round(fraction * n)`, at least 1 when `n >= 2`
 /// and `fraction > 0`, never all of them.
@@ -175,7 +112,7 @@ pub fn holdout_split(n: usize, fraction: f64, seed: u64) -> (Vec<usize>, Vec<usi
         return (idx, Vec::new());
     }
     let k = ((fraction * n as f64).round() as usize).clamp(1, n - 1);
-    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x0068_6f6c_646f_7574);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ SALT_HOLDOUT);
     idx.shuffle(&mut rng);
     let mut hold = idx.split_off(n - k);
     idx.sort_unstable();
@@ -194,8 +131,7 @@ pub fn train(
     mut model: GruVae,
     runs: &[&[f32]],
     opts: &TrainOptions,
-    observer: &dyn TrainObserver,
-    cancel: &AtomicBool,
+    sink: &dyn Sink,
 ) -> Result<TrainOutcome, TrainError> {
     let f = model.config.features;
     for (i, r) in runs.iter().enumerate() {
@@ -223,7 +159,7 @@ pub fn train(
         }
         let cap = opts.max_windows_per_epoch.map(|c| (c / 4).max(4096)).unwrap_or(usize::MAX);
         if w.len() > cap {
-            w = windows::epoch_order(&w, opts.seed ^ 0x5eed, 0, Some(cap));
+            w = windows::epoch_order(&w, opts.seed ^ SALT_HOLDOUT_WINDOWS, 0, Some(cap));
         }
         w
     };
@@ -231,16 +167,15 @@ pub fn train(
     let mut best = (f64::INFINITY, 0usize, model.params.clone());
     let mut since_best = 0;
     let mut stopped_early = false;
-    let mut interrupted = false;
-    let mut stopped_by_observer = false;
+    let mut stopped = None;
     for epoch in 1..=opts.max_epochs {
         let t0 = Instant::now();
         let stats = match opts.mode {
-            Mode::Stateless => ctx.stateless_epoch(&mut model, &mut eng, &mut adam, &fit, epoch, observer, cancel),
-            Mode::Stateful => ctx.stateful_epoch(&mut model, &mut eng, &mut adam, &fit, epoch, observer, cancel),
+            Mode::Stateless => ctx.stateless_epoch(&mut model, &mut eng, &mut adam, &fit, epoch, sink),
+            Mode::Stateful => ctx.stateful_epoch(&mut model, &mut eng, &mut adam, &fit, epoch, sink),
         };
         if stats.batches == 0 {
-            interrupted = true;
+            stopped = stats.stopped.or(Some(Stop::Interrupted));
             break;
         }
         let train_loss = stats.loss / stats.batches as f64;
@@ -272,15 +207,10 @@ pub fn train(
         } else {
             since_best += 1;
         }
-        observer.epoch_end(&rec, improved);
-        let go_on = observer.keep_going(&model, &rec);
+        let judged = sink.event(&Event::EpochEnd { record: &rec, improved, model: &model });
         history.push(rec);
-        if stats.cancelled {
-            interrupted = true;
-            break;
-        }
-        if !go_on {
-            stopped_by_observer = true;
+        if let Some(stop) = stats.stopped.or(judged.break_value()) {
+            stopped = Some(stop);
             break;
         }
         if since_best >= opts.patience {
@@ -291,15 +221,7 @@ pub fn train(
     if best.1 > 0 {
         model.params = best.2;
     }
-    Ok(TrainOutcome {
-        model,
-        history,
-        best_epoch: best.1,
-        stopped_early,
-        interrupted,
-        stopped_by_observer,
-        holdout_runs: hold,
-    })
+    Ok(TrainOutcome { model, history, best_epoch: best.1, stopped_early, stopped, holdout_runs: hold })
 }
 
 struct EpochStats {
@@ -308,7 +230,8 @@ struct EpochStats {
     kl: f64,
     batches: usize,
     windows: usize,
-    cancelled: bool,
+    /// The sink stopped the epoch after a batch.
+    stopped: Option<Stop>,
 }
 
 struct Ctx<'a> {
@@ -329,24 +252,22 @@ impl Ctx<'_> {
         adam: &mut Adam,
         fit: &[usize],
         epoch: usize,
-        obs: &dyn TrainObserver,
-        cancel: &AtomicBool,
+        sink: &dyn Sink,
     ) -> EpochStats {
         let o = self.opts;
         let sub: Vec<usize> = fit.iter().map(|&r| self.lens[r]).collect();
         let all = windows::stateless_windows(&sub, o.window, o.hop);
         let order = windows::epoch_order(&all, o.seed, epoch as u64, o.max_windows_per_epoch);
         let fit_runs: Vec<&[f32]> = fit.iter().map(|&r| self.runs[r]).collect();
-        let mut rng = windows::epoch_rng(o.seed ^ 0xe95, epoch as u64);
+        let mut rng = windows::epoch_rng(o.seed ^ SALT_NOISE, epoch as u64);
         let n_batches = order.len().div_ceil(o.batch);
-        obs.epoch_start(epoch, n_batches);
         let l = model.config.latent;
-        let mut st = EpochStats { loss: 0.0, recon: 0.0, kl: 0.0, batches: 0, windows: 0, cancelled: false };
+        let mut st = EpochStats { loss: 0.0, recon: 0.0, kl: 0.0, batches: 0, windows: 0, stopped: None };
+        if let ControlFlow::Break(stop) = sink.event(&Event::EpochStart { epoch, batches: n_batches }) {
+            st.stopped = Some(stop);
+            return st;
+        }
         for chunk in order.chunks(o.batch) {
-            if cancel.load(Ordering::Relaxed) {
-                st.cancelled = true;
-                break;
-            }
             let b = chunk.len();
             windows::fill_batch(&fit_runs, self.f, o.window, chunk, &mut self.batch_buf);
             normals(&mut rng, &mut self.eps, b * o.window * l);
@@ -359,7 +280,10 @@ impl Ctx<'_> {
             st.kl += norm.kl(&r.sums);
             st.batches += 1;
             st.windows += b;
-            obs.batch(st.batches, loss);
+            if let ControlFlow::Break(stop) = sink.event(&Event::Batch { done: st.batches, loss }) {
+                st.stopped = Some(stop);
+                break;
+            }
         }
         st
     }
@@ -390,22 +314,20 @@ impl Ctx<'_> {
         adam: &mut Adam,
         fit: &[usize],
         epoch: usize,
-        obs: &dyn TrainObserver,
-        cancel: &AtomicBool,
+        sink: &dyn Sink,
     ) -> EpochStats {
         let o = self.opts;
         let mut order = fit.to_vec();
         order.shuffle(&mut windows::epoch_rng(o.seed, epoch as u64));
         let sched = LaneSchedule::new(&order, self.lens, o.window, o.batch);
-        let mut rng = windows::epoch_rng(o.seed ^ 0xe95, epoch as u64);
-        obs.epoch_start(epoch, sched.steps().len());
-        let mut st = EpochStats { loss: 0.0, recon: 0.0, kl: 0.0, batches: 0, windows: 0, cancelled: false };
+        let mut rng = windows::epoch_rng(o.seed ^ SALT_NOISE, epoch as u64);
+        let mut st = EpochStats { loss: 0.0, recon: 0.0, kl: 0.0, batches: 0, windows: 0, stopped: None };
+        if let ControlFlow::Break(stop) = sink.event(&Event::EpochStart { epoch, batches: sched.steps().len() }) {
+            st.stopped = Some(stop);
+            return st;
+        }
         let mut carry = LaneCarry::new(model, o.batch);
         for row in sched.steps() {
-            if cancel.load(Ordering::Relaxed) {
-                st.cancelled = true;
-                break;
-            }
             let (b, h0) = carry.gather(row, self.runs, self.f, o.window, &mut self.batch_buf);
             normals(&mut rng, &mut self.eps, b * o.window * model.config.latent);
             let r = eng.step(model, &self.batch_buf, b, o.window, Some(&self.eps), Some(&h0), o.kl_weight, true);
@@ -418,7 +340,10 @@ impl Ctx<'_> {
             st.kl += norm.kl(&r.sums);
             st.batches += 1;
             st.windows += b;
-            obs.batch(st.batches, loss);
+            if let ControlFlow::Break(stop) = sink.event(&Event::Batch { done: st.batches, loss }) {
+                st.stopped = Some(stop);
+                break;
+            }
         }
         st
     }
@@ -560,15 +485,14 @@ mod tests {
         let runs: Vec<&[f32]> = d.iter().map(|r| r.as_slice()).collect();
         for mode in [Mode::Stateless, Mode::Stateful] {
             let o = opts(mode);
-            let a = train(model(), &runs, &o, &Silent, &AtomicBool::new(false)).unwrap();
+            let a = train(model(), &runs, &o, &()).unwrap();
             let first = a.history[0].train_loss;
             let last = a.history.last().unwrap().train_loss;
             assert!(last < 0.7 * first, "{mode:?}: loss {first} -> {last}");
             assert_eq!(a.holdout_runs.len(), 1);
-            let b = train(model(), &runs, &o, &Silent, &AtomicBool::new(false)).unwrap();
+            let b = train(model(), &runs, &o, &()).unwrap();
             assert_eq!(a.model.params, b.model.params, "{mode:?}: same seed, same bytes");
-            let c = train(model(), &runs, &TrainOptions { seed: 4, ..o.clone() }, &Silent, &AtomicBool::new(false))
-                .unwrap();
+            let c = train(model(), &runs, &TrainOptions { seed: 4, ..o.clone() }, &()).unwrap();
             assert_ne!(a.model.params, c.model.params);
         }
     }
@@ -579,7 +503,7 @@ mod tests {
         let runs: Vec<&[f32]> = d.iter().map(|r| r.as_slice()).collect();
         // A learning rate high enough that the hold-out loss stops improving early.
         let o = TrainOptions { lr: 0.05, max_epochs: 40, patience: 2, ..opts(Mode::Stateless) };
-        let out = train(model(), &runs, &o, &Silent, &AtomicBool::new(false)).unwrap();
+        let out = train(model(), &runs, &o, &()).unwrap();
         assert!(
             out.stopped_early,
             "expected early stop in 40 epochs: {:?}",
@@ -603,18 +527,30 @@ mod tests {
     fn cancellation_keeps_best_so_far() {
         let d = data();
         let runs: Vec<&[f32]> = d.iter().map(|r| r.as_slice()).collect();
-        let out = train(model(), &runs, &opts(Mode::Stateless), &Silent, &AtomicBool::new(true)).unwrap();
-        assert!(out.interrupted);
+        let flag = std::sync::atomic::AtomicBool::new(true);
+        let out = train(model(), &runs, &opts(Mode::Stateless), &crate::progress::Cancel(&flag)).unwrap();
+        assert_eq!(out.stopped, Some(Stop::Interrupted));
         assert!(out.history.is_empty());
         assert_eq!(out.model.params, model().params);
+        // A sink that stops at the end of epoch 2 (as a pruner does) keeps two epochs.
+        struct PruneAt2;
+        impl Sink for PruneAt2 {
+            fn event(&self, e: &Event<'_>) -> ControlFlow<Stop> {
+                match e {
+                    Event::EpochEnd { record, .. } if record.epoch == 2 => ControlFlow::Break(Stop::Pruned),
+                    _ => ControlFlow::Continue(()),
+                }
+            }
+        }
+        let out = train(model(), &runs, &opts(Mode::Stateless), &PruneAt2).unwrap();
+        assert_eq!((out.stopped, out.history.len()), (Some(Stop::Pruned), 2));
     }
 
     #[test]
     fn errors() {
         let short = vec![0f32; 2 * 5];
         let runs: Vec<&[f32]> = vec![&short];
-        let e = train(model(), &runs, &opts(Mode::Stateless), &Silent, &AtomicBool::new(false)).unwrap_err();
+        let e = train(model(), &runs, &opts(Mode::Stateless), &()).unwrap_err();
         assert_eq!(e, TrainError::NoWindows { window: 8 });
-        assert!(TrainOptions { lr: -1.0, ..opts(Mode::Stateless) }.validated().is_err());
     }
 }

@@ -22,7 +22,7 @@
 //!     let p = &trial.params;
 //!     let auroc = train(p.get_i64("window").unwrap(), p.get_f64("lr").unwrap())?;
 //!     Ok::<_, String>(Outcome::Complete { value: auroc, attrs: serde_json::json!({}) })
-//! })?;
+//! }, &mut |t| println!("{}", t.summary_line()))?;
 //! println!("{}", study.best()?.unwrap().summary_line());
 //! # Ok::<(), checkup::tune::StudyError>(())
 //! ```

@@ -178,6 +178,9 @@ pub enum Outcome {
     Complete { value: f64, attrs: Value },
     /// Stopped early, typically after [`Study::should_prune`] said so.
     Pruned,
+    /// The user interrupted it: the trial is marked FAILED with this message and
+    /// [`Study::optimize`] returns (a rerun resumes the study).
+    Interrupted(String),
 }
 
 /// The trials one [`Study::optimize`] call ran, by how they ended.
@@ -186,6 +189,8 @@ pub struct OptimizeSummary {
     pub complete: usize,
     pub pruned: usize,
     pub failed: usize,
+    /// The loop ended because a trial was interrupted.
+    pub interrupted: bool,
 }
 
 /// An open study. One per thread: it holds its own SQLite connection; any number of `Study`
@@ -573,21 +578,6 @@ impl Study {
         })
     }
 
-    /// Merges `attrs` (a JSON object) into a trial's attributes, in any state: e.g. the epoch
-    /// count so far, or a note added after the fact.
-    pub fn set_attrs(&self, number: u64, attrs: Value) -> Result<()> {
-        self.write(|s, tx| {
-            let (_, _, old) = s.state_of(tx, number)?;
-            let merged = Self::merge_attrs(number, old, attrs)?;
-            tx.execute(
-                "UPDATE trials SET attrs = ?3 WHERE study_id = ?1 AND number = ?2",
-                params![s.study_id, sql_num(number), merged],
-            )
-            .at(&s.path)?;
-            Ok(())
-        })
-    }
-
     /// Marks FAILED every RUNNING trial (any host) whose heartbeat is older than `older_than`:
     /// the manual cure for trials of a worker on another machine that died. Returns their
     /// numbers.
@@ -802,46 +792,66 @@ impl Study {
     }
 
     /// Runs trials until the study has `max_trials` trials COMPLETE, PRUNED or RUNNING (see
-    /// the module docs): asks, calls `objective(study, trial)`, and records its outcome; an
-    /// `Err` marks the trial FAILED with the error's message and the loop goes on, up to
-    /// `max_failures` failures in this call ([`StudyError::TooManyFailures`] after that).
+    /// the module docs): asks, calls `objective(study, trial)`, records its outcome and calls
+    /// `ended` with the trial in its final state. An `Err` marks the trial FAILED with the
+    /// error's message and the loop goes on, up to `max_failures` failures in this call
+    /// ([`StudyError::TooManyFailures`] after that); [`Outcome::Interrupted`] marks it FAILED and
+    /// ends the loop. The one optimisation loop of checkup (`checkup tune` and `experiment`).
     ///
     /// The objective may call [`Study::report`], [`Study::should_prune`] and
-    /// [`Study::set_attrs`] on the study it is given, and returns [`Outcome::Pruned`] to prune;
+    /// [`Study::heartbeat`] on the study it is given, and returns [`Outcome::Pruned`] to prune;
     /// it must not end the trial itself.
-    pub fn optimize<F, E>(&self, max_trials: usize, max_failures: usize, mut objective: F) -> Result<OptimizeSummary>
+    pub fn optimize<F, E>(
+        &self,
+        max_trials: usize,
+        max_failures: usize,
+        mut objective: F,
+        ended: &mut dyn FnMut(&Trial),
+    ) -> Result<OptimizeSummary>
     where
         F: FnMut(&Study, &Trial) -> Result<Outcome, E>,
         E: Display,
     {
         let mut sum = OptimizeSummary::default();
         while let Some(trial) = self.ask(Some(max_trials))? {
+            let mut failed = None;
             match objective(self, &trial) {
-                Ok(Outcome::Complete { value, attrs }) => {
-                    match self.tell(trial.number, value, attrs)? {
-                        TrialState::Complete => sum.complete += 1,
-                        _ => sum.failed += 1,
-                    }
-                    tracing::info!("{}", self.trial(trial.number)?.summary_line());
-                }
+                Ok(Outcome::Complete { value, attrs }) => match self.tell(trial.number, value, attrs)? {
+                    TrialState::Complete => sum.complete += 1,
+                    _ => sum.failed += 1,
+                },
                 Ok(Outcome::Pruned) => {
                     self.prune(trial.number)?;
                     sum.pruned += 1;
+                }
+                Ok(Outcome::Interrupted(msg)) => {
+                    self.fail(trial.number, &msg)?;
+                    sum.failed += 1;
+                    sum.interrupted = true;
                 }
                 Err(e) => {
                     let msg = e.to_string();
                     self.fail(trial.number, &msg)?;
                     sum.failed += 1;
                     tracing::warn!(study = %self.name, trial = trial.number, "trial failed: {msg}");
-                    if sum.failed > max_failures {
-                        return Err(StudyError::TooManyFailures {
-                            name: self.name.clone(),
-                            failures: sum.failed,
-                            limit: max_failures,
-                            last: msg,
-                        });
-                    }
+                    failed = Some(msg);
                 }
+            }
+            let t = self.trial(trial.number)?;
+            tracing::info!("{}", t.summary_line());
+            ended(&t);
+            if sum.interrupted {
+                break;
+            }
+            if let Some(last) = failed
+                && sum.failed > max_failures
+            {
+                return Err(StudyError::TooManyFailures {
+                    name: self.name.clone(),
+                    failures: sum.failed,
+                    limit: max_failures,
+                    last,
+                });
             }
         }
         Ok(sum)
@@ -877,11 +887,6 @@ impl Study {
             csv.flush()
         })
         .map_err(io_err)
-    }
-
-    /// The one-line summaries of every trial, in number order.
-    pub fn summary_lines(&self) -> Result<Vec<String>> {
-        Ok(self.trials()?.iter().map(Trial::summary_line).collect())
     }
 
     pub fn path(&self) -> &Path {
@@ -1091,10 +1096,6 @@ mod tests {
         assert!(matches!(s.report(a.number, 3, 0.1), Err(StudyError::NotRunning { .. })));
         assert!(matches!(s.fail(a.number, "x"), Err(StudyError::NotRunning { .. })));
         assert!(matches!(s.tell(42, 0.1, Value::Null), Err(StudyError::UnknownTrial { number: 42, .. })));
-        // Attributes may be added after the end, but must be an object.
-        s.set_attrs(a.number, json!({"note": "baseline"})).unwrap();
-        assert!(matches!(s.set_attrs(a.number, json!([1])), Err(StudyError::AttrsNotObject { .. })));
-        assert_eq!(s.trial(a.number).unwrap().attrs, json!({"note": "baseline"}));
 
         let b = s.ask(None).unwrap().unwrap();
         assert_eq!(s.tell(b.number, f64::NAN, Value::Null).unwrap(), TrialState::Failed);
@@ -1249,18 +1250,26 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let s = open(&dir.path().join("s.db"));
         let mut calls = 0;
+        let mut ended = Vec::new();
         let sum = s
-            .optimize(6, 3, |study, trial| {
-                calls += 1;
-                study.report(trial.number, 0, 0.1).unwrap();
-                match calls {
-                    2 | 4 => Err(format!("crash {calls}")),
-                    3 => Ok(Outcome::Pruned),
-                    _ => Ok(Outcome::Complete { value: objective(&trial.params), attrs: json!({"call": calls}) }),
-                }
-            })
+            .optimize(
+                6,
+                3,
+                |study, trial| {
+                    calls += 1;
+                    study.report(trial.number, 0, 0.1).unwrap();
+                    match calls {
+                        2 | 4 => Err(format!("crash {calls}")),
+                        3 => Ok(Outcome::Pruned),
+                        _ => Ok(Outcome::Complete { value: objective(&trial.params), attrs: json!({"call": calls}) }),
+                    }
+                },
+                &mut |t| ended.push((t.number, t.state)),
+            )
             .unwrap();
-        assert_eq!(sum, OptimizeSummary { complete: 5, pruned: 1, failed: 2 });
+        assert_eq!(sum, OptimizeSummary { complete: 5, pruned: 1, failed: 2, interrupted: false });
+        assert_eq!(ended.len(), 8, "every trial is reported once, in its final state");
+        assert_eq!(ended[2], (2, TrialState::Pruned));
         assert_eq!(s.counts().unwrap().finished(), 6);
         assert_eq!(s.trial(1).unwrap().message.as_deref(), Some("crash 2"));
 
@@ -1272,10 +1281,21 @@ mod tests {
             TpeSettings::default(),
         )
         .unwrap();
-        let e = s2.optimize(10, 2, |_, _| Err::<Outcome, _>("always")).unwrap_err();
+        let e = s2.optimize(10, 2, |_, _| Err::<Outcome, _>("always"), &mut |_| {}).unwrap_err();
         assert!(matches!(e, StudyError::TooManyFailures { failures: 3, limit: 2, .. }), "{e}");
         assert_eq!(s2.counts().unwrap().failed, 3);
         assert_eq!(s2.counts().unwrap().running, 0);
+        // An interrupted trial is FAILED with its message and ends the loop at once.
+        let sum = s2
+            .optimize(
+                10,
+                5,
+                |_, _| Ok::<_, String>(Outcome::Interrupted("interrupted by the user".into())),
+                &mut |_| {},
+            )
+            .unwrap();
+        assert_eq!((sum.failed, sum.interrupted), (1, true));
+        assert_eq!(s2.trials().unwrap().last().unwrap().message.as_deref(), Some("interrupted by the user"));
     }
 
     #[test]
@@ -1292,7 +1312,7 @@ mod tests {
         s.fail(failed.number, "a, \"quoted\" message").unwrap();
         assert_eq!(s.best().unwrap().unwrap().number, 1, "earliest of the tied best");
 
-        let lines = s.summary_lines().unwrap();
+        let lines: Vec<String> = s.trials().unwrap().iter().map(Trial::summary_line).collect();
         assert_eq!(lines.len(), 5);
         assert!(lines[1].starts_with("#1 COMPLETE value=0.100000 hidden="), "{}", lines[1]);
         assert!(lines[4].contains("FAILED") && lines[4].contains("quoted"));

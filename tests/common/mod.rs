@@ -22,7 +22,15 @@ pub fn strings(args: &[&str]) -> Vec<String> {
 }
 
 pub fn tiny_sets() -> Vec<String> {
-    TINY.iter().flat_map(|s| ["--set".to_string(), s.to_string()]).collect()
+    tiny_sets_except(&[])
+}
+
+/// [`tiny_sets`] without the keys named (e.g. the ones a tuning test searches).
+pub fn tiny_sets_except(keys: &[&str]) -> Vec<String> {
+    TINY.iter()
+        .filter(|s| !keys.iter().any(|k| s.starts_with(&format!("{k}="))))
+        .flat_map(|s| ["--set".to_string(), s.to_string()])
+        .collect()
 }
 
 /// One run: smooth signals; `anomalous` adds a high-frequency burst to channel `a` after t = 8 s.
