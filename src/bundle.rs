@@ -72,6 +72,10 @@ pub struct BundleHeader {
     pub threshold: Option<Threshold>,
     pub phases: Vec<TrainingPhase>,
     pub provenance: Provenance,
+    /// The reference runs' channel scores for the calibrated score (`score.calibration`);
+    /// absent in bundles written before it existed, which then score uncalibrated.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub calibration: Option<crate::calibration::ReferenceScores>,
 }
 
 /// A whole model bundle in memory.
@@ -246,6 +250,10 @@ mod tests {
                 reference_split: "knn".into(),
                 threads: 2,
             },
+            calibration: crate::calibration::ReferenceScores::new(
+                vec!["r0".into(), "r1".into()],
+                &[vec![0.5, 1.0, 2.0], vec![0.25, 3.0, 1e-3]],
+            ),
         };
         Bundle { header, model, reference }
     }

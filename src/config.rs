@@ -38,6 +38,7 @@ use toml::Value;
 use crate::fsutil::write_bytes_atomic;
 use crate::model::{GruVaeConfig, MAX_HIDDEN, MAX_LATENT, MAX_LAYERS};
 
+pub use crate::calibration::Calibration;
 pub use crate::scaler::ScalerFit;
 pub use crate::score::{ExpectedError, ScoreParams};
 pub use crate::threshold::ThresholdRule;
@@ -200,7 +201,7 @@ macro_rules! spelled_setting {
         }
     )+};
 }
-spelled_setting!(Mode, Strategy, ScalerFit, ExpectedError, ThresholdRule);
+spelled_setting!(Mode, Strategy, ScalerFit, ExpectedError, ThresholdRule, Calibration);
 
 /// A non-negative integer of the field's type.
 fn count<T: TryFrom<i64>>(v: &Value) -> Result<T, Problem> {
@@ -458,6 +459,10 @@ settings! {
         expected_error: ExpectedError = ExpectedError::None,
         /// Lower clamp of the expected error before dividing, > 0.
         error_floor: f64 = 1e-12; check positive(),
+        /// "reference": rank channels by |ln s_f - its median over the reference runs (knn split +
+        /// hold-out training runs)|, so a channel that goes quiet counts and each channel is
+        /// measured against its own normal level; "none": the paper's raw s_f (README, "Detection quality").
+        calibration: Calibration = Calibration::Reference,
     }
 }
 

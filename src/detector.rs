@@ -19,6 +19,7 @@ use std::path::Path;
 use std::time::Instant;
 
 use crate::bundle::{Bundle, BundleHeader, Provenance, TrainingPhase, sha256_hex};
+use crate::calibration::{Calibration, ReferenceScores};
 use crate::config::{Checked, Config};
 use crate::data::{DataError, ReadOptions, Run, read_run};
 use crate::dataset::{Dataset, DatasetError, LoadOptions, Split};
@@ -79,6 +80,7 @@ pub struct Detector {
     pub bundle: Bundle,
     /// The `[score]` parameters of the bundle's (checked) configuration.
     params: ScoreParams,
+    calibration: Calibration,
 }
 
 /// The analysis of one run: scores and the pieces a report draws.
@@ -150,7 +152,18 @@ impl Detector {
     /// Wraps a bundle; its embedded configuration is checked exactly like a configuration file.
     pub fn from_bundle(bundle: Bundle) -> Result<Detector, DetectorError> {
         let checked = bundle.header.config.clone().check()?;
-        Ok(Detector { params: checked.score_params(), bundle })
+        if let Some(r) = &bundle.header.calibration
+            && (r.channels() != bundle.header.channels.len() || r.s_f.len() != r.runs.len() * r.channels())
+        {
+            return Err(DetectorError::Invalid(format!(
+                "the calibration has {} channels and {} values for {} runs; the model has {} channels",
+                r.channels(),
+                r.s_f.len(),
+                r.runs.len(),
+                bundle.header.channels.len()
+            )));
+        }
+        Ok(Detector { params: checked.score_params(), calibration: checked.score.calibration, bundle })
     }
 
     pub fn load(path: &Path) -> Result<Detector, DetectorError> {
@@ -186,6 +199,7 @@ impl Detector {
         }
         let checked = self.config().clone().with_overrides(sets)?;
         self.params = checked.score_params();
+        self.calibration = checked.score.calibration;
         self.bundle.header.config = checked.into_inner();
         Ok(())
     }
@@ -226,8 +240,20 @@ impl Detector {
         self.threshold().map(|t| s_sample > t.value)
     }
 
-    /// Analyses one run's `[T, F]` values (physical units, the model's channel order).
+    /// Analyses one run's `[T, F]` values (physical units, the model's channel order), with the
+    /// calibrated score where `score.calibration` asks for it and the bundle has the reference.
     pub fn analyze_values(&self, values: &[f32]) -> Result<RunAnalysis, DetectorError> {
+        let mut a = self.analyze_raw(values)?;
+        if self.calibration == Calibration::Reference
+            && let Some(r) = &self.bundle.header.calibration
+        {
+            a.score = r.calibrate(a.score, self.params.top_channels);
+        }
+        Ok(a)
+    }
+
+    /// [`Detector::analyze_values`] with the paper's uncalibrated score (eq. 4 on raw `s_f`).
+    pub fn analyze_raw(&self, values: &[f32]) -> Result<RunAnalysis, DetectorError> {
         let h = &self.bundle.header;
         let f = h.channels.len();
         let x = h.scaler.transform(values)?;
@@ -281,16 +307,20 @@ impl Detector {
     }
 
     /// Scores `ds`'s val and test runs and evaluates them at the model's threshold; with
-    /// `rechoose_threshold` (after [`Detector::set_score_overrides`]) the threshold is first chosen
-    /// again on val by the configured rule. Returns the evaluation and notes on fallbacks taken.
+    /// `rechoose_threshold` (after [`Detector::set_score_overrides`]) the calibration is rebuilt
+    /// from `ds`'s reference runs (so `ds` must hold its knn and train splits) and the threshold
+    /// chosen again on val by the configured rule. Returns the evaluation and notes on fallbacks taken.
     pub fn evaluate(
         &mut self,
         ds: &Dataset,
         rechoose_threshold: bool,
         progress: &dyn Fn(usize, usize),
     ) -> Result<(Evaluation, Vec<String>), DetectorError> {
-        let runs = self.score_dataset(ds, &[Split::Val, Split::Test], progress)?;
         let mut notes = Vec::new();
+        if rechoose_threshold && self.calibration == Calibration::Reference {
+            notes.extend(self.calibrate(ds)?);
+        }
+        let runs = self.score_dataset(ds, &[Split::Val, Split::Test], progress)?;
         if rechoose_threshold {
             let val: Vec<ScoredRun> = runs.iter().filter(|r| r.split == Split::Val).cloned().collect();
             let (s, l) = labelled(&val);
@@ -301,6 +331,32 @@ impl Detector {
         }
         let thr = self.threshold().map(|t| t.value);
         Ok((evaluate_scores(runs, thr), notes))
+    }
+
+    /// Rebuilds the calibration ([`crate::calibration`]) from `ds`'s reference runs: the `knn`
+    /// split and the training runs held out for early stopping (the same runs training held out:
+    /// same seed, fraction and window). Returns a note when there are none (scores then stay
+    /// uncalibrated).
+    pub fn calibrate(&mut self, ds: &Dataset) -> Result<Option<String>, DetectorError> {
+        let mut idx = ds.indices(Split::Knn);
+        idx.extend(holdout_runs(ds, self.config()));
+        let mut names = Vec::with_capacity(idx.len());
+        let mut rows = Vec::with_capacity(idx.len());
+        for &i in &idx {
+            let a = self.analyze_raw(&ds.runs[i].values).map_err(|err| match err {
+                DetectorError::Invalid(m) => {
+                    DetectorError::Invalid(format!("{}: {m}", ds.manifest.run_path(&ds.entries[i]).display()))
+                }
+                other => other,
+            })?;
+            names.push(ds.entries[i].name());
+            rows.push(a.score.s_f);
+        }
+        self.bundle.header.calibration = ReferenceScores::new(names, &rows);
+        Ok(self.bundle.header.calibration.is_none().then(|| {
+            "no knn runs and no hold-out training runs: the score is not calibrated (score.calibration has no effect)"
+                .to_string()
+        }))
     }
 
     /// Fits a detector on a dataset with `config` (see the module docs for each stage). The sink
@@ -435,10 +491,14 @@ impl Detector {
                     reference_split: ref_split.to_string(),
                     threads: config.train.threads,
                 },
+                calibration: None,
             },
             model,
             reference,
         })?;
+        if let Some(n) = det.calibrate(ds)? {
+            note(n);
+        }
         let mut val = Vec::new();
         if ds.has_split(Split::Val) {
             let _ = sink.event(&Event::Phase { phase: Phase::Threshold, runs: ds.indices(Split::Val).len() });
@@ -456,6 +516,15 @@ impl Detector {
         }
         Ok((det, val, notes))
     }
+}
+
+/// The `train` runs that training holds out for early stopping ([`train::holdout_split`] over the
+/// runs at least one window long, in manifest order), as dataset indices.
+pub fn holdout_runs(ds: &Dataset, config: &Config) -> Vec<usize> {
+    let usable: Vec<usize> =
+        ds.indices(Split::Train).into_iter().filter(|&i| ds.runs[i].len() >= config.model.window).collect();
+    let (_, hold) = train::holdout_split(usable.len(), config.train.holdout_fraction, config.train.seed);
+    hold.into_iter().map(|k| usable[k]).collect()
 }
 
 fn need(ds: &Dataset, split: Split, why: &str) -> Result<(), DetectorError> {

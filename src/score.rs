@@ -81,9 +81,13 @@ pub struct RunScore {
     pub s_sample: f64,
     /// Channel scores `s_f`, `[F]`.
     pub s_f: Vec<f64>,
-    /// The channels averaged into `s_sample`, highest `s_f` first (ties: lower index first);
-    /// `min(top_channels, F)` of them.
+    /// The channels averaged into `s_sample`, highest score first (ties: lower index first);
+    /// `min(top_channels, F)` of them. Ranked by `evidence` when the score is calibrated.
     pub top_channels: Vec<usize>,
+    /// Calibrated channel evidence `z_f` `[F]` ([`crate::calibration`]); when present,
+    /// `s_sample` is the mean of its `top_channels` largest values instead of `s_f`'s.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub evidence: Option<Vec<f64>>,
     /// Error ratios `r[t,f]`, `[T, F]` row-major.
     pub ratio: Vec<f32>,
 }
@@ -133,12 +137,24 @@ pub fn score_run(e_rec: &[f32], e_exp: Option<&[f32]>, f: usize, params: &ScoreP
         })
         .collect();
 
-    let mut order: Vec<usize> = (0..f).collect();
-    order.sort_by(|&a, &b| s_f[b].total_cmp(&s_f[a]).then(a.cmp(&b)));
-    order.truncate(params.top_channels.min(f));
-    let s_sample = order.iter().map(|&c| s_f[c]).sum::<f64>() / order.len() as f64;
+    let (s_sample, order) = top_mean(&s_f, params.top_channels);
+    Ok(RunScore {
+        s_sample,
+        s_f,
+        top_channels: order,
+        evidence: None,
+        ratio: ratio64.iter().map(|&r| r as f32).collect(),
+    })
+}
 
-    Ok(RunScore { s_sample, s_f, top_channels: order, ratio: ratio64.iter().map(|&r| r as f32).collect() })
+/// The mean of the `n` largest `values` (of all, when there are fewer) and their indices,
+/// highest first (ties: lower index first): eq. 4's reduction over channels.
+pub fn top_mean(values: &[f64], n: usize) -> (f64, Vec<usize>) {
+    let mut order: Vec<usize> = (0..values.len()).collect();
+    order.sort_by(|&a, &b| values[b].total_cmp(&values[a]).then(a.cmp(&b)));
+    order.truncate(n.min(values.len()));
+    let mean = order.iter().map(|&c| values[c]).sum::<f64>() / order.len().max(1) as f64;
+    (mean, order)
 }
 
 fn check_values(which: &'static str, v: &[f32], f: usize) -> Result<(), ScoreError> {

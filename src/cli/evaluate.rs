@@ -104,7 +104,10 @@ fn evaluate_model(path: &std::path::Path, a: &Args) -> Result<Evaluation> {
             eprintln!("note: scoring without the KNN (e_exp = 1)");
         }
     }
-    let ds = det.load_dataset(&a.data, Some(vec![Split::Val, Split::Test]))?;
+    // Changed [score] settings re-calibrate on the reference runs (knn + hold-out train runs).
+    let splits =
+        if changed { vec![Split::Train, Split::Knn, Split::Val, Split::Test] } else { vec![Split::Val, Split::Test] };
+    let ds = det.load_dataset(&a.data, Some(splits))?;
     let pb = common::bar(ds.runs.len() as u64, "scoring [{bar:30}] {pos}/{len} runs ({elapsed}, eta {eta})");
     let (eval, notes) = det.evaluate(&ds, changed, &|d, _| pb.set_position(d as u64))?;
     pb.finish_and_clear();
