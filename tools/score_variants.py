@@ -1,0 +1,428 @@
+#!/usr/bin/env python3
+"""Offline comparison of run-level scoring variants on dumped model outputs.
+
+Reads the directories written by `cargo run --release --example dump_outputs` (one per data
+set: index.json + raw little-endian f32 arrays) and prints, per scoring variant, validation and
+test AUROC per data set, the mean validation AUROC over all sets and the family-weighted mean
+(each UEA family counts once).  Variants are chosen on the family-weighted mean *validation*
+AUROC only.
+
+    python3 tools/score_variants.py --dumps /work/exp-data/dumps/seed0 [--json out.json]
+        [--sets tep,skab,...] [--check-baseline DIR=value,...]
+
+Nothing here reads test labels to make a choice: test AUROC is only reported.
+"""
+import argparse
+import json
+import os
+import sys
+
+import numpy as np
+from sklearn.metrics import roc_auc_score
+from sklearn.neighbors import KDTree
+
+# ----------------------------------------------------------------------------------------------
+# loading
+
+
+class Run:
+    __slots__ = ("name", "split", "label", "group", "holdout", "values", "e_rec", "mu", "first", "s_sample")
+
+
+def load_dump(d):
+    with open(os.path.join(d, "index.json")) as fh:
+        idx = json.load(fh)
+    f, l = idx["F"], idx["L"]
+    vals = np.fromfile(os.path.join(d, "values.f32"), dtype="<f4")
+    erec = np.fromfile(os.path.join(d, "e_rec.f32"), dtype="<f4")
+    mu = np.fromfile(os.path.join(d, "mu.f32"), dtype="<f4")
+    runs = []
+    for r in idx["runs"]:
+        x = Run()
+        x.name, x.split, x.label, x.group = r["name"], r["split"], r["label"], r["group"]
+        x.holdout = r["holdout"]
+        x.first = r["first"]
+        x.s_sample = r["s_sample"]
+        x.values = vals[r["off_values"] : r["off_values"] + r["T"] * f].reshape(r["T"], f).astype(np.float64)
+        x.e_rec = erec[r["off_e_rec"] : r["off_e_rec"] + r["n"] * f].reshape(r["n"], f).astype(np.float64)
+        x.mu = mu[r["off_mu"] : r["off_mu"] + r["n"] * l].reshape(r["n"], l).astype(np.float64)
+        runs.append(x)
+    ref_lat = np.fromfile(os.path.join(d, "ref_latents.f32"), dtype="<f4").reshape(-1, l).astype(np.float64)
+    ref_err = np.fromfile(os.path.join(d, "ref_errors.f32"), dtype="<f4").reshape(-1, f).astype(np.float64)
+    return idx, runs, ref_lat, ref_err
+
+
+# ----------------------------------------------------------------------------------------------
+# building blocks
+
+
+def n_top(t, frac=0.5):
+    return int(min(max(1, round(frac * t)), max(t, 1)))  # round() is half-to-even, as in Rust
+
+
+def top_mean_time(r, frac=0.5):
+    """[T, F] -> [F]: mean of the highest `frac` of each column."""
+    k = n_top(r.shape[0], frac)
+    s = -np.sort(-r, axis=0)
+    return s[:k].mean(axis=0)
+
+
+def top_mean(v, k=3):
+    """[..., F] -> [...]: mean of the k highest entries of the last axis."""
+    k = min(k, v.shape[-1])
+    s = -np.sort(-v, axis=-1)
+    return s[..., :k].mean(axis=-1)
+
+
+def auroc(scores, labels):
+    labels = np.asarray(labels)
+    if labels.min() == labels.max():
+        return float("nan")
+    return float(roc_auc_score(labels, scores))
+
+
+# ----------------------------------------------------------------------------------------------
+# per data set context
+
+
+class Ctx:
+    """Everything the variants need for one dump."""
+
+    def __init__(self, d):
+        self.idx, self.runs, self.ref_lat, self.ref_err = load_dump(d)
+        self.F = self.idx["F"]
+        rs = self.runs
+        self.split = np.array([r.split for r in rs])
+        self.y = np.array([1 if r.label == "anomalous" else 0 for r in rs])
+        self.holdout = np.array([r.holdout for r in rs])
+        self.is_knn = self.split == "knn"
+        self.is_train = self.split == "train"
+        # Which reference points belong to which knn run (the reference set is the knn runs'
+        # scored steps, in manifest order).
+        knn_runs = [i for i, r in enumerate(rs) if r.split == "knn"]
+        owner = []
+        for i in knn_runs:
+            owner.extend([i] * rs[i].e_rec.shape[0])
+        self.ref_owner = np.array(owner)
+        if len(self.ref_owner) != self.ref_lat.shape[0]:
+            raise SystemExit(f"{d}: reference set is not the knn runs' steps ({len(owner)} vs {self.ref_lat.shape[0]})")
+        chk = np.concatenate([rs[i].e_rec for i in knn_runs])
+        if not np.allclose(chk, self.ref_err, rtol=1e-5, atol=1e-7):
+            raise SystemExit(f"{d}: reference errors differ from the knn runs' dumped errors")
+        self.tree = KDTree(self.ref_lat)
+        self._loo_trees = {}
+        self.ref_chan_mean = self.ref_err.mean(axis=0)
+        self._cache = {}
+
+    def tree_for(self, i):
+        """KD tree (and point indices) excluding run i's own reference points."""
+        if not self.is_knn[i]:
+            return self.tree, np.arange(self.ref_lat.shape[0])
+        if i not in self._loo_trees:
+            keep = np.nonzero(self.ref_owner != i)[0]
+            self._loo_trees[i] = (KDTree(self.ref_lat[keep]), keep)
+        return self._loo_trees[i]
+
+    def neighbours(self, i, k):
+        key = ("nb", i, k)
+        if key not in self._cache:
+            tree, keep = self.tree_for(i)
+            k_eff = min(k, len(keep))
+            dist, ind = tree.query(self.runs[i].mu, k=k_eff)
+            self._cache[key] = (dist, keep[ind])
+        return self._cache[key]
+
+    def ref_kdist(self, k):
+        """Typical k-NN distance inside the reference set: median over reference points of the
+        distance to their k-th nearest point of *other* runs."""
+        key = ("refk", k)
+        if key not in self._cache:
+            ds = []
+            for i in np.nonzero(self.is_knn)[0]:
+                dist, _ = self.neighbours(i, k)
+                ds.append(dist[:, -1])
+            self._cache[key] = float(np.median(np.concatenate(ds)))
+        return self._cache[key]
+
+    def ref_chan_mean_loo(self, i):
+        if not self.is_knn[i]:
+            return self.ref_chan_mean
+        keep = self.ref_owner != i
+        return self.ref_err[keep].mean(axis=0)
+
+    # ---- base channel scores s_f, [n_runs, F] ------------------------------------------------
+
+    def sf(self, base):
+        key = ("sf", base)
+        if key in self._cache:
+            return self._cache[key]
+        out = []
+        for i, r in enumerate(self.runs):
+            e = r.e_rec
+            if base == "none":
+                ratio = e
+            elif base == "channel":
+                ratio = e / np.maximum(self.ref_chan_mean_loo(i), 1e-12)
+            elif base.startswith("knn") or base.startswith("med") or base.startswith("blend"):
+                # knnK: mean of K neighbours' errors; medK: median; blendK: mean blended
+                # toward the channel mean as the distance exceeds the reference's own.
+                kind = base.rstrip("0123456789")
+                k = int(base[len(kind) :])
+                dist, ind = self.neighbours(i, k)
+                nb = self.ref_err[ind]  # [n, k, F]
+                if kind == "knn":
+                    ex = nb.mean(axis=1)
+                elif kind == "med":
+                    ex = np.median(nb, axis=1)
+                else:
+                    d0 = self.ref_kdist(k)
+                    dk = dist[:, -1]
+                    w = np.minimum(1.0, (d0 / np.maximum(dk, 1e-12)) ** 2)[:, None]
+                    ex = w * nb.mean(axis=1) + (1 - w) * self.ref_chan_mean_loo(i)[None, :]
+                ratio = e / np.maximum(ex, 1e-12)
+            elif base.startswith("nov"):
+                k = int(base[3:])
+                dist, _ = self.neighbours(i, k)
+                ratio = dist[:, -1:]  # [n, 1]
+            else:
+                raise ValueError(base)
+            out.append(top_mean_time(ratio))
+        out = np.array(out)
+        self._cache[key] = out
+        return out
+
+    # ---- whole-run statistics [n_runs, F, 4] -------------------------------------------------
+
+    def stats(self):
+        key = "stats"
+        if key not in self._cache:
+            st = []
+            for r in self.runs:
+                v = r.values
+                sd = v.std(axis=0)
+                st.append(np.stack([v.mean(axis=0), np.log(sd + 1e-6 * (np.abs(v).mean(axis=0) + 1e-12)), v.min(axis=0), v.max(axis=0)], axis=1))
+            self._cache[key] = np.array(st)
+        return self._cache[key]
+
+    # ---- reference masks -----------------------------------------------------------------------
+
+    def refmask(self, which):
+        if which == "knn":
+            return self.is_knn
+        if which == "knn+ho":
+            return self.is_knn | (self.is_train & self.holdout)
+        if which == "ho":
+            return self.is_train & self.holdout
+        if which == "all":
+            return self.is_knn | self.is_train
+        if which == "train":
+            return self.is_train
+        raise ValueError(which)
+
+
+# ----------------------------------------------------------------------------------------------
+# calibration
+
+
+def robust_z(x, ref, n0=3.0, sd_floor=0.05, two_sided=True, robust=True):
+    """x [R, ...]; ref bool [R].  z = (x - median_ref) / sd, with sd the MAD-based robust sd per
+    entry, shrunk toward the median sd over entries (weight n0 pseudo-runs) and floored."""
+    xr = x[ref]
+    n = xr.shape[0]
+    if robust:
+        med = np.median(xr, axis=0)
+        sd = 1.4826 * np.median(np.abs(xr - med), axis=0)
+    else:
+        med = xr.mean(axis=0)
+        sd = xr.std(axis=0, ddof=1) if n > 1 else np.zeros_like(med)
+    pooled = np.median(sd)
+    sd = np.sqrt((n * sd**2 + n0 * pooled**2) / (n + n0))
+    sd = np.maximum(sd, sd_floor * max(pooled, 1e-12))
+    z = (x - med) / sd
+    return np.abs(z) if two_sided else z
+
+
+def calib_seq(ctx, base, ref="knn+ho", **kw):
+    """[n_runs, F] calibrated channel evidence from a base s_f."""
+    lsf = np.log(np.maximum(ctx.sf(base), 1e-12))
+    return robust_z(lsf, ctx.refmask(ref), **kw)
+
+
+def calib_stats(ctx, ref="all", per_type_pool=True, **kw):
+    """[n_runs, F*4] calibrated whole-run statistic evidence (train+knn runs are honest here:
+    no model is fitted)."""
+    st = ctx.stats()  # [R, F, 4]
+    m = ctx.refmask(ref)
+    if per_type_pool:
+        zs = [robust_z(st[:, :, j], m, **kw) for j in range(4)]  # pool sd within stat type
+        z = np.stack(zs, axis=2)
+    else:
+        z = robust_z(st.reshape(len(st), -1), m, **kw).reshape(st.shape)
+    return z.reshape(len(st), -1)
+
+
+def stats_knn_baseline(ctx, k=5):
+    """Python reimplementation of `checkup evaluate --baseline stats-knn`."""
+    refm = ctx.is_knn | ctx.is_train
+    ref_vals = np.concatenate([ctx.runs[i].values for i in np.nonzero(refm)[0]])
+    mean = ref_vals.mean(axis=0)
+    var = np.maximum((ref_vals**2).mean(axis=0) - mean**2, 0.0)
+    sd = np.sqrt(var)
+    sd = np.where(sd > 1e-9, sd, 1.0)
+
+    def feat(v):
+        z = (v - mean) / sd
+        m = z.mean(axis=0)
+        s = np.sqrt(np.maximum((z**2).mean(axis=0) - m**2, 0.0))
+        return np.stack([m, s, z.min(axis=0), z.max(axis=0)], axis=1).ravel()
+
+    fs = np.array([feat(r.values) for r in ctx.runs])
+    rf = fs[refm]
+    out = np.zeros(len(fs))
+    for i in range(len(fs)):
+        d = np.sort(np.sqrt(((rf - fs[i]) ** 2).sum(axis=1)))
+        out[i] = d[: min(k, len(d))].mean()
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# the variants: name -> function(ctx) -> scores [n_runs]
+
+
+def variants():
+    V = {}
+    V["baseline stats-knn"] = stats_knn_baseline
+    for b in ["none", "knn100", "knn10", "channel", "med100", "med10", "blend100", "blend10", "nov10", "nov1"]:
+        V[f"raw {b}"] = lambda c, b=b: top_mean(c.sf(b), 3)
+    # run-level per-channel calibration of the sequence model's s_f
+    for b in ["none", "knn100", "channel", "blend100", "med100"]:
+        for ref in ["knn", "knn+ho", "all"]:
+            V[f"cal2 {b} ref={ref}"] = lambda c, b=b, ref=ref: top_mean(calib_seq(c, b, ref), 3)
+        V[f"cal1 {b} ref=knn+ho"] = lambda c, b=b: top_mean(calib_seq(c, b, "knn+ho", two_sided=False), 3)
+    # shrinkage / floor sensitivity for the main calibrated variant
+    for n0 in [0.0, 1.0, 10.0]:
+        V[f"cal2 none ref=knn+ho n0={n0:g}"] = lambda c, n0=n0: top_mean(calib_seq(c, "none", "knn+ho", n0=n0), 3)
+    V["cal2 none ref=knn+ho meanstd"] = lambda c: top_mean(calib_seq(c, "none", "knn+ho", robust=False), 3)
+    V["cal2 nov10 ref=knn+ho"] = lambda c: calib_seq(c, "nov10", "knn+ho")[:, 0]
+    # calibrated whole-run statistics alone
+    V["stats cal2 top3"] = lambda c: top_mean(calib_stats(c), 3)
+    V["stats cal2 top3 nopool"] = lambda c: top_mean(calib_stats(c, per_type_pool=False), 3)
+    # combinations of calibrated sequence evidence and calibrated statistics
+    for b in ["none", "knn100", "channel"]:
+        for ref in ["knn+ho", "all"]:
+            tag = f"{b} ref={ref}"
+            V[f"comb mean {tag}"] = lambda c, b=b, ref=ref: 0.5 * (
+                top_mean(calib_seq(c, b, ref), 3) + top_mean(calib_stats(c), 3)
+            )
+            V[f"comb max {tag}"] = lambda c, b=b, ref=ref: np.maximum(
+                top_mean(calib_seq(c, b, ref), 3), top_mean(calib_stats(c), 3)
+            )
+            V[f"comb geo {tag}"] = lambda c, b=b, ref=ref: np.log(np.maximum(top_mean(calib_seq(c, b, ref), 3), 1e-6)) + np.log(
+                np.maximum(top_mean(calib_stats(c), 3), 1e-6)
+            )
+            V[f"comb union {tag}"] = lambda c, b=b, ref=ref: top_mean(
+                np.concatenate([calib_seq(c, b, ref), calib_stats(c)], axis=1), 3
+            )
+    V["comb mean none+nov10 ref=knn+ho"] = lambda c: (
+        top_mean(calib_seq(c, "none", "knn+ho"), 3) + top_mean(calib_stats(c), 3) + calib_seq(c, "nov10", "knn+ho")[:, 0]
+    ) / 3
+    V["comb union none+nov10 ref=knn+ho"] = lambda c: top_mean(
+        np.concatenate([calib_seq(c, "none", "knn+ho"), calib_stats(c), calib_seq(c, "nov10", "knn+ho")], axis=1), 3
+    )
+    return V
+
+
+FAMILIES = [
+    ("sim-small", ["sim-small"]),
+    ("sim-paper", ["sim-paper"]),
+    ("tep", ["tep"]),
+    ("skab", ["skab"]),
+    ("basicmotions", ["uea-basicmotions-" + c for c in ["Badminton", "Running", "Standing", "Walking"]]),
+    ("epilepsy", ["uea-epilepsy-" + c for c in ["EPILEPSY", "RUNNING", "SAWING", "WALKING"]]),
+]
+ALL_SETS = [s for _, ss in FAMILIES for s in ss]
+
+
+def family_means(res, split):
+    out = {}
+    for fam, ss in FAMILIES:
+        v = [res[s][split] for s in ss if s in res]
+        if v:
+            out[fam] = float(np.mean(v))
+    return out
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--dumps", required=True, help="folder with one dump folder per data set")
+    ap.add_argument("--sets", default=",".join(ALL_SETS))
+    ap.add_argument("--variants", default="", help="comma-separated substrings: keep matching variants only")
+    ap.add_argument("--json", help="write all results here")
+    ap.add_argument("--sort", action="store_true", help="sort rows by family-weighted mean val AUROC")
+    a = ap.parse_args()
+    sets = [s for s in a.sets.split(",") if os.path.isdir(os.path.join(a.dumps, s))]
+    missing = [s for s in a.sets.split(",") if s not in sets]
+    if missing:
+        print(f"# missing dumps: {', '.join(missing)}", file=sys.stderr)
+    V = variants()
+    if a.variants:
+        keys = [k.strip() for k in a.variants.split(",")]
+        V = {n: f for n, f in V.items() if n == "baseline stats-knn" or any(k in n for k in keys)}
+    res = {n: {} for n in V}
+    for s in sets:
+        ctx = Ctx(os.path.join(a.dumps, s))
+        for n, fn in V.items():
+            sc = np.asarray(fn(ctx), dtype=np.float64)
+            rec = {}
+            for split in ["val", "test"]:
+                m = ctx.split == split
+                rec[split] = auroc(sc[m], ctx.y[m])
+            res[n][s] = rec
+        print(f"# {s} done", file=sys.stderr)
+
+    rows = []
+    for n in V:
+        fv = family_means(res[n], "val")
+        ft = family_means(res[n], "test")
+        rows.append(
+            {
+                "variant": n,
+                "per_set": res[n],
+                "mean_val_all": float(np.mean([res[n][s]["val"] for s in sets])),
+                "mean_test_all": float(np.mean([res[n][s]["test"] for s in sets])),
+                "fam_val": fv,
+                "fam_test": ft,
+                "mean_val_fam": float(np.mean(list(fv.values()))),
+                "mean_test_fam": float(np.mean(list(ft.values()))),
+                "min_test": float(np.min([res[n][s]["test"] for s in sets])),
+            }
+        )
+    if a.sort:
+        rows.sort(key=lambda r: -r["mean_val_fam"])
+    short = {s: s.replace("uea-basicmotions-", "BM-").replace("uea-epilepsy-", "EP-") for s in sets}
+    hdr = ["variant"] + [f"{short[s]} v/t" for s in sets] + ["meanV all", "meanV fam", "meanT fam", "minT"]
+    print("| " + " | ".join(hdr) + " |")
+    print("|" + "---|" * len(hdr))
+    for r in rows:
+        cells = [r["variant"]] + [f"{r['per_set'][s]['val']:.3f}/{r['per_set'][s]['test']:.3f}" for s in sets]
+        cells += [f"{r['mean_val_all']:.3f}", f"{r['mean_val_fam']:.3f}", f"{r['mean_test_fam']:.3f}", f"{r['min_test']:.3f}"]
+        print("| " + " | ".join(cells) + " |")
+    print()
+    fams = [f for f, _ in FAMILIES if f in rows[0]["fam_val"]]
+    print("| variant | " + " | ".join(f"{f} v/t" for f in fams) + " | meanV fam |")
+    print("|" + "---|" * (len(fams) + 2))
+    for r in rows:
+        print(
+            "| "
+            + r["variant"]
+            + " | "
+            + " | ".join(f"{r['fam_val'][f]:.3f}/{r['fam_test'][f]:.3f}" for f in fams)
+            + f" | {r['mean_val_fam']:.3f} |"
+        )
+    if a.json:
+        with open(a.json, "w") as fh:
+            json.dump(rows, fh, indent=1)
+
+
+if __name__ == "__main__":
+    main()
