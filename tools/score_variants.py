@@ -224,7 +224,7 @@ class Ctx:
 # calibration
 
 
-def robust_z(x, ref, n0=3.0, sd_floor=0.05, two_sided=True, robust=True):
+def robust_z(x, ref, n0=3.0, sd_floor=0.05, two_sided=True, robust=True, sd_min=0.0):
     """x [R, ...]; ref bool [R].  z = (x - median_ref) / sd, with sd the MAD-based robust sd per
     entry, shrunk toward the median sd over entries (weight n0 pseudo-runs) and floored."""
     xr = x[ref]
@@ -238,6 +238,7 @@ def robust_z(x, ref, n0=3.0, sd_floor=0.05, two_sided=True, robust=True):
     pooled = np.median(sd)
     sd = np.sqrt((n * sd**2 + n0 * pooled**2) / (n + n0))
     sd = np.maximum(sd, sd_floor * max(pooled, 1e-12))
+    sd = np.maximum(sd, sd_min)
     z = (x - med) / sd
     return np.abs(z) if two_sided else z
 
@@ -263,6 +264,13 @@ def calib_stats(ctx, ref="all", per_type_pool=True, **kw):
 
 def stats_knn_baseline(ctx, k=5):
     """Python reimplementation of `checkup evaluate --baseline stats-knn`."""
+    key = ("statsknn", k)
+    if key not in ctx._cache:
+        ctx._cache[key] = _stats_knn_baseline(ctx, k)
+    return ctx._cache[key]
+
+
+def _stats_knn_baseline(ctx, k):
     refm = ctx.is_knn | ctx.is_train
     ref_vals = np.concatenate([ctx.runs[i].values for i in np.nonzero(refm)[0]])
     mean = ref_vals.mean(axis=0)
@@ -283,6 +291,29 @@ def stats_knn_baseline(ctx, k=5):
         d = np.sort(np.sqrt(((rf - fs[i]) ** 2).sum(axis=1)))
         out[i] = d[: min(k, len(d))].mean()
     return out
+
+
+def knn_dist(feat, ref, k=5):
+    """Mean distance to the k nearest reference runs after a robust per-feature scaling on the
+    reference runs (a reference run's own row is excluded)."""
+    fr = feat[ref]
+    med = np.median(fr, axis=0)
+    sd = 1.4826 * np.median(np.abs(fr - med), axis=0)
+    sd = np.maximum(sd, 0.05 * max(np.median(sd), 1e-12))
+    z = (feat - med) / sd
+    zr = z[ref]
+    ridx = np.nonzero(ref)[0]
+    out = np.zeros(len(z))
+    for i in range(len(z)):
+        d = np.sqrt(((zr - z[i]) ** 2).sum(axis=1))
+        d = d[ridx != i]
+        d = np.sort(d)
+        out[i] = d[: min(k, len(d))].mean()
+    return out
+
+
+def latent_stats(c):
+    return np.array([np.concatenate([r.mu.mean(axis=0), r.mu.std(axis=0)]) for r in c.runs])
 
 
 # ----------------------------------------------------------------------------------------------
@@ -323,6 +354,81 @@ def variants():
             V[f"comb union {tag}"] = lambda c, b=b, ref=ref: top_mean(
                 np.concatenate([calib_seq(c, b, ref), calib_stats(c)], axis=1), 3
             )
+    # whole-run statistics as one multivariate distance instead of the top-3 features
+    V["stats cal2 rms"] = lambda c: np.sqrt((calib_stats(c) ** 2).mean(axis=1))
+    V["cal2 none ref=knn+ho rms"] = lambda c: np.sqrt((calib_seq(c, "none", "knn+ho") ** 2).mean(axis=1))
+    for b in ["none", "knn100", "channel"]:
+        for ref in ["knn+ho", "all"]:
+            tag = f"{b} ref={ref}"
+            # geometric mean with the stats-kNN distance (scale-free: a constant factor on either
+            # part does not change the ranking)
+            V[f"comb geo {tag} + statsknn"] = lambda c, b=b, ref=ref: np.log(
+                np.maximum(top_mean(calib_seq(c, b, ref), 3), 1e-6)
+            ) + np.log(np.maximum(stats_knn_baseline(c), 1e-12))
+            V[f"comb geo {tag} + stats rms"] = lambda c, b=b, ref=ref: np.log(
+                np.maximum(top_mean(calib_seq(c, b, ref), 3), 1e-6)
+            ) + np.log(np.maximum(np.sqrt((calib_stats(c) ** 2).mean(axis=1)), 1e-6))
+    # run-level kNN distances in other feature spaces (k = 5 nearest reference runs)
+    V["seqknn none ref=knn+ho"] = lambda c: knn_dist(np.log(np.maximum(c.sf("none"), 1e-12)), c.refmask("knn+ho"))
+    V["latknn ref=knn+ho"] = lambda c: knn_dist(latent_stats(c), c.refmask("knn+ho"))
+    V["comb geo knn100 ref=all + statsknn + latknn"] = lambda c: np.log(
+        np.maximum(top_mean(calib_seq(c, "knn100", "all"), 3), 1e-6)
+    ) + np.log(np.maximum(stats_knn_baseline(c), 1e-12)) + np.log(np.maximum(knn_dist(latent_stats(c), c.refmask("knn+ho")), 1e-12))
+    # absolute floor on the log-scale spread (a channel whose normal s_f hardly varies cannot
+    # claim a tiny sd)
+    for sdm in [0.25, 0.5, 1.0]:
+        for b in ["none", "knn100"]:
+            V[f"cal2 {b} ref=knn+ho sdmin={sdm:g}"] = lambda c, b=b, sdm=sdm: top_mean(calib_seq(c, b, "knn+ho", sd_min=sdm), 3)
+            V[f"comb geo {b} ref=knn+ho sdmin={sdm:g} + statsknn"] = lambda c, b=b, sdm=sdm: np.log(
+                np.maximum(top_mean(calib_seq(c, b, "knn+ho", sd_min=sdm), 3), 1e-6)
+            ) + np.log(np.maximum(stats_knn_baseline(c), 1e-12))
+    for sdm in [2.0, 1e9]:
+        V[f"cal2 none ref=knn+ho sdmin={sdm:g}"] = lambda c, sdm=sdm: top_mean(calib_seq(c, "none", "knn+ho", sd_min=sdm), 3)
+    for sdm in [1.0]:
+        for b in ["none", "knn100"]:
+            t = f"{b} ref=knn+ho sdmin={sdm:g}"
+            V[f"comb union {t} + stats"] = lambda c, b=b, sdm=sdm: top_mean(
+                np.concatenate([calib_seq(c, b, "knn+ho", sd_min=sdm), calib_stats(c)], axis=1), 3
+            )
+            V[f"comb union {t} + stats sdmin"] = lambda c, b=b, sdm=sdm: top_mean(
+                np.concatenate([calib_seq(c, b, "knn+ho", sd_min=sdm), calib_stats(c, sd_min=sdm)], axis=1), 3
+            )
+            V[f"comb max {t} + stats"] = lambda c, b=b, sdm=sdm: np.maximum(
+                top_mean(calib_seq(c, b, "knn+ho", sd_min=sdm), 3), top_mean(calib_stats(c), 3)
+            )
+            V[f"comb mean {t} + stats"] = lambda c, b=b, sdm=sdm: 0.5 * (
+                top_mean(calib_seq(c, b, "knn+ho", sd_min=sdm), 3) + top_mean(calib_stats(c), 3)
+            )
+            V[f"comb geo {t} + stats top3"] = lambda c, b=b, sdm=sdm: np.log(
+                np.maximum(top_mean(calib_seq(c, b, "knn+ho", sd_min=sdm), 3), 1e-6)
+            ) + np.log(np.maximum(top_mean(calib_stats(c), 3), 1e-6))
+    # the same written out: two-sided log-ratio of each channel's s_f to its median over the
+    # reference runs (no spread estimate at all)
+    def logratio(c, base="none", ref="knn+ho", two_sided=True):
+        lsf = np.log(np.maximum(c.sf(base), 1e-12))
+        z = lsf - np.median(lsf[c.refmask(ref)], axis=0)
+        return top_mean(np.abs(z) if two_sided else z, 3)
+
+    for b in ["none", "knn100", "channel"]:
+        for ref in ["knn", "knn+ho", "all", "train"]:
+            V[f"logratio2 {b} ref={ref}"] = lambda c, b=b, ref=ref: logratio(c, b, ref)
+        V[f"logratio1 {b} ref=knn+ho"] = lambda c, b=b: logratio(c, b, "knn+ho", False)
+    V["comb geo logratio2 none ref=knn+ho + stats top3"] = lambda c: np.log(np.maximum(logratio(c), 1e-6)) + np.log(
+        np.maximum(top_mean(calib_stats(c), 3), 1e-6)
+    )
+    V["comb geo logratio2 none ref=knn+ho + statsknn"] = lambda c: np.log(np.maximum(logratio(c), 1e-6)) + np.log(
+        np.maximum(stats_knn_baseline(c), 1e-12)
+    )
+    # raw score (relative to the reference runs' median raw score) with the stats-kNN distance
+    V["comb geo raw none + statsknn"] = lambda c: np.log(np.maximum(top_mean(c.sf("none"), 3), 1e-12)) + np.log(
+        np.maximum(stats_knn_baseline(c), 1e-12)
+    )
+    V["comb geo raw none + stats cal2 top3"] = lambda c: np.log(np.maximum(top_mean(c.sf("none"), 3), 1e-12)) + np.log(
+        np.maximum(top_mean(calib_stats(c), 3), 1e-6)
+    )
+    V["comb geo raw none + cal2 none ref=knn+ho + statsknn"] = lambda c: np.log(np.maximum(top_mean(c.sf("none"), 3), 1e-12)) + np.log(
+        np.maximum(top_mean(calib_seq(c, "none", "knn+ho"), 3), 1e-6)
+    ) + np.log(np.maximum(stats_knn_baseline(c), 1e-12))
     V["comb mean none+nov10 ref=knn+ho"] = lambda c: (
         top_mean(calib_seq(c, "none", "knn+ho"), 3) + top_mean(calib_stats(c), 3) + calib_seq(c, "nov10", "knn+ho")[:, 0]
     ) / 3
@@ -352,6 +458,39 @@ def family_means(res, split):
     return out
 
 
+def seed_table(a):
+    V = variants()
+    names = [n for n in a.exact.split(";") if n]
+    dirs = a.seeds.split(",")
+    per = {n: {} for n in names}  # name -> family -> [per seed]
+    for d in dirs:
+        sets = [s for s in a.sets.split(",") if os.path.isfile(os.path.join(d, s, "index.json"))]
+        res = {n: {} for n in names}
+        for s in sets:
+            ctx = Ctx(os.path.join(d, s))
+            for n in names:
+                sc = np.asarray(V[n](ctx), dtype=np.float64)
+                res[n][s] = {sp: auroc(sc[ctx.split == sp], ctx.y[ctx.split == sp]) for sp in ["val", "test"]}
+        for n in names:
+            for split in ["val", "test"]:
+                for fam, v in family_means(res[n], split).items():
+                    # a family counts for a seed only when all its sets are there
+                    if all(s in res[n] for s in dict(FAMILIES)[fam]):
+                        per[n].setdefault((fam, split), []).append(v)
+            for s in res[n]:
+                per[n].setdefault(("set " + s, "test"), []).append(res[n][s]["test"])
+        print(f"# {d} done", file=sys.stderr)
+    keys = sorted({k for n in names for k in per[n]}, key=lambda k: (k[0].startswith("set "), k))
+    print("| family/split | " + " | ".join(names) + " |")
+    print("|" + "---|" * (len(names) + 1))
+    for k in keys:
+        cells = []
+        for n in names:
+            v = per[n].get(k, [])
+            cells.append(f"{np.mean(v):.3f} ± {np.std(v, ddof=1) if len(v) > 1 else float('nan'):.3f} (n={len(v)})" if v else "-")
+        print(f"| {k[0]} {k[1]} | " + " | ".join(cells) + " |")
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--dumps", required=True, help="folder with one dump folder per data set")
@@ -359,8 +498,16 @@ def main():
     ap.add_argument("--variants", default="", help="comma-separated substrings: keep matching variants only")
     ap.add_argument("--json", help="write all results here")
     ap.add_argument("--sort", action="store_true", help="sort rows by family-weighted mean val AUROC")
+    ap.add_argument(
+        "--seeds",
+        help="comma-separated dump folders (one per training seed): print mean +- sd over seeds of the "
+        "per-family test AUROC for the variants named exactly in --exact",
+    )
+    ap.add_argument("--exact", default="", help="semicolon-separated exact variant names (with --seeds)")
     a = ap.parse_args()
-    sets = [s for s in a.sets.split(",") if os.path.isdir(os.path.join(a.dumps, s))]
+    if a.seeds:
+        return seed_table(a)
+    sets = [s for s in a.sets.split(",") if os.path.isfile(os.path.join(a.dumps, s, "index.json"))]
     missing = [s for s in a.sets.split(",") if s not in sets]
     if missing:
         print(f"# missing dumps: {', '.join(missing)}", file=sys.stderr)
