@@ -493,7 +493,7 @@ def seed_table(a):
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--dumps", required=True, help="folder with one dump folder per data set")
+    ap.add_argument("--dumps", help="folder with one dump folder per data set")
     ap.add_argument("--sets", default=",".join(ALL_SETS))
     ap.add_argument("--variants", default="", help="comma-separated substrings: keep matching variants only")
     ap.add_argument("--json", help="write all results here")
