@@ -44,7 +44,23 @@ fn parse_cell(path: &Path, line: u64, column: &str, bytes: &[u8]) -> Result<f64,
     Ok(v)
 }
 
-pub(crate) fn read_csv(path: &Path, wanted: Option<&[String]>) -> Result<RawTable, DataError> {
+/// A CSV error as the data error that names the file and line.
+fn malformed(path: &Path) -> impl Fn(csv::Error) -> DataError + '_ {
+    move |e: csv::Error| {
+        let line = e.position().map(|p| p.line()).unwrap_or(1);
+        match e.into_kind() {
+            csv::ErrorKind::Io(source) => DataError::Io { path: path.to_path_buf(), source },
+            kind => DataError::Malformed {
+                path: path.to_path_buf(),
+                at: Location::Line(line),
+                message: format!("{kind:?}"),
+            },
+        }
+    }
+}
+
+/// Opens a run file: the reader, positioned after the header, and the column names.
+fn open(path: &Path) -> Result<(csv::Reader<BufReader<File>>, Vec<String>), DataError> {
     let mut file = File::open(path).map_err(io_err(path))?;
     let mut first = Vec::new();
     BufReader::new(&mut file).read_until(b'\n', &mut first).map_err(io_err(path))?;
@@ -59,30 +75,30 @@ pub(crate) fn read_csv(path: &Path, wanted: Option<&[String]>) -> Result<RawTabl
         .flexible(true)
         .trim(csv::Trim::All)
         .from_reader(BufReader::with_capacity(1 << 20, file));
-    let malformed = |e: csv::Error| {
-        let line = e.position().map(|p| p.line()).unwrap_or(1);
-        match e.into_kind() {
-            csv::ErrorKind::Io(source) => DataError::Io { path: path.to_path_buf(), source },
-            kind => DataError::Malformed {
-                path: path.to_path_buf(),
-                at: Location::Line(line),
-                message: format!("{kind:?}"),
-            },
-        }
-    };
     let header: Vec<String> = rdr
         .byte_headers()
-        .map_err(malformed)?
+        .map_err(malformed(path))?
         .iter()
         .map(|h| String::from_utf8_lossy(h).trim().trim_start_matches('\u{feff}').to_string())
         .collect();
+    Ok((rdr, header))
+}
+
+/// The column names of a run file, from its header alone.
+pub(crate) fn read_header(path: &Path) -> Result<Vec<String>, DataError> {
+    open(path).map(|(_, header)| header)
+}
+
+pub(crate) fn read_csv(path: &Path, wanted: Option<&[String]>) -> Result<RawTable, DataError> {
+    let (mut rdr, header) = open(path)?;
+    let malformed = malformed(path);
     let (time_col, selected) = select_columns(path, &header, wanted)?;
     let n_fields = header.len();
     let mut time = Vec::new();
     let mut values = Vec::new();
     let mut row_lines = Vec::new();
     let mut rec = csv::ByteRecord::new();
-    while rdr.read_byte_record(&mut rec).map_err(malformed)? {
+    while rdr.read_byte_record(&mut rec).map_err(&malformed)? {
         let line = rec.position().map(|p| p.line()).unwrap_or(0);
         // A lone empty field is a blank line (e.g. a trailing newline pair): skip it.
         if rec.len() == 1 && rec[0].is_empty() && n_fields > 1 {

@@ -286,6 +286,16 @@ pub fn read_run(path: &Path, opts: &ReadOptions) -> Result<Run, DataError> {
     Ok(Run { source: path.to_path_buf(), channels, time: raw.time, values: raw.values })
 }
 
+/// Every column name of a run file (`time` included) in file order, from its header alone: the
+/// data are neither read nor checked.
+pub fn read_columns(path: &Path) -> Result<Vec<String>, DataError> {
+    match Format::from_path(path) {
+        Some(Format::Csv) => csv_io::read_header(path),
+        Some(Format::Parquet) => parquet_io::read_header(path),
+        None => Err(DataError::UnsupportedFormat { path: path.to_path_buf() }),
+    }
+}
+
 /// Writes a run as CSV (`.csv`, comma) or Parquet (`.parquet`), atomically.
 /// Values are written in the shortest form that reads back to the same `f32`.
 pub fn write_run(path: &Path, run: &Run) -> Result<(), DataError> {

@@ -51,13 +51,24 @@ fn append_f64(path: &Path, name: &str, col: &ArrayRef, row0: usize, out: &mut Ve
     Ok(())
 }
 
-pub(crate) fn read_parquet(path: &Path, wanted: Option<&[String]>) -> Result<RawTable, DataError> {
+/// Opens a run file: the reader builder (its metadata read) and the column names.
+fn open(path: &Path) -> Result<(ParquetRecordBatchReaderBuilder<File>, Vec<String>), DataError> {
     let file = File::open(path).map_err(|source| DataError::Io { path: path.to_path_buf(), source })?;
     if file.metadata().map(|m| m.len() == 0).unwrap_or(false) {
         return Err(DataError::Empty { path: path.to_path_buf() });
     }
     let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(pq_err(path))?;
     let header: Vec<String> = builder.schema().fields().iter().map(|f| f.name().clone()).collect();
+    Ok((builder, header))
+}
+
+/// The column names of a run file, from its metadata alone.
+pub(crate) fn read_header(path: &Path) -> Result<Vec<String>, DataError> {
+    open(path).map(|(_, header)| header)
+}
+
+pub(crate) fn read_parquet(path: &Path, wanted: Option<&[String]>) -> Result<RawTable, DataError> {
+    let (builder, header) = open(path)?;
     let (time_col, selected) = select_columns(path, &header, wanted)?;
     let reader = builder.with_batch_size(8192).build().map_err(pq_err(path))?;
     let mut time = Vec::new();
