@@ -22,6 +22,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
+use crate::channel_info::ChannelTable;
 use crate::config::Config;
 use crate::knn::KnnReference;
 use crate::model::{GruVae, GruVaeConfig};
@@ -72,6 +73,11 @@ pub struct BundleHeader {
     pub threshold: Option<Threshold>,
     pub phases: Vec<TrainingPhase>,
     pub provenance: Provenance,
+    /// Unit and subsystem of the channels, from the training data's `channels.csv`. Optional
+    /// within format version 1: bundles written before it have none and load with an empty
+    /// table, and an empty table is not written, so such bundles keep their bytes.
+    #[serde(default, skip_serializing_if = "ChannelTable::is_empty")]
+    pub channel_info: ChannelTable,
 }
 
 /// A whole model bundle in memory.
@@ -246,6 +252,7 @@ mod tests {
                 reference_split: "knn".into(),
                 threads: 2,
             },
+            channel_info: ChannelTable::default(),
         };
         Bundle { header, model, reference }
     }
@@ -283,6 +290,52 @@ mod tests {
         let mut v = bytes.clone();
         v.push(0);
         assert!(msg(&v).contains("checksum"));
+    }
+
+    /// The header section's JSON of bundle bytes.
+    fn header_json(bytes: &[u8]) -> serde_json::Value {
+        let len = u64::from_le_bytes(bytes[12..20].try_into().unwrap()) as usize;
+        serde_json::from_slice(&bytes[20..20 + len]).unwrap()
+    }
+
+    /// `bytes` with the header section replaced by `header` (length and checksum fixed up).
+    fn with_header(bytes: &[u8], header: &serde_json::Value) -> Vec<u8> {
+        let len = u64::from_le_bytes(bytes[12..20].try_into().unwrap()) as usize;
+        let new = serde_json::to_vec(header).unwrap();
+        let mut out = bytes[..12].to_vec();
+        out.extend_from_slice(&(new.len() as u64).to_le_bytes());
+        out.extend_from_slice(&new);
+        out.extend_from_slice(&bytes[20 + len..bytes.len() - 32]);
+        let sum = Sha256::digest(&out);
+        out.extend_from_slice(&sum);
+        out
+    }
+
+    #[test]
+    fn channel_info_is_optional_in_the_header() {
+        use crate::channel_info::ChannelInfo;
+        // A bundle of a data set without channels.csv has no `channel_info` key: the bytes an
+        // older checkup wrote, and that it reads.
+        let plain = bundle().to_bytes();
+        assert!(header_json(&plain).get("channel_info").is_none());
+        assert!(Bundle::from_bytes(&plain, "m").unwrap().header.channel_info.is_empty());
+        // With metadata the key is there and round-trips, in the same format version.
+        let mut b = bundle();
+        b.header.channel_info = ChannelTable::new(vec![
+            ChannelInfo::new("a", "deg", "steering", ""),
+            ChannelInfo::new("c", "", "brakes", ""),
+        ]);
+        let bytes = b.to_bytes();
+        assert_eq!(bytes[8..12], FORMAT_VERSION.to_le_bytes());
+        let back = Bundle::from_bytes(&bytes, "m").unwrap();
+        assert_eq!(back.header, b.header);
+        assert_eq!(back.header.channel_info.subsystem("c"), Some("brakes"));
+        // Removing the key (what a bundle from before the field looks like) still loads.
+        let mut h = header_json(&bytes);
+        h.as_object_mut().unwrap().remove("channel_info");
+        let old = Bundle::from_bytes(&with_header(&bytes, &h), "old").unwrap();
+        assert!(old.header.channel_info.is_empty());
+        assert_eq!(old.to_bytes(), plain);
     }
 
     #[test]

@@ -12,6 +12,7 @@ use std::str::FromStr;
 
 use serde::{Deserialize, Serialize};
 
+use crate::channel_info::{self, ChannelInfoError, ChannelTable};
 use crate::data::{self, DataError, ReadOptions, Run};
 
 /// File name of the manifest inside a dataset folder.
@@ -147,6 +148,8 @@ pub enum DatasetError {
     NoRuns { path: PathBuf, filter: Option<String> },
     #[error("{dir}: {} bad run file(s):\n{}", .errors.len(), list(.errors))]
     BadRuns { dir: PathBuf, errors: Vec<DataError> },
+    #[error(transparent)]
+    ChannelInfo(#[from] ChannelInfoError),
 }
 
 fn list(errors: &[DataError]) -> String {
@@ -263,6 +266,9 @@ pub struct Dataset {
     pub runs: Vec<Run>,
     pub channels: Vec<String>,
     pub sample_rate_hz: f64,
+    /// Unit, subsystem and description of `channels` from the folder's `channels.csv`; empty
+    /// without one.
+    pub channel_info: ChannelTable,
 }
 
 impl Dataset {
@@ -301,6 +307,12 @@ impl Dataset {
         };
         let channels = first_run.channels.clone();
         let rate = opts.sample_rate_hz.or_else(|| first_run.sample_rate_hz()).unwrap_or(f64::NAN);
+        // channels.csv may describe columns a channel selection leaves out: its names are checked
+        // against all columns of the reference run.
+        let channel_info = channel_info::load_for(dir, &channels, || match opts.channels {
+            None => Ok(channels.iter().cloned().chain([data::TIME_COLUMN.to_string()]).collect()),
+            Some(_) => data::read_columns(&first_run.source),
+        })?;
         base.channels = Some(channels.clone());
         base.sample_rate_hz = rate.is_finite().then_some(rate);
         let results = load_parallel(&manifest, &entries, &base);
@@ -315,7 +327,7 @@ impl Dataset {
         if !errors.is_empty() {
             return Err(DatasetError::BadRuns { dir: dir.to_path_buf(), errors });
         }
-        Ok(Dataset { manifest, entries, runs, channels, sample_rate_hz: rate })
+        Ok(Dataset { manifest, entries, runs, channels, sample_rate_hz: rate, channel_info })
     }
 
     /// Indices (into `entries`/`runs`) of one split, in manifest order.

@@ -444,6 +444,7 @@ impl Detector {
                     reference_split: ref_split.to_string(),
                     threads: config.train.threads,
                 },
+                channel_info: ds.channel_info.clone(),
             },
             model,
             // Placeholder point, replaced below before the detector is used.

@@ -10,6 +10,7 @@
 pub mod baseline;
 pub mod bench;
 pub mod bundle;
+pub mod channel_info;
 pub mod config;
 pub mod data;
 pub mod dataset;
