@@ -1,4 +1,6 @@
-//! Writing datasets in checkup's layout: `manifest.csv` plus one CSV per run under `runs/`.
+//! Writing datasets in checkup's layout: `manifest.csv` plus one CSV per run under `runs/`, and
+//! `channels.csv` with the unit, subsystem and description of every channel (from
+//! [`CHANNELS`]), so that reports name subsystems from the data set alone.
 //!
 //! Runs are simulated on all cores (`std::thread::scope`, workers pull run indices); the
 //! calling thread writes each finished file (atomically, through `fsutil::write_atomic`) and
@@ -14,6 +16,7 @@ use super::noise::POW10;
 use super::preset::{Preset, preset_specs};
 use super::spec::{RunSpec, Split};
 use super::{SimError, SimRun, simulate};
+use crate::channel_info::{CHANNELS_FILE, ChannelInfo, ChannelTable};
 use crate::fsutil::write_atomic;
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -26,7 +29,7 @@ pub struct Summary {
     /// Number of run files and their total rows.
     pub runs: usize,
     pub rows: u64,
-    /// Total bytes of run files and manifest.
+    /// Total bytes of run files, channel table and manifest.
     pub bytes: u64,
     /// Runs per split, in split order.
     pub per_split: Vec<(Split, usize)>,
@@ -128,6 +131,10 @@ pub fn write_runs(specs: &[RunSpec], out: &Path, progress: &dyn Fn(usize, usize)
     if let Some(e) = first_err {
         return Err(e);
     }
+    let channels = out.join(CHANNELS_FILE);
+    let table = channels_text();
+    write_atomic(&channels, |w| w.write_all(table.as_bytes())).map_err(|e| io_err(&channels, e))?;
+    bytes += table.len() as u64;
     let manifest = out.join("manifest.csv");
     let text = manifest_text(specs, &names);
     write_atomic(&manifest, |w| w.write_all(text.as_bytes())).map_err(|e| io_err(&manifest, e))?;
@@ -206,6 +213,12 @@ pub fn manifest_text(specs: &[RunSpec], paths: &[String]) -> String {
         ));
     }
     s
+}
+
+/// The `channels.csv` text of the simulator's channels, in file column order.
+pub fn channels_text() -> String {
+    ChannelTable::new(CHANNELS.iter().map(|c| ChannelInfo::new(c.name, c.unit, c.subsystem, c.description)).collect())
+        .to_csv()
 }
 
 fn csv_safe(s: &str) -> String {
@@ -308,6 +321,36 @@ mod tests {
             let r = (v as f64 * 1e3).round() / 1e3;
             assert_eq!(fmt(r as f32, 3).parse::<f32>().unwrap(), r as f32);
         }
+    }
+
+    #[test]
+    fn the_dataset_carries_the_channel_table() {
+        let dir = tempfile::tempdir().unwrap();
+        write_runs(&[RunSpec::checkup(1, 1)], dir.path(), &|_, _| {}).unwrap();
+        let text = std::fs::read_to_string(dir.path().join(CHANNELS_FILE)).unwrap();
+        assert_eq!(text, channels_text());
+        assert_eq!(text.lines().count(), 1 + N_CHANNELS);
+        let ds = crate::dataset::Dataset::load(dir.path(), &Default::default()).unwrap();
+        let t = &ds.channel_info;
+        assert_eq!(t.entries().len(), N_CHANNELS);
+        for (e, c) in t.entries().iter().zip(&CHANNELS) {
+            assert_eq!(e, &ChannelInfo::new(c.name, c.unit, c.subsystem, c.description));
+        }
+        // Descriptions with commas are quoted and read back whole.
+        assert_eq!(
+            t.get("accel_x_mps2").and_then(|e| e.description.as_deref()),
+            Some("IMU specific force, longitudinal (includes grade and pitch)")
+        );
+        assert_eq!(t.subsystem("slip_fr"), Some("wheel FR"));
+        // A channel selection keeps the metadata of the selected channels, in their order.
+        let opts = crate::dataset::LoadOptions {
+            channels: Some(vec!["battery_voltage_v".into(), "slip_fr".into()]),
+            ..Default::default()
+        };
+        let ds = crate::dataset::Dataset::load(dir.path(), &opts).unwrap();
+        let names: Vec<&str> = ds.channel_info.entries().iter().map(|e| e.name.as_str()).collect();
+        assert_eq!(names, ["battery_voltage_v", "slip_fr"]);
+        assert_eq!(ds.channel_info.unit("battery_voltage_v"), Some("V"));
     }
 
     #[test]
