@@ -60,7 +60,10 @@ fn tire_defect_report_points_at_that_wheel() {
     let wheel = [format!("slip_{corner}"), format!("wheel_speed_{corner}_mps"), "accel_z_mps2".to_string()];
     let hit =
         top.iter().find(|c| wheel.contains(c)).unwrap_or_else(|| panic!("tire on {corner}: top channels {top:?}"));
-    // The HTML report shows that channel with its subsystem.
+    // The HTML report shows that channel with its subsystem, from the simulator's channels.csv.
+    let subsystem = if hit == "accel_z_mps2" { "IMU".to_string() } else { format!("wheel {}", corner.to_uppercase()) };
+    let listed = v[0]["top_channels"].as_array().unwrap().iter().find(|c| c["channel"] == hit.as_str()).unwrap();
+    assert_eq!(listed["subsystem"], subsystem.as_str(), "{listed}");
     let html = std::fs::read_to_string(report.join("report.html")).unwrap();
-    assert!(html.contains(hit.as_str()), "report does not show {hit}");
+    assert!(html.contains(&format!("{hit} ({subsystem})")), "report does not show {hit} ({subsystem})");
 }

@@ -65,7 +65,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
             .take(a.top)
             .map(|&c| ChannelOut {
                 channel: det.channels()[c].clone(),
-                subsystem: report::build::channel_info(&det.channels()[c]).0,
+                subsystem: report::build::channel_info(&det, &det.channels()[c]).0,
                 s_f: an.score.s_f[c],
             })
             .collect();

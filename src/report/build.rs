@@ -6,16 +6,11 @@ use crate::bundle::TrainingPhase;
 use crate::data::Run;
 use crate::detector::{self, Detector, RunAnalysis};
 
-/// Subsystem and unit of a channel, where checkup knows them (the simulator's channel table);
-/// other data sets' channels have none.
-pub fn channel_info(name: &str) -> (String, Option<String>) {
-    match crate::sim::channel_index(name) {
-        Some(i) => {
-            let c = &crate::sim::CHANNELS[i];
-            (c.subsystem.to_string(), Some(c.unit.to_string()))
-        }
-        None => ("-".to_string(), None),
-    }
+/// Subsystem (`-` when unknown) and unit of a channel of `det`'s model, from the channel
+/// metadata its bundle stores (the training data's `channels.csv`).
+pub fn channel_info(det: &Detector, name: &str) -> (String, Option<String>) {
+    let t = &det.bundle.header.channel_info;
+    (t.subsystem(name).unwrap_or("-").to_string(), t.unit(name).map(str::to_string))
 }
 
 /// The run report of one analysed run: every channel's `s_f`, and the signal, reconstruction and
@@ -26,7 +21,7 @@ pub fn run_report(det: &Detector, model_name: &str, run: &Run, a: &RunAnalysis) 
         .channels
         .iter()
         .zip(&a.score.s_f)
-        .map(|(name, &s)| ChannelScore { name: name.clone(), subsystem: channel_info(name).0, score: s })
+        .map(|(name, &s)| ChannelScore { name: name.clone(), subsystem: channel_info(det, name).0, score: s })
         .collect();
     let t = run.len();
     let traces = a
@@ -42,7 +37,7 @@ pub fn run_report(det: &Detector, model_name: &str, run: &Run, a: &RunAnalysis) 
             }
             ChannelTrace {
                 name: run.channels[c].clone(),
-                unit: channel_info(&run.channels[c]).1,
+                unit: channel_info(det, &run.channels[c]).1,
                 s_f: a.score.s_f[c],
                 time_s: run.time.clone(),
                 signal: run.column(c),
