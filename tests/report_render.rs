@@ -7,8 +7,8 @@ use std::path::Path;
 
 use checkup::report::{
     ChannelScore, ChannelTrace, EVAL_REPORT_FILE, EpochRecord, EvalReport, RUN_REPORT_FILE, ReportError, RunReport,
-    ScoredRun, TRAINING_REPORT_FILE, TrainingCurve, render_eval_report, render_run_report, write_eval_report,
-    write_run_report, write_training_report,
+    ScoredRun, TRAINING_REPORT_FILE, TrainingCurve, render_eval_report, render_run_report, render_training_report,
+    write_eval_report, write_run_report, write_training_report,
 };
 
 const HOSTILE: &str = "wheel<b>&\"rr\"'";
@@ -390,6 +390,14 @@ fn epochs(n: usize, with_auroc: bool) -> Vec<EpochRecord> {
             seconds: 1.5,
         })
         .collect()
+}
+
+#[test]
+fn eval_and_training_reports_are_deterministic() {
+    let r = EvalReport::from_runs("model on test", "test", eval_runs(), 1.5);
+    assert_eq!(render_eval_report(&r).unwrap(), render_eval_report(&r.clone()).unwrap());
+    let c = TrainingCurve::from_epochs(epochs(12, true));
+    assert_eq!(render_training_report(&c).unwrap(), render_training_report(&c.clone()).unwrap());
 }
 
 #[test]

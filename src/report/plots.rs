@@ -66,14 +66,25 @@ fn plot_err(plot: &str) -> impl FnOnce(Box<dyn Error>) -> ReportError + '_ {
     move |e| ReportError::Plot { plot: plot.to_string(), message: e.to_string() }
 }
 
-/// Draws one SVG of `size` pixels with `draw` and returns its text.
-fn render(plot: &str, size: (u32, u32), draw: impl FnOnce(&Area<'_>) -> DrawResult) -> Result<String, ReportError> {
+/// Draws one chart of `width` pixels and returns its SVG text: a header band with `title` and
+/// `legend`, and below it a body `body_height` pixels high that `draw` fills.
+fn render(
+    plot: &str,
+    width: u32,
+    body_height: u32,
+    title: &str,
+    legend: &[(Mark, String)],
+    draw: impl FnOnce(&Area<'_>) -> DrawResult,
+) -> Result<String, ReportError> {
+    let head = header_height(legend, width);
     let mut buf = String::new();
     {
-        let root = SVGBackend::with_string(&mut buf, size).into_drawing_area();
+        let root = SVGBackend::with_string(&mut buf, (width, head + body_height)).into_drawing_area();
         let run = || -> DrawResult {
             root.fill(&WHITE)?;
-            draw(&root)?;
+            let (top, body) = root.split_vertically(head);
+            draw_header(&top, title, legend)?;
+            draw(&body)?;
             root.present()?;
             Ok(())
         };
@@ -262,15 +273,70 @@ fn fmt_score(v: f64) -> String {
     }
 }
 
-fn chart_builder<'a, 'b>(area: &'a Area<'b>, x_label: u32, y_label: u32) -> ChartBuilder<'a, 'b, SVGBackend<'b>> {
-    let mut b = ChartBuilder::on(area);
-    b.margin_left(8)
+fn tick(v: &f64) -> String {
+    fmt_tick(*v)
+}
+
+/// What differs between the charts' axes; fonts, margins and grid colours are shared.
+struct Mesh<'a> {
+    /// Height of the x label area and width of the y label area, in pixels.
+    label_area: (u32, u32),
+    x_labels: usize,
+    y_labels: usize,
+    x_fmt: &'a dyn Fn(&f64) -> String,
+    y_fmt: &'a dyn Fn(&f64) -> String,
+    x_desc: Option<&'a str>,
+    y_desc: Option<&'a str>,
+    /// Grid lines across the y axis (off for charts whose rows are categories).
+    y_grid: bool,
+}
+
+impl Mesh<'_> {
+    /// Numeric ticks on both axes, no axis descriptions.
+    fn ticks(label_area: (u32, u32), x_labels: usize, y_labels: usize) -> Self {
+        Mesh { label_area, x_labels, y_labels, x_fmt: &tick, y_fmt: &tick, x_desc: None, y_desc: None, y_grid: true }
+    }
+}
+
+/// A chart on `area` over the axes `x` and `y`, its grid, tick labels and axis descriptions
+/// already drawn as `mesh` says.
+fn chart<'a, 'b>(area: &'a Area<'b>, x: &Axis, y: &Axis, mesh: &Mesh<'_>) -> Result<Chart<'a, 'b>, Box<dyn Error>> {
+    let mut chart = ChartBuilder::on(area)
+        .margin_left(8)
         .margin_right(24)
         .margin_top(6)
         .margin_bottom(6)
-        .x_label_area_size(x_label)
-        .y_label_area_size(y_label);
-    b
+        .x_label_area_size(mesh.label_area.0)
+        .y_label_area_size(mesh.label_area.1)
+        .build_cartesian_2d(x.clone(), y.clone())?;
+    let mut m = chart.configure_mesh();
+    m.x_labels(mesh.x_labels)
+        .y_labels(mesh.y_labels)
+        .x_label_formatter(mesh.x_fmt)
+        .y_label_formatter(mesh.y_fmt)
+        .label_style((FONT, LABEL_SIZE))
+        .axis_desc_style((FONT, DESC_SIZE))
+        .bold_line_style(GRID_BOLD)
+        .light_line_style(GRID_LIGHT);
+    if !mesh.y_grid {
+        m.disable_y_mesh();
+    }
+    if let Some(d) = mesh.x_desc {
+        m.x_desc(d);
+    }
+    if let Some(d) = mesh.y_desc {
+        m.y_desc(d);
+    }
+    m.draw()?;
+    Ok(chart)
+}
+
+/// Tick labels of a category axis: row `i` is `labels[i]`, other ticks are blank.
+fn category_labels(labels: &[String]) -> impl Fn(&f64) -> String + '_ {
+    move |v| {
+        let i = v.round();
+        if i >= 0.0 { labels.get(i as usize).cloned().unwrap_or_default() } else { String::new() }
+    }
 }
 
 /// Horizontal bars of every channel's `s_f`, highest first, the channels that enter `s_sample`
@@ -299,8 +365,6 @@ pub(crate) fn channel_scores_svg(r: &RunReport) -> Result<String, ReportError> {
     if r.s_sample.is_finite() {
         legend.push((Mark::Line(TOP, 2), format!("s_sample = {}", fmt_score(r.s_sample))));
     }
-    let head = header_height(&legend, WIDE);
-    let height = head + 70 + 22 * n.max(4) as u32;
     // Headroom right of the longest bar for its value label.
     let longest = r.channels.iter().map(|c| c.score).filter(|v| v.is_finite()).fold(f64::NAN, f64::max);
     let x =
@@ -311,29 +375,14 @@ pub(crate) fn channel_scores_svg(r: &RunReport) -> Result<String, ReportError> {
     } else {
         "feature score s_f (mean error ratio of the top 50 % steps)"
     };
-    render("channel scores", (WIDE, height), |root| {
-        let (top, body) = root.split_vertically(head);
-        draw_header(&top, &format!("Per-channel scores of run {}", r.run), &legend)?;
-        let mut chart = chart_builder(&body, 52, label_w).build_cartesian_2d(x.clone(), y.clone())?;
-        let ylab = |v: &f64| {
-            let i = v.round();
-            if i >= 0.0 { labels.get(i as usize).cloned().unwrap_or_default() } else { String::new() }
-        };
-        chart
-            .configure_mesh()
-            .disable_y_mesh()
-            .x_labels(10)
-            .y_labels(n.max(1))
-            .x_label_formatter(&|v| fmt_tick(*v))
-            .y_label_formatter(&ylab)
-            .x_desc(x_desc)
-            .label_style((FONT, LABEL_SIZE))
-            .axis_desc_style((FONT, DESC_SIZE))
-            .bold_line_style(GRID_BOLD)
-            .light_line_style(GRID_LIGHT)
-            .draw()?;
+    let ylab = category_labels(&labels);
+    let title = format!("Per-channel scores of run {}", r.run);
+    render("channel scores", WIDE, 70 + 22 * n.max(4) as u32, &title, &legend, |body| {
+        let mesh =
+            Mesh { y_fmt: &ylab, x_desc: Some(x_desc), y_grid: false, ..Mesh::ticks((52, label_w), 10, n.max(1)) };
+        let mut chart = chart(body, &x, &y, &mesh)?;
         if n == 0 {
-            return draw_note(&body, "no channel scores");
+            return draw_note(body, "no channel scores");
         }
         // Bars grow from zero, or from the axis floor on a log axis.
         let base = if x.is_log() { x.lo() } else { x.clamp(0.0) };
@@ -411,46 +460,25 @@ pub(crate) fn trace_svg(t: &ChannelTrace) -> Result<String, ReportError> {
         (Mark::Area(RATIO), "error ratio r = e_rec / e_exp".to_string()),
         (Mark::Dashed(REFERENCE), "r = 1 (error as expected)".to_string()),
     ];
-    let head = header_height(&legend, WIDE);
     let (upper_h, lower_h) = (250, 190);
     let y_label_w = 92;
-    render("trace", (WIDE, head + upper_h + lower_h), |root| {
-        let (top, body) = root.split_vertically(head);
-        let unit_txt = unit.map(|u| format!(" [{u}]")).unwrap_or_default();
-        draw_header(&top, &format!("{}{}: signal and reconstruction over time", t.name, unit_txt), &legend)?;
+    let unit_txt = unit.map(|u| format!(" [{u}]")).unwrap_or_default();
+    let title = format!("{}{}: signal and reconstruction over time", t.name, unit_txt);
+    render("trace", WIDE, upper_h + lower_h, &title, &legend, |body| {
         let (upper, lower) = body.split_vertically(upper_h);
 
-        let mut c1 = chart_builder(&upper, 8, y_label_w).build_cartesian_2d(x.clone(), y.clone())?;
-        c1.configure_mesh()
-            .x_labels(12)
-            .y_labels(6)
-            .x_label_formatter(&|_| String::new())
-            .y_label_formatter(&|v| fmt_tick(*v))
-            .y_desc(y_desc.as_str())
-            .label_style((FONT, LABEL_SIZE))
-            .axis_desc_style((FONT, DESC_SIZE))
-            .bold_line_style(GRID_BOLD)
-            .light_line_style(GRID_LIGHT)
-            .draw()?;
+        let no_labels = |_: &f64| String::new();
+        let mesh = Mesh { x_fmt: &no_labels, y_desc: Some(y_desc.as_str()), ..Mesh::ticks((8, y_label_w), 12, 6) };
+        let mut c1 = chart(&upper, &x, &y, &mesh)?;
         if n == 0 {
             draw_note(&upper, "no samples")?;
         }
         draw_lines(&mut c1, &sig, SIGNAL, 2)?;
         draw_lines(&mut c1, &rec, RECON, 2)?;
 
-        let mut c2 = chart_builder(&lower, 48, y_label_w).build_cartesian_2d(x.clone(), yr.clone())?;
-        c2.configure_mesh()
-            .x_labels(12)
-            .y_labels(5)
-            .x_label_formatter(&|v| fmt_tick(*v))
-            .y_label_formatter(&|v| fmt_tick(*v))
-            .x_desc("time [s]")
-            .y_desc(if yr.is_log() { "ratio r (log)" } else { "ratio r" })
-            .label_style((FONT, LABEL_SIZE))
-            .axis_desc_style((FONT, DESC_SIZE))
-            .bold_line_style(GRID_BOLD)
-            .light_line_style(GRID_LIGHT)
-            .draw()?;
+        let y_desc = if yr.is_log() { "ratio r (log)" } else { "ratio r" };
+        let mesh = Mesh { x_desc: Some("time [s]"), y_desc: Some(y_desc), ..Mesh::ticks((48, y_label_w), 12, 5) };
+        let mut c2 = chart(&lower, &x, &yr, &mesh)?;
         if t.ratio.is_empty() {
             draw_note(&lower, "no per-step error ratio")?;
         } else if rat.is_empty() {
@@ -523,34 +551,17 @@ pub(crate) fn score_distribution_svg(r: &EvalReport) -> Result<String, ReportErr
         legend.push((Mark::Ring(BLACK), "misclassified".to_string()));
     }
     legend.push((Mark::Dashed(REFERENCE), format!("threshold τ = {}", fmt_score(r.threshold))));
-    let head = header_height(&legend, WIDE);
     let n = groups.len();
-    let height = head + 70 + 30 * n.max(3) as u32;
     let y = Axis::categories(n);
     let x_desc = if x.is_log() { "anomaly score s_sample (log scale)" } else { "anomaly score s_sample" };
-    render("score distribution", (WIDE, height), |root| {
-        let (top, body) = root.split_vertically(head);
-        draw_header(&top, &format!("Anomaly scores of the {} split by group", r.split), &legend)?;
-        let mut chart = chart_builder(&body, 52, label_w).build_cartesian_2d(x.clone(), y.clone())?;
-        let ylab = |v: &f64| {
-            let i = v.round();
-            if i >= 0.0 { labels.get(i as usize).cloned().unwrap_or_default() } else { String::new() }
-        };
-        chart
-            .configure_mesh()
-            .disable_y_mesh()
-            .x_labels(10)
-            .y_labels(n.max(1))
-            .x_label_formatter(&|v| fmt_tick(*v))
-            .y_label_formatter(&ylab)
-            .x_desc(x_desc)
-            .label_style((FONT, LABEL_SIZE))
-            .axis_desc_style((FONT, DESC_SIZE))
-            .bold_line_style(GRID_BOLD)
-            .light_line_style(GRID_LIGHT)
-            .draw()?;
+    let ylab = category_labels(&labels);
+    let title = format!("Anomaly scores of the {} split by group", r.split);
+    render("score distribution", WIDE, 70 + 30 * n.max(3) as u32, &title, &legend, |body| {
+        let mesh =
+            Mesh { y_fmt: &ylab, x_desc: Some(x_desc), y_grid: false, ..Mesh::ticks((52, label_w), 10, n.max(1)) };
+        let mut chart = chart(body, &x, &y, &mesh)?;
         if r.runs.is_empty() {
-            return draw_note(&body, "no runs");
+            return draw_note(body, "no runs");
         }
         for gi in 1..n {
             let yy = gi as f64 - 0.5;
@@ -591,26 +602,15 @@ pub(crate) fn roc_svg(r: &EvalReport) -> Result<String, ReportError> {
     if op.is_some() {
         legend.push((Mark::Dot(TOP), "at threshold τ".to_string()));
     }
-    let size = 500;
-    let head = header_height(&legend, size);
     let (x, y) = (Axis::linear(0.0, 1.0), Axis::linear(0.0, 1.0));
-    render("ROC", (size, size + head - 20), |root| {
-        let (top, body) = root.split_vertically(head);
-        draw_header(&top, &format!("ROC ({}): AUROC = {auroc}", r.split), &legend)?;
-        let mut chart = chart_builder(&body, 52, 62).build_cartesian_2d(x.clone(), y.clone())?;
-        chart
-            .configure_mesh()
-            .x_labels(6)
-            .y_labels(6)
-            .x_label_formatter(&|v| fmt_tick(*v))
-            .y_label_formatter(&|v| fmt_tick(*v))
-            .x_desc("false-positive rate")
-            .y_desc("true-positive rate")
-            .label_style((FONT, LABEL_SIZE))
-            .axis_desc_style((FONT, DESC_SIZE))
-            .bold_line_style(GRID_BOLD)
-            .light_line_style(GRID_LIGHT)
-            .draw()?;
+    let title = format!("ROC ({}): AUROC = {auroc}", r.split);
+    render("ROC", 500, 480, &title, &legend, |body| {
+        let mesh = Mesh {
+            x_desc: Some("false-positive rate"),
+            y_desc: Some("true-positive rate"),
+            ..Mesh::ticks((52, 62), 6, 6)
+        };
+        let mut chart = chart(body, &x, &y, &mesh)?;
         chart.draw_series(std::iter::once(DashedPathElement::new(
             vec![(0.0, 0.0), (1.0, 1.0)],
             6,
@@ -624,7 +624,7 @@ pub(crate) fn roc_svg(r: &EvalReport) -> Result<String, ReportError> {
             .map(|p| (p.fpr.clamp(0.0, 1.0), p.tpr.clamp(0.0, 1.0)))
             .collect();
         if pts.is_empty() {
-            draw_note(&body, "ROC undefined: needs both anomalous and normal runs")?;
+            draw_note(body, "ROC undefined: needs both anomalous and normal runs")?;
         }
         draw_lines(&mut chart, &[pts], SIGNAL, 2)?;
         if let Some(p) = op {
@@ -653,7 +653,6 @@ pub(crate) fn training_loss_svg(c: &TrainingCurve) -> Result<String, ReportError
     if let Some(b) = c.best_epoch {
         legend.push((Mark::Dashed(BEST), format!("best epoch {b}")));
     }
-    let head = header_height(&legend, WIDE);
     // `None` is an epoch where the value was not computed: the line goes on across it. A NaN
     // (a diverged loss) or a value a log axis cannot show breaks the line.
     let series = |f: &dyn Fn(&super::types::EpochRecord) -> Option<f64>| {
@@ -668,25 +667,12 @@ pub(crate) fn training_loss_svg(c: &TrainingCurve) -> Result<String, ReportError
     let recon = series(&|e| Some(e.train_recon));
     let kl = series(&|e| Some(e.train_kl));
     let hold = series(&|e| e.holdout_loss);
-    render("training losses", (WIDE, head + 400), |root| {
-        let (top, body) = root.split_vertically(head);
-        draw_header(&top, "Training losses per epoch", &legend)?;
-        let mut chart = chart_builder(&body, 52, 80).build_cartesian_2d(x.clone(), y.clone())?;
-        chart
-            .configure_mesh()
-            .x_labels(12)
-            .y_labels(8)
-            .x_label_formatter(&|v| fmt_tick(*v))
-            .y_label_formatter(&|v| fmt_tick(*v))
-            .x_desc("epoch")
-            .y_desc(if y.is_log() { "loss per window step (log)" } else { "loss per window step" })
-            .label_style((FONT, LABEL_SIZE))
-            .axis_desc_style((FONT, DESC_SIZE))
-            .bold_line_style(GRID_BOLD)
-            .light_line_style(GRID_LIGHT)
-            .draw()?;
+    let y_desc = if y.is_log() { "loss per window step (log)" } else { "loss per window step" };
+    render("training losses", WIDE, 400, "Training losses per epoch", &legend, |body| {
+        let mesh = Mesh { x_desc: Some("epoch"), y_desc: Some(y_desc), ..Mesh::ticks((52, 80), 12, 8) };
+        let mut chart = chart(body, &x, &y, &mesh)?;
         if c.epochs.is_empty() {
-            return draw_note(&body, "no epochs recorded");
+            return draw_note(body, "no epochs recorded");
         }
         draw_lines(&mut chart, &recon, TRAIN_RECON, 1)?;
         draw_lines(&mut chart, &kl, KL, 1)?;
@@ -730,24 +716,9 @@ pub(crate) fn training_auroc_svg(c: &TrainingCurve) -> Option<Result<String, Rep
     if let Some(b) = c.best_epoch {
         legend.push((Mark::Dashed(BEST), format!("best epoch {b}")));
     }
-    let head = header_height(&legend, WIDE);
-    Some(render("validation AUROC", (WIDE, head + 260), |root| {
-        let (top, body) = root.split_vertically(head);
-        draw_header(&top, "Validation AUROC per epoch", &legend)?;
-        let mut chart = chart_builder(&body, 52, 80).build_cartesian_2d(x.clone(), y.clone())?;
-        chart
-            .configure_mesh()
-            .x_labels(12)
-            .y_labels(6)
-            .x_label_formatter(&|v| fmt_tick(*v))
-            .y_label_formatter(&|v| fmt_tick(*v))
-            .x_desc("epoch")
-            .y_desc("AUROC")
-            .label_style((FONT, LABEL_SIZE))
-            .axis_desc_style((FONT, DESC_SIZE))
-            .bold_line_style(GRID_BOLD)
-            .light_line_style(GRID_LIGHT)
-            .draw()?;
+    Some(render("validation AUROC", WIDE, 260, "Validation AUROC per epoch", &legend, |body| {
+        let mesh = Mesh { x_desc: Some("epoch"), y_desc: Some("AUROC"), ..Mesh::ticks((52, 80), 12, 6) };
+        let mut chart = chart(body, &x, &y, &mesh)?;
         hline(&mut chart, 0.5, &x, UNLABELLED, 1)?;
         draw_lines(&mut chart, &segs, TOP, 2)?;
         if let Some(b) = c.best_epoch {
