@@ -14,8 +14,8 @@ use std::path::PathBuf;
 
 use checkup::metrics::RocPoint;
 use checkup::report::{
-    ChannelScore, ChannelTrace, EpochRecord, EvalReport, RunReport, ScoredRun, TrainingCurve, write_eval_report,
-    write_losses_csv, write_run_report, write_training_report,
+    ChannelScore, ChannelTrace, EpochRecord, EvalReport, ExpectedErrorSource, RunReport, ScoreSettings, ScoredRun,
+    TrainingCurve, write_eval_report, write_losses_csv, write_run_report, write_training_report,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -135,7 +135,7 @@ fn run_reports(out: &std::path::Path, rng: &mut ChaCha8Rng) -> Result<(), Box<dy
         channels,
         top,
         traces,
-        uses_knn: true,
+        scoring: ScoreSettings { expected_error: ExpectedErrorSource::Knn, ..ScoreSettings::default() },
     };
     println!("{}", write_run_report(&out.join("run_anomalous"), &r)?.display());
 
@@ -169,7 +169,7 @@ fn run_reports(out: &std::path::Path, rng: &mut ChaCha8Rng) -> Result<(), Box<dy
         channels,
         top,
         traces: vec![constant, single, no_ratio],
-        uses_knn: false,
+        scoring: ScoreSettings::default(),
     };
     println!("{}", write_run_report(&out.join("run_normal"), &r)?.display());
     Ok(())

@@ -1,7 +1,8 @@
 //! Channel metadata of a data set that is not simulated, end to end through the CLI: training
 //! stores the folder's `channels.csv` in the bundle, `checkup score` names each top channel's
-//! subsystem in its JSON (the root-cause hint) and its HTML report. A bad `channels.csv` stops
-//! training with an error naming the file and line.
+//! subsystem in its JSON (the root-cause hint) and its HTML report, and the report explains the
+//! score with the settings the model was trained with. A bad `channels.csv` stops training
+//! with an error naming the file and line.
 
 mod common;
 
@@ -13,12 +14,12 @@ use common::*;
 const CHANNELS_CSV: &str = "name,unit,subsystem,description\na,deg,steering,\"wheel angle, front\"\nb,V,battery,\n";
 
 #[test]
-fn subsystems_come_from_the_model() {
+fn subsystems_and_score_settings_come_from_the_model() {
     let d = tempfile::tempdir().unwrap();
     let data = write_dataset(&d.path().join("data"), false);
     std::fs::write(data.join("channels.csv"), CHANNELS_CSV).unwrap();
     let model = d.path().join("m.checkup");
-    train(&data, &model, &[]);
+    train(&data, &model, &["--set", "score.top_channels=2", "--set", "score.top_time_fraction=0.25"]);
     let info = Bundle::load(&model).unwrap().header.channel_info;
     assert_eq!(info.subsystem("a"), Some("steering"));
     assert_eq!(info.unit("b"), Some("V"));
@@ -48,6 +49,8 @@ fn subsystems_come_from_the_model() {
     let html = std::fs::read_to_string(rep.join("report.html")).unwrap();
     assert!(html.contains("a (steering)") && html.contains("b (battery)"), "bar labels lack subsystems");
     assert!(html.contains("<td>steering</td>") || html.contains("<td>battery</td>"), "top table lacks subsystems");
+    assert!(html.contains("its 25 % worst time steps") && html.contains("the mean of the top 2 s_f"));
+    assert!(!html.contains("top 3") && !html.contains("50 %"));
 }
 
 #[test]

@@ -6,9 +6,9 @@
 use std::path::Path;
 
 use checkup::report::{
-    ChannelScore, ChannelTrace, EVAL_REPORT_FILE, EpochRecord, EvalReport, RUN_REPORT_FILE, ReportError, RunReport,
-    ScoredRun, TRAINING_REPORT_FILE, TrainingCurve, render_eval_report, render_run_report, render_training_report,
-    write_eval_report, write_run_report, write_training_report,
+    ChannelScore, ChannelTrace, EVAL_REPORT_FILE, EpochRecord, EvalReport, ExpectedErrorSource, RUN_REPORT_FILE,
+    ReportError, RunReport, ScoreSettings, ScoredRun, TRAINING_REPORT_FILE, TrainingCurve, render_eval_report,
+    render_run_report, render_training_report, write_eval_report, write_run_report, write_training_report,
 };
 
 const HOSTILE: &str = "wheel<b>&\"rr\"'";
@@ -46,8 +46,13 @@ fn run_report(anomalous: bool) -> RunReport {
             .collect(),
         top: vec![0, 1, 3],
         traces: vec![trace("steering_angle", 500, 2.5), trace(HOSTILE, 500, 1.9), trace("brake_pressure", 500, 1.2)],
-        uses_knn: true,
+        scoring: scoring(ExpectedErrorSource::Knn),
     }
+}
+
+/// The default settings with `e_exp` from `source`.
+fn scoring(source: ExpectedErrorSource) -> ScoreSettings {
+    ScoreSettings { expected_error: source, ..ScoreSettings::default() }
 }
 
 /// Every `<svg>…</svg>` of a page, in order.
@@ -173,8 +178,41 @@ fn run_report_structure_plots_and_escaping() {
 fn the_score_explanation_follows_the_expected_error_mode() {
     let with = render_run_report(&run_report(true)).unwrap();
     assert!(with.contains("r = e_rec / e_exp") && !with.contains("without the KNN"));
-    let without = render_run_report(&RunReport { uses_knn: false, ..run_report(true) }).unwrap();
+    let without = render_run_report(&RunReport { scoring: ScoreSettings::default(), ..run_report(true) }).unwrap();
     assert!(without.contains("without the KNN") && !without.contains("similar normal runs"));
+    let channel =
+        render_run_report(&RunReport { scoring: scoring(ExpectedErrorSource::Channel), ..run_report(true) }).unwrap();
+    assert!(channel.contains("the channel's mean error on the normal reference runs"), "{channel}");
+    assert!(!channel.contains("without the KNN") && !channel.contains("e_exp = 1"));
+    // The paper's settings (the defaults) read as they always did.
+    assert!(with.contains("over its 50 % worst time steps; s_sample is the mean of the top 3 s_f. r ≈ 1 is normal."));
+    assert!(without.contains("over its 50 % worst time steps; s_sample is the mean of the top 3 s_f.</p>"));
+}
+
+#[test]
+fn the_score_explanation_uses_the_configured_fractions() {
+    for source in [ExpectedErrorSource::Knn, ExpectedErrorSource::Channel, ExpectedErrorSource::None] {
+        let r = RunReport {
+            top: vec![0, 1],
+            scoring: ScoreSettings { top_time_fraction: 0.25, top_channels: 2, expected_error: source },
+            ..run_report(true)
+        };
+        let html = render_run_report(&r).unwrap();
+        let (_, classed) = page(&html);
+        let note = &classed.iter().find(|(c, _)| c == "note").expect("the score note").1;
+        assert!(note.contains("its 25 % worst time steps") && note.contains("the mean of the top 2 s_f"), "{note}");
+        assert!(!html.contains("top 3") && !html.contains("50 %"), "{source:?}: the defaults leak into the page");
+        let (bars, _) = check_svg(svgs(&html)[0]);
+        assert!(bars.contains("mean error ratio of the top 25 % steps") && bars.contains("top 2 channels"), "{bars}");
+    }
+    // All steps, one channel, more channels asked for than there are.
+    let all = ScoreSettings { top_time_fraction: 1.0, top_channels: 1, expected_error: ExpectedErrorSource::None };
+    let html = render_run_report(&RunReport { top: vec![0], scoring: all, ..run_report(true) }).unwrap();
+    assert!(html.contains("over all its time steps; s_sample is the highest s_f."), "{html}");
+    assert!(check_svg(svgs(&html)[0]).0.contains("mean error ratio of all steps"));
+    let many = ScoreSettings { top_channels: 9, top_time_fraction: 0.125, ..ScoreSettings::default() };
+    let html = render_run_report(&RunReport { scoring: many, ..run_report(true) }).unwrap();
+    assert!(html.contains("its 12.5 % worst time steps; s_sample is the mean of all 5 s_f."), "{html}");
 }
 
 #[test]
@@ -212,7 +250,7 @@ fn degenerate_run_inputs_still_give_valid_reports() {
             channels: vec![],
             top: vec![],
             traces: vec![],
-            uses_knn: false,
+            scoring: ScoreSettings::default(),
         },
         RunReport {
             s_sample: f64::INFINITY,

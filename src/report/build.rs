@@ -1,8 +1,11 @@
 //! Fills the report inputs from the detector's results (the report module's other files only
 //! know their own plain types).
 
-use super::types::{ChannelScore, ChannelTrace, EpochRecord, RunReport, ScoredRun, TrainingCurve};
+use super::types::{
+    ChannelScore, ChannelTrace, EpochRecord, ExpectedErrorSource, RunReport, ScoreSettings, ScoredRun, TrainingCurve,
+};
 use crate::bundle::TrainingPhase;
+use crate::config::ExpectedError;
 use crate::data::Run;
 use crate::detector::{self, Detector, RunAnalysis};
 
@@ -11,6 +14,20 @@ use crate::detector::{self, Detector, RunAnalysis};
 pub fn channel_info(det: &Detector, name: &str) -> (String, Option<String>) {
     let t = &det.bundle.header.channel_info;
     (t.subsystem(name).unwrap_or("-").to_string(), t.unit(name).map(str::to_string))
+}
+
+/// The `[score]` settings of `det` as the report explains them.
+pub fn score_settings(det: &Detector) -> ScoreSettings {
+    let s = &det.config().score;
+    ScoreSettings {
+        top_time_fraction: s.top_time_fraction,
+        top_channels: s.top_channels,
+        expected_error: match s.expected_error {
+            ExpectedError::Knn => ExpectedErrorSource::Knn,
+            ExpectedError::Channel => ExpectedErrorSource::Channel,
+            ExpectedError::None => ExpectedErrorSource::None,
+        },
+    }
 }
 
 /// The run report of one analysed run: every channel's `s_f`, and the signal, reconstruction and
@@ -55,7 +72,7 @@ pub fn run_report(det: &Detector, model_name: &str, run: &Run, a: &RunAnalysis) 
         threshold: det.threshold().map(|t| t.value).unwrap_or(f64::NAN),
         channels,
         top: a.score.top_channels.clone(),
-        uses_knn: det.config().score.expected_error == crate::config::ExpectedError::Knn,
+        scoring: score_settings(det),
         traces,
     }
 }

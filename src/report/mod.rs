@@ -24,7 +24,10 @@ use crate::fsutil::write_bytes_atomic;
 
 use html::{Cell, escape, figure, page, table};
 pub use losses::{LOSSES_HEADER, read_losses_csv, write_losses_csv};
-pub use types::{ChannelScore, ChannelTrace, EpochRecord, EvalReport, MetricRow, RunReport, ScoredRun, TrainingCurve};
+pub use types::{
+    ChannelScore, ChannelTrace, EpochRecord, EvalReport, ExpectedErrorSource, MetricRow, RunReport, ScoreSettings,
+    ScoredRun, TrainingCurve,
+};
 
 /// File name of the run report inside its folder.
 pub const RUN_REPORT_FILE: &str = "report.html";
@@ -104,15 +107,7 @@ pub fn render_run_report(r: &RunReport) -> Result<String, ReportError> {
         num(r.s_sample),
         num(r.threshold)
     );
-    b.push_str(if r.uses_knn {
-        "<p class=\"note\">Each channel's score s_f is its mean error ratio r = e_rec / e_exp \
-         (actual reconstruction error over the error expected from similar normal runs) over its \
-         50 % worst time steps; s_sample is the mean of the top 3 s_f. r ≈ 1 is normal.</p>\n"
-    } else {
-        "<p class=\"note\">Each channel's score s_f is its mean squared reconstruction error \
-         r = e_rec (standardised units; scored without the KNN, e_exp = 1) over its 50 % worst \
-         time steps; s_sample is the mean of the top 3 s_f.</p>\n"
-    });
+    b.push_str(&score_note(&r.scoring, n));
     b.push_str("<h2>Top channels</h2>\n");
     let rows: Vec<(bool, Vec<Cell>)> = r
         .top
@@ -151,6 +146,29 @@ pub fn render_run_report(r: &RunReport) -> Result<String, ReportError> {
         ));
     }
     Ok(page(&format!("checkup: run {} ({word})", r.run), &b))
+}
+
+/// The paragraph that says how the run's scores were computed, from the settings used.
+fn score_note(s: &ScoreSettings, n_channels: usize) -> String {
+    let (steps, sample) = (s.steps_phrase(), s.sample_phrase(n_channels));
+    match s.expected_error {
+        ExpectedErrorSource::Knn => format!(
+            "<p class=\"note\">Each channel's score s_f is its mean error ratio r = e_rec / e_exp \
+             (actual reconstruction error over the error expected from similar normal runs) over \
+             {steps}; s_sample is {sample}. r ≈ 1 is normal.</p>\n"
+        ),
+        ExpectedErrorSource::Channel => format!(
+            "<p class=\"note\">Each channel's score s_f is its mean error ratio r = e_rec / e_exp \
+             (actual reconstruction error over the channel's mean error on the normal reference \
+             runs, e_exp the same at every step) over {steps}; s_sample is {sample}. r ≈ 1 is \
+             normal.</p>\n"
+        ),
+        ExpectedErrorSource::None => format!(
+            "<p class=\"note\">Each channel's score s_f is its mean squared reconstruction error \
+             r = e_rec (standardised units; scored without the KNN, e_exp = 1) over {steps}; \
+             s_sample is {sample}.</p>\n"
+        ),
+    }
 }
 
 /// Writes the report of one scored run to `dir/report.html` and returns its path.

@@ -370,16 +370,22 @@ pub(crate) fn channel_scores_svg(r: &RunReport) -> Result<String, ReportError> {
     let x =
         Axis::auto(r.channels.iter().map(|c| c.score).chain([r.threshold, r.s_sample, longest * 1.15]), LOG_SPAN, true);
     let y = Axis::categories(n);
-    let x_desc = if x.is_log() {
-        "feature score s_f (mean error ratio of the top 50 % steps; log scale)"
+    let steps = if r.scoring.top_time_fraction >= 1.0 {
+        "all steps".to_string()
     } else {
-        "feature score s_f (mean error ratio of the top 50 % steps)"
+        format!("the top {} steps", r.scoring.time_percent())
     };
+    let x_desc =
+        format!("feature score s_f (mean error ratio of {steps}{})", if x.is_log() { "; log scale" } else { "" });
     let ylab = category_labels(&labels);
     let title = format!("Per-channel scores of run {}", r.run);
     render("channel scores", WIDE, 70 + 22 * n.max(4) as u32, &title, &legend, |body| {
-        let mesh =
-            Mesh { y_fmt: &ylab, x_desc: Some(x_desc), y_grid: false, ..Mesh::ticks((52, label_w), 10, n.max(1)) };
+        let mesh = Mesh {
+            y_fmt: &ylab,
+            x_desc: Some(x_desc.as_str()),
+            y_grid: false,
+            ..Mesh::ticks((52, label_w), 10, n.max(1))
+        };
         let mut chart = chart(body, &x, &y, &mesh)?;
         if n == 0 {
             return draw_note(body, "no channel scores");

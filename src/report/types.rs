@@ -14,7 +14,8 @@ pub struct ChannelScore {
     /// The part of the robot the channel belongs to (e.g. `steering`, `battery`), so that an
     /// engineer sees at a glance which subsystem to inspect.
     pub subsystem: String,
-    /// Mean error ratio over the channel's top-50 % time steps.
+    /// Mean error ratio over the channel's worst time steps (the fraction
+    /// [`ScoreSettings::top_time_fraction`]).
     pub score: f64,
 }
 
@@ -49,7 +50,7 @@ pub struct RunReport {
     pub model: String,
     /// The verdict, `s_sample > threshold`, as the detector decided it.
     pub anomalous: bool,
-    /// Sample score: mean of the top-3 `s_f`.
+    /// Sample score: mean of the [`ScoreSettings::top_channels`] highest `s_f`.
     pub s_sample: f64,
     pub threshold: f64,
     /// All channels' scores, in data order.
@@ -58,10 +59,69 @@ pub struct RunReport {
     pub top: Vec<usize>,
     /// Channels drawn over time, in the order they are shown (normally the `top` channels).
     pub traces: Vec<ChannelTrace>,
-    /// Whether `e_exp` came from the KNN (else e_exp = 1 and r is the raw squared error in
-    /// standardised units); the page explains the score accordingly.
+    /// The settings the scores were computed with; the page explains the score with them.
     #[serde(default)]
-    pub uses_knn: bool,
+    pub scoring: ScoreSettings,
+}
+
+/// Where the expected error `e_exp`, the denominator of the error ratio, came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ExpectedErrorSource {
+    /// The KNN over the latents of similar normal runs (the paper's method).
+    Knn,
+    /// Each channel's mean error on the normal reference runs, the same at every step.
+    Channel,
+    /// None: `e_exp = 1`, so `r` is the raw squared error in standardised units.
+    None,
+}
+
+/// The `[score]` settings a run was scored with, as far as the report explains them.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct ScoreSettings {
+    /// Fraction of time steps, the highest ratios, averaged into each `s_f`
+    /// (`score.top_time_fraction`).
+    pub top_time_fraction: f64,
+    /// Number of the highest `s_f` averaged into `s_sample` (`score.top_channels`).
+    pub top_channels: usize,
+    /// `score.expected_error`.
+    pub expected_error: ExpectedErrorSource,
+}
+
+impl Default for ScoreSettings {
+    /// The configuration's defaults (the paper's 50 % and 3, without the KNN).
+    fn default() -> Self {
+        ScoreSettings { top_time_fraction: 0.5, top_channels: 3, expected_error: ExpectedErrorSource::None }
+    }
+}
+
+impl ScoreSettings {
+    /// `top_time_fraction` as people read it: `50 %`, `12.5 %`.
+    pub fn time_percent(&self) -> String {
+        let p = format!("{:.1}", self.top_time_fraction * 100.0);
+        format!("{} %", p.strip_suffix(".0").unwrap_or(&p))
+    }
+
+    /// The steps each `s_f` averages, for prose: `its 50 % worst time steps`.
+    pub(crate) fn steps_phrase(&self) -> String {
+        if self.top_time_fraction >= 1.0 {
+            "all its time steps".to_string()
+        } else {
+            format!("its {} worst time steps", self.time_percent())
+        }
+    }
+
+    /// What `s_sample` averages over `n_channels` channels, for prose: `the mean of the top 3
+    /// s_f` (of all of them when there are fewer channels than `top_channels`).
+    pub(crate) fn sample_phrase(&self, n_channels: usize) -> String {
+        match (self.top_channels, n_channels) {
+            (k, 1) if k > 1 => "the s_f of the only channel".to_string(),
+            (k, n) if n > 0 && k > n => format!("the mean of all {n} s_f"),
+            (1, _) => "the highest s_f".to_string(),
+            (k, _) => format!("the mean of the top {k} s_f"),
+        }
+    }
 }
 
 /// One run's score in an evaluation.
