@@ -216,6 +216,38 @@ fn the_score_explanation_uses_the_configured_fractions() {
 }
 
 #[test]
+fn control_characters_in_names_give_well_formed_svg() {
+    let bell = "steer\u{7}ing\u{1b}[0m";
+    let mut r = run_report(true);
+    r.run = "run\u{0}7".into();
+    r.channels[0].name = bell.into();
+    r.channels[0].subsystem = "axle\u{1}".into();
+    r.traces[0].name = bell.into();
+    r.traces[0].unit = Some("deg\u{2}".into());
+    let html = render_run_report(&r).unwrap();
+    assert!(!html.chars().any(|c| c.is_control() && !matches!(c, '\n' | '\t' | '\r')), "control character in page");
+    page(&html);
+    let s = svgs(&html);
+    assert_eq!(s.len(), 1 + r.traces.len());
+    let (bars, _) = check_svg(s[0]);
+    assert!(bars.contains("steer\u{FFFD}ing\u{FFFD}[0m (axle\u{FFFD})"), "{bars}");
+    assert!(bars.contains("run\u{FFFD}7"), "{bars}");
+    let (trace, _) = check_svg(s[1]);
+    assert!(trace.contains("steer\u{FFFD}ing\u{FFFD}[0m [deg\u{FFFD}]"), "{trace}");
+
+    let mut runs = eval_runs();
+    runs[0].group = Some("cold\u{8}wet".into());
+    let e = EvalReport::from_runs("t\u{3}", "te\u{4}st", runs, 1.5);
+    let html = render_eval_report(&e).unwrap();
+    page(&html);
+    for svg in svgs(&html) {
+        check_svg(svg);
+    }
+    let (dist, _) = check_svg(svgs(&html)[1]);
+    assert!(dist.contains("cold\u{FFFD}wet") && dist.contains("te\u{FFFD}st"), "{dist}");
+}
+
+#[test]
 fn normal_verdict_and_deterministic_bytes() {
     let r = run_report(false);
     let a = render_run_report(&r).unwrap();

@@ -5,7 +5,24 @@
 //! The markup is also well-formed XML (every element closed, only the XML entities), so tests
 //! and tools can read a report with any XML parser.
 
+use std::borrow::Cow;
 use std::fmt::Write as _;
+
+/// Whether XML 1.0 allows `c` in text: not the control characters other than tab, newline and
+/// carriage return, nor U+FFFE and U+FFFF.
+fn xml_char(c: char) -> bool {
+    matches!(c, '\t' | '\n' | '\r') || (c >= ' ' && !matches!(c, '\u{FFFE}' | '\u{FFFF}'))
+}
+
+/// `s` with every character XML 1.0 does not allow replaced by U+FFFD, so that names from
+/// files we did not write cannot make a page or chart ill-formed; borrowed when there is none.
+pub(crate) fn xml_safe(s: &str) -> Cow<'_, str> {
+    if s.chars().all(xml_char) {
+        Cow::Borrowed(s)
+    } else {
+        Cow::Owned(s.chars().map(|c| if xml_char(c) { c } else { '\u{FFFD}' }).collect())
+    }
+}
 
 /// Escapes text for HTML element content and attribute values: every run, channel, group and
 /// model name goes through here, since names come from files we did not write.
@@ -18,8 +35,8 @@ pub(crate) fn escape(s: &str) -> String {
             '>' => out.push_str("&gt;"),
             '"' => out.push_str("&quot;"),
             '\'' => out.push_str("&#39;"),
-            // Control characters are not allowed in XML 1.0; show them as a replacement char.
-            c if (c as u32) < 0x20 && !matches!(c, '\n' | '\t' | '\r') => out.push('\u{FFFD}'),
+            // Not allowed in XML 1.0 (control characters): shown as a replacement char.
+            c if !xml_char(c) => out.push('\u{FFFD}'),
             c => out.push(c),
         }
     }
@@ -118,6 +135,12 @@ mod tests {
         assert_eq!(escape(r#"<a href="x">&'b'</a>"#), "&lt;a href=&quot;x&quot;&gt;&amp;&#39;b&#39;&lt;/a&gt;");
         assert_eq!(escape("a\u{1}b\tc"), "a\u{FFFD}b\tc");
         assert_eq!(escape("Lenkwinkel °"), "Lenkwinkel °");
+    }
+
+    #[test]
+    fn xml_safe_replaces_only_what_xml_forbids() {
+        assert!(matches!(xml_safe("<a> & b\tc\n"), Cow::Borrowed(_)));
+        assert_eq!(xml_safe("a\u{0}b\u{1b}[31mc\u{7f}\u{FFFF}"), "a\u{FFFD}b\u{FFFD}[31mc\u{7f}\u{FFFD}");
     }
 
     #[test]

@@ -5,6 +5,7 @@
 //! area, so the legend never hides data. Text sizes are given in plotters units, which the SVG
 //! backend divides by 1.24: 15 here is about 12 px in the browser.
 
+use std::borrow::Cow;
 use std::error::Error;
 
 use plotters::coord::Shift;
@@ -14,6 +15,7 @@ use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 use super::ReportError;
 use super::axis::{Axis, LOG_SPAN, fmt_tick};
+use super::html::xml_safe;
 use super::types::{ChannelTrace, EvalReport, RunReport, TrainingCurve};
 
 type Area<'a> = DrawingArea<SVGBackend<'a>, Shift>;
@@ -68,6 +70,11 @@ fn plot_err(plot: &str) -> impl FnOnce(Box<dyn Error>) -> ReportError + '_ {
 
 /// Draws one chart of `width` pixels and returns its SVG text: a header band with `title` and
 /// `legend`, and below it a body `body_height` pixels high that `draw` fills.
+///
+/// Names in the text (channels, subsystems, units, groups, runs) come from files we did not
+/// write; plotters escapes markup in them but passes control characters, which XML 1.0 does
+/// not allow: [`xml_safe`] replaces them in the finished SVG, by the rule the HTML's escaping
+/// follows.
 fn render(
     plot: &str,
     width: u32,
@@ -89,6 +96,9 @@ fn render(
             Ok(())
         };
         run().map_err(plot_err(plot))?;
+    }
+    if let Cow::Owned(clean) = xml_safe(&buf) {
+        return Ok(clean);
     }
     Ok(buf)
 }
