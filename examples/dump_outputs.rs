@@ -18,7 +18,6 @@ use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
-use checkup::config::{Mode, Strategy};
 use checkup::dataset::Split;
 use checkup::detector::Detector;
 use serde_json::json;
@@ -46,21 +45,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let f = det.channels().len();
     let l = det.bundle.header.model.latent;
 
-    // Hold-out runs of the labelled-normal training phase (std / ft strategies train on the
-    // train split; pt has no train phase, so nothing is held out of it).
+    // The training runs held out for early stopping: the same rule the calibration uses.
     let mut holdout = vec![false; ds.entries.len()];
-    if cfg.train.strategy != Strategy::Pt {
-        let train_idx = ds.indices(Split::Train);
-        let min_len = match cfg.model.mode {
-            Mode::Stateless => cfg.model.window,
-            Mode::Stateful => 1,
-        };
-        let usable: Vec<usize> =
-            train_idx.iter().copied().filter(|&i| ds.runs[i].values.len() / f >= min_len).collect();
-        let (_, hold) = checkup::train::holdout_split(usable.len(), cfg.train.holdout_fraction, cfg.train.seed);
-        for p in hold {
-            holdout[usable[p]] = true;
-        }
+    for i in checkup::detector::holdout_runs(&ds, cfg) {
+        holdout[i] = true;
     }
 
     let mut wv = BufWriter::new(File::create(out.join("values.f32"))?);

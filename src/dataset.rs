@@ -8,6 +8,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+use crate::channel_info::{self, ChannelInfoError, ChannelTable};
 use crate::data::{self, DataError, ReadOptions, Run};
 
 /// File name of the manifest inside a dataset folder.
@@ -90,6 +91,8 @@ pub enum DatasetError {
     NoRuns { path: PathBuf, filter: Option<String> },
     #[error("{dir}: {} bad run file(s):\n{}", .errors.len(), list(.errors))]
     BadRuns { dir: PathBuf, errors: Vec<DataError> },
+    #[error(transparent)]
+    ChannelInfo(#[from] ChannelInfoError),
 }
 
 fn list(errors: &[DataError]) -> String {
@@ -207,6 +210,9 @@ pub struct Dataset {
     pub runs: Vec<Run>,
     pub channels: Vec<String>,
     pub sample_rate_hz: f64,
+    /// Unit, subsystem and description of `channels` from the folder's `channels.csv`; empty
+    /// without one.
+    pub channel_info: ChannelTable,
 }
 
 impl Dataset {
@@ -244,6 +250,12 @@ impl Dataset {
         };
         let channels = first_run.channels.clone();
         let rate = opts.read.sample_rate_hz.or_else(|| first_run.sample_rate_hz()).unwrap_or(f64::NAN);
+        // channels.csv may describe columns a channel selection leaves out: its names are checked
+        // against all columns of the reference run.
+        let channel_info = channel_info::load_for(dir, &channels, || match opts.read.channels {
+            None => Ok(channels.iter().cloned().chain([data::TIME_COLUMN.to_string()]).collect()),
+            Some(_) => data::read_columns(&first_run.source),
+        })?;
         base.channels = Some(channels.clone());
         base.sample_rate_hz = rate.is_finite().then_some(rate);
         let results = load_parallel(&manifest, &entries, &base);
@@ -258,7 +270,7 @@ impl Dataset {
         if !errors.is_empty() {
             return Err(DatasetError::BadRuns { dir: dir.to_path_buf(), errors });
         }
-        Ok(Dataset { manifest, entries, runs, channels, sample_rate_hz: rate })
+        Ok(Dataset { manifest, entries, runs, channels, sample_rate_hz: rate, channel_info })
     }
 
     /// Indices (into `entries`/`runs`) of one split, in manifest order.

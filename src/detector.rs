@@ -491,6 +491,7 @@ impl Detector {
                     reference_split: ref_split.to_string(),
                     threads: config.train.threads,
                 },
+                channel_info: ds.channel_info.clone(),
                 calibration: None,
             },
             model,

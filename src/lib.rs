@@ -11,6 +11,7 @@ pub mod baseline;
 pub mod bench;
 pub mod bundle;
 pub mod calibration;
+pub mod channel_info;
 pub mod config;
 pub mod data;
 pub mod dataset;

@@ -6,9 +6,9 @@
 use std::path::Path;
 
 use checkup::report::{
-    ChannelScore, ChannelTrace, EVAL_REPORT_FILE, EpochRecord, EvalReport, RUN_REPORT_FILE, ReportError, RunReport,
-    ScoredRun, TRAINING_REPORT_FILE, TrainingCurve, render_eval_report, render_run_report, write_eval_report,
-    write_run_report, write_training_report,
+    ChannelScore, ChannelTrace, EVAL_REPORT_FILE, EpochRecord, EvalReport, ExpectedErrorSource, RUN_REPORT_FILE,
+    ReportError, RunReport, ScoreSettings, ScoredRun, TRAINING_REPORT_FILE, TrainingCurve, render_eval_report,
+    render_run_report, render_training_report, write_eval_report, write_run_report, write_training_report,
 };
 
 const HOSTILE: &str = "wheel<b>&\"rr\"'";
@@ -46,8 +46,13 @@ fn run_report(anomalous: bool) -> RunReport {
             .collect(),
         top: vec![0, 1, 3],
         traces: vec![trace("steering_angle", 500, 2.5), trace(HOSTILE, 500, 1.9), trace("brake_pressure", 500, 1.2)],
-        uses_knn: true,
+        scoring: scoring(ExpectedErrorSource::Knn),
     }
+}
+
+/// The default settings with `e_exp` from `source`.
+fn scoring(source: ExpectedErrorSource) -> ScoreSettings {
+    ScoreSettings { expected_error: source, ..ScoreSettings::default() }
 }
 
 /// Every `<svg>…</svg>` of a page, in order.
@@ -173,8 +178,89 @@ fn run_report_structure_plots_and_escaping() {
 fn the_score_explanation_follows_the_expected_error_mode() {
     let with = render_run_report(&run_report(true)).unwrap();
     assert!(with.contains("r = e_rec / e_exp") && !with.contains("without the KNN"));
-    let without = render_run_report(&RunReport { uses_knn: false, ..run_report(true) }).unwrap();
+    let without = render_run_report(&RunReport { scoring: ScoreSettings::default(), ..run_report(true) }).unwrap();
     assert!(without.contains("without the KNN") && !without.contains("similar normal runs"));
+    let channel =
+        render_run_report(&RunReport { scoring: scoring(ExpectedErrorSource::Channel), ..run_report(true) }).unwrap();
+    assert!(channel.contains("the channel's mean error on the normal reference runs"), "{channel}");
+    assert!(!channel.contains("without the KNN") && !channel.contains("e_exp = 1"));
+    // The paper's settings (the defaults) read as they always did.
+    assert!(with.contains("over its 50 % worst time steps; s_sample is the mean of the top 3 s_f. r ≈ 1 is normal."));
+    assert!(without.contains("over its 50 % worst time steps; s_sample is the mean of the top 3 s_f.</p>"));
+}
+
+#[test]
+fn the_score_explanation_uses_the_configured_fractions() {
+    for source in [ExpectedErrorSource::Knn, ExpectedErrorSource::Channel, ExpectedErrorSource::None] {
+        let r = RunReport {
+            top: vec![0, 1],
+            scoring: ScoreSettings {
+                top_time_fraction: 0.25,
+                top_channels: 2,
+                expected_error: source,
+                calibrated: false,
+            },
+            ..run_report(true)
+        };
+        let html = render_run_report(&r).unwrap();
+        let (_, classed) = page(&html);
+        let note = &classed.iter().find(|(c, _)| c == "note").expect("the score note").1;
+        assert!(note.contains("its 25 % worst time steps") && note.contains("the mean of the top 2 s_f"), "{note}");
+        assert!(!html.contains("top 3") && !html.contains("50 %"), "{source:?}: the defaults leak into the page");
+        let (bars, _) = check_svg(svgs(&html)[0]);
+        assert!(bars.contains("mean error ratio of the top 25 % steps") && bars.contains("top 2 channels"), "{bars}");
+    }
+    // All steps, one channel, more channels asked for than there are.
+    let all = ScoreSettings {
+        top_time_fraction: 1.0,
+        top_channels: 1,
+        expected_error: ExpectedErrorSource::None,
+        calibrated: false,
+    };
+    let html = render_run_report(&RunReport { top: vec![0], scoring: all, ..run_report(true) }).unwrap();
+    assert!(html.contains("over all its time steps; s_sample is the highest s_f."), "{html}");
+    assert!(check_svg(svgs(&html)[0]).0.contains("mean error ratio of all steps"));
+    let many = ScoreSettings { top_channels: 9, top_time_fraction: 0.125, ..ScoreSettings::default() };
+    let html = render_run_report(&RunReport { scoring: many, ..run_report(true) }).unwrap();
+    assert!(html.contains("its 12.5 % worst time steps; s_sample is the mean of all 5 s_f."), "{html}");
+    // A calibrated score says how the run score and the ranking were computed instead.
+    let cal = ScoreSettings { calibrated: true, top_channels: 2, ..ScoreSettings::default() };
+    let html = render_run_report(&RunReport { scoring: cal, ..run_report(true) }).unwrap();
+    assert!(html.contains("z_f = |ln s_f − m_f|") && html.contains("the mean of the 2 largest z_f"), "{html}");
+    let plain = render_run_report(&RunReport { scoring: ScoreSettings::default(), ..run_report(true) }).unwrap();
+    assert!(!plain.contains("z_f"), "an uncalibrated page does not mention z_f");
+}
+
+#[test]
+fn control_characters_in_names_give_well_formed_svg() {
+    let bell = "steer\u{7}ing\u{1b}[0m";
+    let mut r = run_report(true);
+    r.run = "run\u{0}7".into();
+    r.channels[0].name = bell.into();
+    r.channels[0].subsystem = "axle\u{1}".into();
+    r.traces[0].name = bell.into();
+    r.traces[0].unit = Some("deg\u{2}".into());
+    let html = render_run_report(&r).unwrap();
+    assert!(!html.chars().any(|c| c.is_control() && !matches!(c, '\n' | '\t' | '\r')), "control character in page");
+    page(&html);
+    let s = svgs(&html);
+    assert_eq!(s.len(), 1 + r.traces.len());
+    let (bars, _) = check_svg(s[0]);
+    assert!(bars.contains("steer\u{FFFD}ing\u{FFFD}[0m (axle\u{FFFD})"), "{bars}");
+    assert!(bars.contains("run\u{FFFD}7"), "{bars}");
+    let (trace, _) = check_svg(s[1]);
+    assert!(trace.contains("steer\u{FFFD}ing\u{FFFD}[0m [deg\u{FFFD}]"), "{trace}");
+
+    let mut runs = eval_runs();
+    runs[0].group = Some("cold\u{8}wet".into());
+    let e = EvalReport::from_runs("t\u{3}", "te\u{4}st", runs, 1.5);
+    let html = render_eval_report(&e).unwrap();
+    page(&html);
+    for svg in svgs(&html) {
+        check_svg(svg);
+    }
+    let (dist, _) = check_svg(svgs(&html)[1]);
+    assert!(dist.contains("cold\u{FFFD}wet") && dist.contains("te\u{FFFD}st"), "{dist}");
 }
 
 #[test]
@@ -212,7 +298,7 @@ fn degenerate_run_inputs_still_give_valid_reports() {
             channels: vec![],
             top: vec![],
             traces: vec![],
-            uses_knn: false,
+            scoring: ScoreSettings::default(),
         },
         RunReport {
             s_sample: f64::INFINITY,
@@ -390,6 +476,14 @@ fn epochs(n: usize, with_auroc: bool) -> Vec<EpochRecord> {
             seconds: 1.5,
         })
         .collect()
+}
+
+#[test]
+fn eval_and_training_reports_are_deterministic() {
+    let r = EvalReport::from_runs("model on test", "test", eval_runs(), 1.5);
+    assert_eq!(render_eval_report(&r).unwrap(), render_eval_report(&r.clone()).unwrap());
+    let c = TrainingCurve::from_epochs(epochs(12, true));
+    assert_eq!(render_training_report(&c).unwrap(), render_training_report(&c.clone()).unwrap());
 }
 
 #[test]

@@ -1,20 +1,34 @@
 //! Fills the report inputs from the detector's results (the report module's other files only
 //! know their own plain types).
 
-use super::types::{ChannelScore, ChannelTrace, EpochRecord, RunReport, ScoredRun, TrainingCurve};
+use super::types::{
+    ChannelScore, ChannelTrace, EpochRecord, ExpectedErrorSource, RunReport, ScoreSettings, ScoredRun, TrainingCurve,
+};
 use crate::bundle::TrainingPhase;
+use crate::config::ExpectedError;
 use crate::data::Run;
 use crate::detector::{Detector, RunAnalysis};
 
-/// Subsystem and unit of a channel, where checkup knows them (the simulator's channel table);
-/// other data sets' channels have none.
-pub fn channel_info(name: &str) -> (String, Option<String>) {
-    match crate::sim::channel_index(name) {
-        Some(i) => {
-            let c = &crate::sim::CHANNELS[i];
-            (c.subsystem.to_string(), Some(c.unit.to_string()))
-        }
-        None => ("-".to_string(), None),
+/// Subsystem (`-` when unknown) and unit of a channel of `det`'s model, from the channel
+/// metadata its bundle stores (the training data's `channels.csv`).
+pub fn channel_info(det: &Detector, name: &str) -> (String, Option<String>) {
+    let t = &det.bundle.header.channel_info;
+    (t.subsystem(name).unwrap_or("-").to_string(), t.unit(name).map(str::to_string))
+}
+
+/// The `[score]` settings of `det` as the report explains them.
+pub fn score_settings(det: &Detector) -> ScoreSettings {
+    let s = &det.config().score;
+    ScoreSettings {
+        top_time_fraction: s.top_time_fraction,
+        top_channels: s.top_channels,
+        expected_error: match s.expected_error {
+            ExpectedError::Knn => ExpectedErrorSource::Knn,
+            ExpectedError::Channel => ExpectedErrorSource::Channel,
+            ExpectedError::None => ExpectedErrorSource::None,
+        },
+        calibrated: s.calibration == crate::calibration::Calibration::Reference
+            && det.bundle.header.calibration.is_some(),
     }
 }
 
@@ -26,7 +40,7 @@ pub fn run_report(det: &Detector, model_name: &str, run: &Run, a: &RunAnalysis) 
         .channels
         .iter()
         .zip(&a.score.s_f)
-        .map(|(name, &s)| ChannelScore { name: name.clone(), subsystem: channel_info(name).0, score: s })
+        .map(|(name, &s)| ChannelScore { name: name.clone(), subsystem: channel_info(det, name).0, score: s })
         .collect();
     let t = run.len();
     let traces = a
@@ -42,7 +56,7 @@ pub fn run_report(det: &Detector, model_name: &str, run: &Run, a: &RunAnalysis) 
             }
             ChannelTrace {
                 name: run.channels[c].clone(),
-                unit: channel_info(&run.channels[c]).1,
+                unit: channel_info(det, &run.channels[c]).1,
                 s_f: a.score.s_f[c],
                 time_s: run.time.clone(),
                 signal: run.column(c),
@@ -60,7 +74,7 @@ pub fn run_report(det: &Detector, model_name: &str, run: &Run, a: &RunAnalysis) 
         threshold: det.threshold().map(|t| t.value).unwrap_or(f64::NAN),
         channels,
         top: a.score.top_channels.clone(),
-        uses_knn: det.config().score.expected_error == crate::config::ExpectedError::Knn,
+        scoring: score_settings(det),
         traces,
     }
 }
