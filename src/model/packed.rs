@@ -12,7 +12,8 @@
 use super::kernels::Mat;
 
 /// Columns per packed panel (three AVX-512 registers; 8 x 48 measured best of 8x32, 12x32, 6x64,
-/// 4x96 and 8x48 on this machine: ~140 GFLOP/s per core, against ~195 peak).
+/// 4x96 and 8x48 on an AVX-512 Xeon of the Sapphire Rapids class: ~140 GFLOP/s per core, against
+/// ~195 peak).
 pub const NR: usize = 48;
 /// Rows per register tile.
 pub const MR: usize = 8;
