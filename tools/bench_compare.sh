@@ -1,35 +1,72 @@
 #!/usr/bin/env bash
-# Runs `checkup bench` and the PyTorch reference (`../shared/bench/torch_ref.py bench`) on the same
-# machine, alternating rounds so drift on a shared machine hits both, and prints the ratios.
-#   tools/bench_compare.sh [ROUNDS]   (default 2; needs the reference's venv, see its header:
-#                                      VENV=../.venv-ref by default)
+# Times `checkup bench` against the PyTorch reference `tools/torch_ref.py bench` (same workloads,
+# shapes and thread count) on this machine, alternating the two in each round so that drift on a
+# shared machine hits both, and prints per workload the median over rounds and checkup/PyTorch.
+#
+#   tools/bench_compare.sh [ROUNDS]      ROUNDS default 2; 1 round takes about 6 min on 2 cores
+#
+# Environment:
+#   VENV=../.venv-ref     Python venv with torch and numpy, outside the repository; created with
+#                         `python3 -m venv` and `pip install torch numpy` when it has no torch
+#   TORCH_PIP_ARGS=...    extra pip arguments for that install (e.g. `--index-url URL` of a
+#                         CPU-only torch wheel index, which is much smaller)
+#   THREADS=2             threads for both (torch.set_num_threads, checkup bench --threads)
+#   REPS=5                timed repetitions per workload and round (the training step: >= 10)
+#   PRECISIONS="fp32 bf16"  the PyTorch precisions to time (bf16 = CPU autocast)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ROUNDS=${1:-2}
 VENV=${VENV:-../.venv-ref}
-REF=${REF:-../shared/bench/torch_ref.py}
-[ -x "$VENV/bin/python" ] || { echo "no PyTorch venv at $VENV (python3 -m venv $VENV && $VENV/bin/pip install torch numpy)" >&2; exit 2; }
+THREADS=${THREADS:-2}
+REPS=${REPS:-5}
+PRECISIONS=${PRECISIONS:-fp32 bf16}
+if ! "$VENV/bin/python" -c 'import torch, numpy' 2>/dev/null; then
+  echo "creating the PyTorch venv at $VENV (torch, numpy; a few GB)" >&2
+  python3 -m venv "$VENV"
+  # shellcheck disable=SC2086 # TORCH_PIP_ARGS is a list of arguments
+  "$VENV/bin/pip" install -q ${TORCH_PIP_ARGS:-} torch numpy
+fi
 cargo build --release -q
+CHECKUP=${CARGO_TARGET_DIR:-target}/release/checkup
 out=$(mktemp -d)
+trap 'rm -rf "$out"' EXIT
+load_before=$(cut -d' ' -f1-3 /proc/loadavg 2>/dev/null || echo "?")
 for r in $(seq "$ROUNDS"); do
-  ./target/release/checkup bench --reps 5 >"$out/checkup.$r"
-  "$VENV/bin/python" "$REF" bench --reps 5 >"$out/torch.$r"
+  echo "round $r of $ROUNDS: checkup" >&2
+  "$CHECKUP" bench --reps "$REPS" --threads "$THREADS" --json >"$out/checkup.$r.json"
+  for p in $PRECISIONS; do
+    echo "round $r of $ROUNDS: torch $p" >&2
+    "$VENV/bin/python" tools/torch_ref.py bench --reps "$REPS" --threads "$THREADS" --precision "$p" --json \
+      >"$out/torch-$p.$r.json"
+  done
 done
-python3 - "$out" "$ROUNDS" <<'PY'
-import re, sys, statistics
-out, rounds = sys.argv[1], int(sys.argv[2])
-def parse(path):
-    d = {}
-    for line in open(path):
-        m = re.match(r"(\w+ [^:]*): median ([\d.]+) (s|ms)", line)
-        if m:
-            d[m.group(1)] = float(m.group(2)) / (1000 if m.group(3) == "ms" else 1)
-    return d
-ck = [parse(f"{out}/checkup.{r}") for r in range(1, rounds + 1)]
-tr = [parse(f"{out}/torch.{r}") for r in range(1, rounds + 1)]
-print(open(f"{out}/checkup.1").readline().strip(), "|", open(f"{out}/torch.1").readline().strip())
-print(f"{'workload':<44}{'checkup':>10}{'torch':>10}{'ratio':>8}")
-for k in ck[0]:
-    c = statistics.median(d[k] for d in ck); t = statistics.median(d[k] for d in tr)
-    print(f"{k:<44}{c:>9.3f}s{t:>9.3f}s{c / t:>8.2f}")
+load_after=$(cut -d' ' -f1-3 /proc/loadavg 2>/dev/null || echo "?")
+python3 - "$out" "$ROUNDS" "$PRECISIONS" "$load_before" "$load_after" <<'PY'
+import json, statistics, sys
+out, rounds, precisions = sys.argv[1], int(sys.argv[2]), sys.argv[3].split()
+def load(stem):
+    runs = [json.load(open(f"{out}/{stem}.{r}.json")) for r in range(1, rounds + 1)]
+    stats = {}
+    for res in runs[0]["results"]:
+        same = [x for run in runs for x in run["results"] if x["name"] == res["name"]]
+        stats[res["name"]] = (res["label"], statistics.median(x["median_s"] for x in same), min(x["min_s"] for x in same))
+    return runs[0]["engine"], stats
+ck_engine, ck = load("checkup")
+torch = {p: load(f"torch-{p}") for p in precisions}
+print(ck_engine)
+for p in precisions:
+    print(torch[p][0])
+print(f"load average before {sys.argv[4]}, after {sys.argv[5]} (other jobs on the machine skew both sides)")
+for what, i in (("median", 1), ("fastest repetition", 2)):
+    print(f"\n{what} of {rounds} round(s); times in seconds; ratio = checkup / torch")
+    head = f"{'workload':<44}{'checkup':>9}"
+    for p in precisions:
+        head += f"{'torch ' + p:>12}{'ratio':>7}"
+    print(head)
+    for name, c in ck.items():
+        row = f"{c[0]:<44}{c[i]:>9.3f}"
+        for p in precisions:
+            t = torch[p][1].get(name)
+            row += f"{t[i]:>12.3f}{c[i] / t[i]:>7.2f}" if t else f"{'-':>12}{'-':>7}"
+        print(row)
 PY
