@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Times `checkup bench` against the PyTorch reference `tools/torch_ref.py bench` (same workloads,
-# shapes and thread count) on this machine, alternating the two in each round so that drift on a
-# shared machine hits both, and prints per workload the median over rounds and checkup/PyTorch.
+# shapes and thread count) on this machine, alternating the two workload by workload so that drift
+# on a shared machine hits both, and prints per workload the median over rounds, the fastest
+# repetition, and checkup/PyTorch for each.
 #
 #   tools/bench_compare.sh [ROUNDS]      ROUNDS default 2; 1 round takes about 6 min on 2 cores
 #
@@ -13,6 +14,7 @@
 #   THREADS=2             threads for both (torch.set_num_threads, checkup bench --threads)
 #   REPS=5                timed repetitions per workload and round (the training step: >= 10)
 #   PRECISIONS="fp32 bf16"  the PyTorch precisions to time (bf16 = CPU autocast)
+#   WORKLOADS="infer_stateless_small infer_stateless infer_stateful train_step"  what to time
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ROUNDS=${1:-2}
@@ -31,26 +33,36 @@ CHECKUP=${CARGO_TARGET_DIR:-target}/release/checkup
 out=$(mktemp -d)
 trap 'rm -rf "$out"' EXIT
 load_before=$(cut -d' ' -f1-3 /proc/loadavg 2>/dev/null || echo "?")
+# One workload at a time, checkup then each PyTorch precision, so that each pair of timings is
+# taken minutes apart at most, not a whole suite apart.
+WORKLOADS=${WORKLOADS:-infer_stateless_small infer_stateless infer_stateful train_step}
 for r in $(seq "$ROUNDS"); do
-  echo "round $r of $ROUNDS: checkup" >&2
-  "$CHECKUP" bench --reps "$REPS" --threads "$THREADS" --json >"$out/checkup.$r.json"
-  for p in $PRECISIONS; do
-    echo "round $r of $ROUNDS: torch $p" >&2
-    "$VENV/bin/python" tools/torch_ref.py bench --reps "$REPS" --threads "$THREADS" --precision "$p" --json \
-      >"$out/torch-$p.$r.json"
+  for w in $WORKLOADS; do
+    echo "round $r of $ROUNDS: $w: checkup" >&2
+    "$CHECKUP" bench --reps "$REPS" --threads "$THREADS" --only "$w" --json >"$out/checkup.$r.$w.json"
+    for p in $PRECISIONS; do
+      echo "round $r of $ROUNDS: $w: torch $p" >&2
+      "$VENV/bin/python" tools/torch_ref.py bench --reps "$REPS" --threads "$THREADS" --precision "$p" --only "$w" \
+        --json >"$out/torch-$p.$r.$w.json"
+    done
   done
 done
 load_after=$(cut -d' ' -f1-3 /proc/loadavg 2>/dev/null || echo "?")
-python3 - "$out" "$ROUNDS" "$PRECISIONS" "$load_before" "$load_after" <<'PY'
+python3 - "$out" "$ROUNDS" "$PRECISIONS" "$load_before" "$load_after" "$WORKLOADS" <<'PY'
 import json, statistics, sys
 out, rounds, precisions = sys.argv[1], int(sys.argv[2]), sys.argv[3].split()
+workloads = sys.argv[6].split()
 def load(stem):
-    runs = [json.load(open(f"{out}/{stem}.{r}.json")) for r in range(1, rounds + 1)]
-    stats = {}
-    for res in runs[0]["results"]:
-        same = [x for run in runs for x in run["results"] if x["name"] == res["name"]]
-        stats[res["name"]] = (res["label"], statistics.median(x["median_s"] for x in same), min(x["min_s"] for x in same))
-    return runs[0]["engine"], stats
+    """Per workload: (label, median over rounds of the per-round medians, fastest repetition)."""
+    stats, engine = {}, None
+    for w in workloads:
+        same = []
+        for r in range(1, rounds + 1):
+            run = json.load(open(f"{out}/{stem}.{r}.{w}.json"))
+            engine = run["engine"]
+            same += run["results"]
+        stats[w] = (same[0]["label"], statistics.median(x["median_s"] for x in same), min(x["min_s"] for x in same))
+    return engine, stats
 ck_engine, ck = load("checkup")
 torch = {p: load(f"torch-{p}") for p in precisions}
 print(ck_engine)
