@@ -1,7 +1,8 @@
 //! Run-level calibration of the channel scores: every channel in units of its own normal
-//! variation, two-sided (checkup's own step after the paper's eq. 3; the paper ranks raw `s_f`).
+//! variation, two-sided (checkup's own step between the paper's eq. 4 and eq. 5; the paper ranks
+//! raw `s_f`).
 //!
-//! Why: eq. 4 ranks channels by `s_f` on one scale, so a channel the model always reconstructs
+//! Why: eq. 5 ranks channels by `s_f` on one scale, so a channel the model always reconstructs
 //! well can rise tenfold and stay below a noisy one, and a channel that *goes quiet* (a frozen or
 //! dead sensor, a calmer activity) lowers its error and makes the run look more normal than any
 //! normal run. Measured on the development data (README, "Detection quality"), raw scores put
@@ -9,9 +10,9 @@
 //!
 //! How: the **reference runs** are known-normal runs the model was not fitted on: the `knn`
 //! split's runs and the training runs held out for early stopping. Their channel scores `s_f`
-//! (eq. 3, with the bundle's own `[score]` settings) give each channel a centre
+//! (eq. 4, with the bundle's own `[score]` settings) give each channel a centre
 //! `m_f = median_r ln max(s_f[r], floor)`. A run's evidence is `z_f = |ln max(s_f, floor) - m_f|`
-//! and its score is the mean of the `top_channels` largest `z_f` (eq. 4 on `z` instead of `s_f`).
+//! and its score is the mean of the `top_channels` largest `z_f` (eq. 5 on `z` instead of `s_f`).
 //! No spread is divided out: measured, dividing by a robust per-channel spread (MAD, shrunk
 //! towards the pooled one) lowered mean validation AUROC (SKAB most), and with as few as four
 //! reference runs (UEA BasicMotions) a spread is mostly noise.
@@ -27,9 +28,9 @@ pub const LOG_FLOOR: f64 = 1e-12;
 crate::string_enum!(
     /// Whether the run score is calibrated against the reference runs.
     Calibration {
-        /// Eq. 4 on the raw channel scores `s_f`, as in the paper.
+        /// Eq. 5 on the raw channel scores `s_f`, as in the paper.
         None => "none",
-        /// Eq. 4 on `z_f = |ln s_f - median over reference runs of ln s_f|` (module docs).
+        /// Eq. 5 on `z_f = |ln s_f - median over reference runs of ln s_f|` (module docs).
         Reference => "reference",
     }
 );

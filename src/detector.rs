@@ -252,7 +252,7 @@ impl Detector {
         Ok(a)
     }
 
-    /// [`Detector::analyze_values`] with the paper's uncalibrated score (eq. 4 on raw `s_f`).
+    /// [`Detector::analyze_values`] with the paper's uncalibrated score (eq. 5 on raw `s_f`).
     pub fn analyze_raw(&self, values: &[f32]) -> Result<RunAnalysis, DetectorError> {
         let h = &self.bundle.header;
         let f = h.channels.len();

@@ -189,7 +189,7 @@ impl KnnReference {
     }
 
     /// Expected error `[M, F]` for `queries` `[M, L]`: for each query the mean of the error
-    /// vectors of its `k` nearest reference points (paper eq. 4).
+    /// vectors of its `k` nearest reference points (paper eq. 2).
     ///
     /// If `k > N` all `N` points are used (the mean over the whole set), so a small reference set
     /// degrades gracefully instead of failing. Uses all available cores for large batches; the

@@ -3,14 +3,14 @@
 //! A defect shows up in a few channels during part of a run, so the score looks only where the
 //! error is worst, relative to what is normal *there*:
 //!
-//! 1. ratio `r[t,f] = e_rec[t,f] / max(e_exp[t,f], floor)`: the actual squared reconstruction
+//! 1. ratio `r[t,f] = e_rec[t,f] / max(e_exp[t,f], floor)` (eq. 3): the actual squared reconstruction
 //!    error over the KNN's expected one, so a manoeuvre the model always reconstructs badly does
 //!    not look anomalous (the floor keeps a zero expected error from dividing by zero);
-//! 2. channel score `s_f`: the mean of the highest `top_time_fraction` of `r[., f]` over time,
+//! 2. channel score `s_f` (eq. 4): the mean of the highest `top_time_fraction` of `r[., f]` over time,
 //!    `|T_top| = max(1, round(top_time_fraction * T))` with round-half-to-even as Python's
 //!    `round` does in the reference implementation (`T = 5` at 0.5 gives 2 steps);
-//! 3. run score `s_sample`: the mean of the `top_channels` highest `s_f` (of all channels when
-//!    there are fewer).
+//! 3. run score `s_sample` (eq. 5): the mean of the `top_channels` highest `s_f` (of all channels
+//!    when there are fewer); [`crate::calibration`] replaces `s_f` here by its calibrated evidence.
 //!
 //! All sums are accumulated in `f64`; the ratio is returned as `f32` for plots.
 
@@ -54,9 +54,9 @@ pub enum ScoreError {
 /// `(0, 1]`, at least one channel, a positive floor, `k >= 1`); the scoring code trusts them.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ScoreParams {
-    /// Fraction of time steps (highest ratios) averaged per channel (paper eq. 3: 50 %).
+    /// Fraction of time steps (highest ratios) averaged per channel (paper eq. 4: 50 %).
     pub top_time_fraction: f64,
-    /// Channels (highest `s_f`) averaged into `s_sample` (paper eq. 4: 3).
+    /// Channels (highest `s_f`) averaged into `s_sample` (paper eq. 5: 3).
     pub top_channels: usize,
     /// Lower clamp of `e_exp` before dividing.
     pub error_floor: f64,
@@ -148,7 +148,7 @@ pub fn score_run(e_rec: &[f32], e_exp: Option<&[f32]>, f: usize, params: &ScoreP
 }
 
 /// The mean of the `n` largest `values` (of all, when there are fewer) and their indices,
-/// highest first (ties: lower index first): eq. 4's reduction over channels.
+/// highest first (ties: lower index first): eq. 5's reduction over channels.
 pub fn top_mean(values: &[f64], n: usize) -> (f64, Vec<usize>) {
     let mut order: Vec<usize> = (0..values.len()).collect();
     order.sort_by(|&a, &b| values[b].total_cmp(&values[a]).then(a.cmp(&b)));

@@ -34,7 +34,7 @@ pub struct Args {
     /// Print JSON: {"val": {...}, "test": {...}, "groups": {...}, "threshold": x, "runs": [{name, split, anomalous, group, severity, score}, ...]}.
     #[arg(long)]
     pub json: bool,
-    /// Score without the KNN (e_exp = 1): the paper's ablation. Same as --set score.expected_error=none.
+    /// Score without the KNN (e_exp = 1): checkup's own variant. Same as --set score.expected_error=none.
     #[arg(long, conflicts_with = "knn")]
     pub no_knn: bool,
     /// Score with the KNN expected error: the paper's full model (the default config scores
