@@ -67,7 +67,37 @@ fn with_keys_help(mut cmd: clap::Command) -> clap::Command {
     cmd
 }
 
+/// An error and its causes, each said once: library errors often embed their source in their
+/// own message already, and `{:#}` would repeat it.
+pub fn error_text(e: &anyhow::Error) -> String {
+    let mut text = e.to_string();
+    for cause in e.chain().skip(1) {
+        let c = cause.to_string();
+        if !text.contains(&c) {
+            text.push_str(": ");
+            text.push_str(&c);
+        }
+    }
+    text
+}
+
+/// Restores the default action of SIGPIPE, so `checkup ... | head` ends quietly when the reader
+/// goes away (the shell's conventional status 141), as other command-line tools do, instead of
+/// the write failing inside `println!` and panicking.
+#[cfg(unix)]
+fn default_sigpipe() {
+    // SAFETY: `signal` with SIG_DFL for SIGPIPE is async-signal-safe and is called once at
+    // start-up, before any thread exists; no handler of ours is replaced.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+}
+
+#[cfg(not(unix))]
+fn default_sigpipe() {}
+
 pub fn main() -> ExitCode {
+    default_sigpipe();
     let matches = with_keys_help(Cli::command()).get_matches();
     let cli = match Cli::from_arg_matches(&matches) {
         Ok(c) => c,
@@ -88,7 +118,7 @@ pub fn main() -> ExitCode {
     match result {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", error_text(&e));
             ExitCode::from(EXIT_ERROR)
         }
     }

@@ -1,7 +1,9 @@
 //! `checkup score --model MODEL RUN... [--json] [--report DIR]`
 //!
-//! Exit code: 0 when every run is normal, 1 when any is anomalous, 2 on an error — so a robot's
-//! maintenance script can branch on it.
+//! Every run is scored even when some cannot be (each failure is reported on stderr with its
+//! file). Exit code: 2 when any run failed (or the model could not be loaded), else 1 when any
+//! run is anomalous, else 0 — so a robot's maintenance script can branch on it: an error is never
+//! mistaken for a verdict.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -37,6 +39,10 @@ struct ChannelOut {
     channel: String,
     subsystem: String,
     s_f: f64,
+    /// Calibrated evidence `z_f` (absent when the score is not calibrated); channels are listed
+    /// by it when present, as the score ranks them.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    z_f: Option<f64>,
 }
 
 #[derive(Serialize)]
@@ -53,40 +59,16 @@ struct RunOut {
 
 pub fn run(a: Args) -> Result<ExitCode> {
     let det = Detector::load(&a.model)?;
-    let f = det.channels().len();
     let mut outs = Vec::new();
+    let mut failed = 0usize;
     for (i, path) in a.runs.iter().enumerate() {
-        let run = det.read_run(path)?;
-        let an = det.analyze(&run)?;
-        let mut order: Vec<usize> = (0..f).collect();
-        order.sort_by(|&x, &y| an.score.s_f[y].total_cmp(&an.score.s_f[x]).then(x.cmp(&y)));
-        let top_channels = order
-            .iter()
-            .take(a.top)
-            .map(|&c| ChannelOut {
-                channel: det.channels()[c].clone(),
-                subsystem: report::build::channel_info(&det, &det.channels()[c]).0,
-                s_f: an.score.s_f[c],
-            })
-            .collect();
-        let report_path = match &a.report {
-            Some(dir) => {
-                let d = if a.runs.len() > 1 { dir.join(format!("{:02}_{}", i, run_stem(path))) } else { dir.clone() };
-                common::report_dir(&d)?;
-                let rr = report::build::run_report(&det, &a.model.display().to_string(), &run, &an);
-                Some(report::write_run_report(&d, &rr)?.display().to_string())
+        match score_one(&det, &a, i, path) {
+            Ok(o) => outs.push(o),
+            Err(e) => {
+                failed += 1;
+                eprintln!("error: {}", super::error_text(&e));
             }
-            None => None,
-        };
-        outs.push(RunOut {
-            run: path.display().to_string(),
-            s_sample: an.score.s_sample,
-            threshold: det.threshold().map(|t| t.value),
-            anomalous: det.is_anomalous(an.score.s_sample),
-            top_channels,
-            scored_steps: an.recon.len() / f,
-            report: report_path,
-        });
+        }
     }
     if a.json {
         println!("{}", serde_json::to_string_pretty(&outs)?);
@@ -100,15 +82,58 @@ pub fn run(a: Args) -> Result<ExitCode> {
             let thr = o.threshold.map(|t| format!(" (threshold {})", common::num(t))).unwrap_or_default();
             println!("{}: {verdict}, score {}{thr}", o.run, common::num(o.s_sample));
             for c in &o.top_channels {
-                println!("    {:<32} {:>10}  {}", c.channel, common::num(c.s_f), c.subsystem);
+                let z = c.z_f.map(|z| format!("  z {}", common::num(z))).unwrap_or_default();
+                println!("    {:<32} {:>10}{z}  {}", c.channel, common::num(c.s_f), c.subsystem);
             }
             if let Some(r) = &o.report {
                 println!("    report: {r}");
             }
         }
     }
+    if failed > 0 {
+        eprintln!("{failed} of {} runs could not be scored", a.runs.len());
+        return Ok(ExitCode::from(super::EXIT_ERROR));
+    }
     let any = outs.iter().any(|o| o.anomalous == Some(true));
     Ok(if any { ExitCode::from(1) } else { ExitCode::SUCCESS })
+}
+
+fn score_one(det: &Detector, a: &Args, i: usize, path: &std::path::Path) -> Result<RunOut> {
+    let f = det.channels().len();
+    let run = det.read_run(path)?;
+    let an = det.analyze(&run)?;
+    // The score's own ranking (calibrated evidence when there is one), then the rest.
+    let key: &[f64] = an.score.evidence.as_deref().unwrap_or(&an.score.s_f);
+    let mut order: Vec<usize> = (0..f).collect();
+    order.sort_by(|&x, &y| key[y].total_cmp(&key[x]).then(x.cmp(&y)));
+    let top_channels = order
+        .iter()
+        .take(a.top)
+        .map(|&c| ChannelOut {
+            channel: det.channels()[c].clone(),
+            subsystem: report::build::channel_info(det, &det.channels()[c]).0,
+            s_f: an.score.s_f[c],
+            z_f: an.score.evidence.as_ref().map(|z| z[c]),
+        })
+        .collect();
+    let report_path = match &a.report {
+        Some(dir) => {
+            let d = if a.runs.len() > 1 { dir.join(format!("{:02}_{}", i, run_stem(path))) } else { dir.clone() };
+            common::report_dir(&d)?;
+            let rr = report::build::run_report(det, &a.model.display().to_string(), &run, &an);
+            Some(report::write_run_report(&d, &rr)?.display().to_string())
+        }
+        None => None,
+    };
+    Ok(RunOut {
+        run: path.display().to_string(),
+        s_sample: an.score.s_sample,
+        threshold: det.threshold().map(|t| t.value),
+        anomalous: det.is_anomalous(an.score.s_sample),
+        top_channels,
+        scored_steps: an.recon.len() / f,
+        report: report_path,
+    })
 }
 
 fn run_stem(p: &std::path::Path) -> String {
