@@ -1,5 +1,5 @@
 //! `checkup bench`: the numeric core on the paper's shapes, timed the same way and printed in the
-//! same line format as `shared/bench/torch_ref.py bench`, so the two run side by side:
+//! same line format as `tools/torch_ref.py bench`, so the two run side by side:
 //!
 //! ```text
 //! infer_stateless W=50 H=256 windows=2451: median 0.412 s (min 0.401 max 0.433)

@@ -4,7 +4,7 @@
 # on a shared machine hits both, and prints per workload the median over rounds, the fastest
 # repetition, and checkup/PyTorch for each.
 #
-#   tools/bench_compare.sh [ROUNDS]      ROUNDS default 2; 1 round takes about 6 min on 2 cores
+#   tools/bench_compare.sh [ROUNDS]      ROUNDS default 2; one round took about 8 min on a shared 2-core VM
 #
 # Environment:
 #   VENV=../.venv-ref     Python venv with torch and numpy, outside the repository; created with

@@ -12,7 +12,7 @@
 //! **Loss** (per batch of `B` windows of `W` steps): `MSE + beta * KL`, where MSE is the mean of
 //! the squared error over all `B * W * F` elements and KL is `-1/2 Σ_l (1 + logvar - mu² -
 //! e^logvar)`, summed over the `L` latent dimensions and averaged over the `B * W` time steps —
-//! exactly the PyTorch reference in `shared/bench/torch_ref.py`.
+//! exactly the PyTorch reference in `tools/torch_ref.py`.
 //!
 //! Parameters live in one flat `Vec<f32>` (so the optimiser and gradient sums are single loops);
 //! [`Layout`] maps names to ranges. `mu.weight` and `logvar.weight` are adjacent, forming one
