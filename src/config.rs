@@ -117,29 +117,23 @@ trait Setting: Sized {
     fn shown(&self) -> String;
 }
 
-impl Setting for usize {
-    fn from_toml(v: &Value) -> Result<Self, Problem> {
-        count(v)
-    }
-    fn to_toml(&self) -> Option<Value> {
-        Some(Value::Integer(i64::try_from(*self).unwrap_or(i64::MAX)))
-    }
-    fn shown(&self) -> String {
-        self.to_string()
-    }
+/// Keys whose value is a non-negative integer of the field's type.
+macro_rules! count_setting {
+    ($($t:ty),+) => {$(
+        impl Setting for $t {
+            fn from_toml(v: &Value) -> Result<Self, Problem> {
+                count(v)
+            }
+            fn to_toml(&self) -> Option<Value> {
+                Some(Value::Integer(i64::try_from(*self).unwrap_or(i64::MAX)))
+            }
+            fn shown(&self) -> String {
+                self.to_string()
+            }
+        }
+    )+};
 }
-
-impl Setting for u64 {
-    fn from_toml(v: &Value) -> Result<Self, Problem> {
-        count(v)
-    }
-    fn to_toml(&self) -> Option<Value> {
-        Some(Value::Integer(i64::try_from(*self).unwrap_or(i64::MAX)))
-    }
-    fn shown(&self) -> String {
-        self.to_string()
-    }
-}
+count_setting!(usize, u64);
 
 impl Setting for f64 {
     fn from_toml(v: &Value) -> Result<Self, Problem> {
