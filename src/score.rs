@@ -50,7 +50,7 @@ pub enum ScoreError {
 
 /// The score's parameters: the `[score]` keys of `checkup.toml`, already checked.
 ///
-/// Built by [`crate::config::Checked::score`], which checks every range once (the fraction in
+/// Built by [`crate::config::Checked::score_params`], which checks every range once (the fraction in
 /// `(0, 1]`, at least one channel, a positive floor, `k >= 1`); the scoring code trusts them.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ScoreParams {
