@@ -192,7 +192,11 @@ impl Detector {
     /// retraining; only `[score]` keys may change. The stored threshold belongs to the old
     /// settings: [`Detector::evaluate`] re-chooses it on val.
     pub fn set_score_overrides<S: AsRef<str>>(&mut self, sets: &[S]) -> Result<(), DetectorError> {
-        if let Some(bad) = sets.iter().map(AsRef::as_ref).find(|s| !s.trim_start().starts_with("score.")) {
+        if let Some(bad) = sets
+            .iter()
+            .map(AsRef::as_ref)
+            .find(|s| crate::config::override_key(s).is_ok_and(|k| !k.starts_with("score.")))
+        {
             return Err(DetectorError::Invalid(format!(
                 "--set {bad}: only [score] keys can change after training (retrain for the others)"
             )));

@@ -100,7 +100,8 @@ pub fn without_fixed(
 struct PruneSink<'a> {
     ds: &'a Dataset,
     config: &'a Checked,
-    scaler: crate::scaler::StandardScaler,
+    /// The trial's scaler, to assemble a detector per epoch; fitted only when pruning.
+    scaler: Option<crate::scaler::StandardScaler>,
     study: &'a Study,
     trial: u64,
     pruner: Option<MedianPruner>,
@@ -116,12 +117,13 @@ impl Sink for PruneSink<'_> {
             Event::Phase { phase, .. } => self.judging.set(*phase == self.judged),
             Event::EpochEnd { record, model, .. } => {
                 let _ = self.study.heartbeat(self.trial);
-                let Some(pruner) = &self.pruner else { return ControlFlow::Continue(()) };
+                let (Some(pruner), Some(scaler)) = (&self.pruner, &self.scaler) else {
+                    return ControlFlow::Continue(());
+                };
                 if !self.judging.get() {
                     return ControlFlow::Continue(());
                 }
-                let Ok((_, val, _)) =
-                    Detector::assemble(self.ds, self.config, self.scaler.clone(), (*model).clone(), &())
+                let Ok((_, val, _)) = Detector::assemble(self.ds, self.config, scaler.clone(), (*model).clone(), &())
                 else {
                     return ControlFlow::Continue(());
                 };
@@ -152,7 +154,7 @@ pub fn run_trial(
     let judge = PruneSink {
         ds,
         config: &cfg,
-        scaler: Detector::fit_scaler(ds, &cfg)?,
+        scaler: pruner.map(|_| Detector::fit_scaler(ds, &cfg)).transpose()?,
         study,
         trial: trial.number,
         pruner: pruner.copied(),

@@ -10,7 +10,7 @@ use std::ops::ControlFlow;
 
 use anyhow::{Context, Result};
 use checkup::config::{Checked, Config, override_key};
-use checkup::progress::{Event, Phase, Sink, Stop};
+use checkup::progress::{Cancel, Event, Phase, Sink, Stop};
 use checkup::train::EpochRecord;
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -187,11 +187,8 @@ impl Sink for Progress {
             }
             Event::TrialEnd { study, trial } => println!("{study} {}", trial.summary_line()),
         }
-        if self.cancel.load(Ordering::Relaxed) {
-            ControlFlow::Break(Stop::Interrupted)
-        } else {
-            ControlFlow::Continue(())
-        }
+        // Ctrl-C stops the work at the next event, as the library's `Cancel` sink says.
+        Cancel(self.cancel).event(e)
     }
 }
 

@@ -11,6 +11,7 @@ use std::process::ExitCode;
 use anyhow::Result;
 use checkup::detector::Detector;
 use checkup::report;
+use checkup::score::top_mean;
 use serde::Serialize;
 
 use super::common;
@@ -104,8 +105,7 @@ fn score_one(det: &Detector, a: &Args, i: usize, path: &std::path::Path) -> Resu
     let an = det.analyze(&run)?;
     // The score's own ranking (calibrated evidence when there is one), then the rest.
     let key: &[f64] = an.score.evidence.as_deref().unwrap_or(&an.score.s_f);
-    let mut order: Vec<usize> = (0..f).collect();
-    order.sort_by(|&x, &y| key[y].total_cmp(&key[x]).then(x.cmp(&y)));
+    let (_, order) = top_mean(key, a.top);
     let top_channels = order
         .iter()
         .take(a.top)
