@@ -47,7 +47,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
 
     // The training runs held out for early stopping: the same rule the calibration uses.
     let mut holdout = vec![false; ds.entries.len()];
-    for i in checkup::detector::holdout_runs(&ds, cfg) {
+    for i in checkup::detector::holdout_runs(&ds, cfg, cfg.train.seed) {
         holdout[i] = true;
     }
 

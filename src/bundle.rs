@@ -10,8 +10,12 @@
 //! header     u64 len + JSON   (BundleHeader)
 //! weights    u64 len + safetensors (the GRU-VAE)
 //! reference  u64 len + safetensors ("latents" [N, L], "errors" [N, F])
+//! ... one more (weights, reference) pair per further ensemble member (`header.members`)
 //! checksum   32 bytes SHA-256 of everything before it
 //! ```
+//!
+//! A bundle of one model (`model.ensemble = 1`) has no `members` key and keeps the bytes of a
+//! bundle written before ensembles existed.
 //!
 //! Written atomically. Reading checks, in order: magic (not a checkup model), version (written
 //! by another checkup format), length fields (truncated), checksum (corrupt), then each section's
@@ -82,14 +86,51 @@ pub struct BundleHeader {
     /// absent in bundles written before it existed, which then score uncalibrated.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub calibration: Option<crate::calibration::ReferenceScores>,
+    /// The ensemble's members after the first (`model.ensemble` - 1 of them); the first member is
+    /// the model, reference set, calibration and phases above.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub members: Vec<MemberHeader>,
 }
+
+/// What the header records of one further ensemble member (its tensors are their own sections).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MemberHeader {
+    /// The member's training seed (`train.seed` + its index).
+    pub seed: u64,
+    pub phases: Vec<TrainingPhase>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub calibration: Option<crate::calibration::ReferenceScores>,
+}
+
+/// A further ensemble member's trained model and KNN reference set.
+#[derive(Debug)]
+pub struct MemberTensors {
+    pub model: GruVae,
+    pub reference: KnnReference,
+}
+
+/// One ensemble member seen whole: what scoring a run with it needs.
+#[derive(Debug, Clone, Copy)]
+pub struct Member<'a> {
+    pub seed: u64,
+    pub model: &'a GruVae,
+    pub reference: &'a KnnReference,
+    pub calibration: Option<&'a crate::calibration::ReferenceScores>,
+}
+
+/// The most members a bundle may hold.
+pub const MAX_MEMBERS: usize = 16;
 
 /// A whole model bundle in memory.
 #[derive(Debug)]
 pub struct Bundle {
     pub header: BundleHeader,
+    /// The first (or only) member's model.
     pub model: GruVae,
+    /// The first member's KNN reference set.
     pub reference: KnnReference,
+    /// Members after the first, in the order of `header.members`.
+    pub more: Vec<MemberTensors>,
 }
 
 /// Why a bundle cannot be read or written.
@@ -112,15 +153,37 @@ pub enum BundleError {
 }
 
 impl Bundle {
+    /// Every member, the first one first.
+    pub fn members(&self) -> Vec<Member<'_>> {
+        let h = &self.header;
+        let first = Member {
+            seed: h.provenance.seed,
+            model: &self.model,
+            reference: &self.reference,
+            calibration: h.calibration.as_ref(),
+        };
+        std::iter::once(first)
+            .chain(h.members.iter().zip(&self.more).map(|(m, t)| Member {
+                seed: m.seed,
+                model: &t.model,
+                reference: &t.reference,
+                calibration: m.calibration.as_ref(),
+            }))
+            .collect()
+    }
+
     /// Serialises the bundle.
     pub fn to_bytes(&self) -> Vec<u8> {
         let header = serde_json::to_vec(&self.header).expect("the header is plain data");
-        let weights = self.model.to_safetensors();
-        let reference = reference_to_safetensors(&self.reference);
-        let mut out = Vec::with_capacity(64 + header.len() + weights.len() + reference.len());
+        let mut sections = vec![header, self.model.to_safetensors(), reference_to_safetensors(&self.reference)];
+        for m in &self.more {
+            sections.push(m.model.to_safetensors());
+            sections.push(reference_to_safetensors(&m.reference));
+        }
+        let mut out = Vec::with_capacity(64 + sections.iter().map(|s| s.len() + 8).sum::<usize>());
         out.extend_from_slice(MAGIC);
         out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
-        for s in [&header, &weights, &reference] {
+        for s in &sections {
             out.extend_from_slice(&(s.len() as u64).to_le_bytes());
             out.extend_from_slice(s);
         }
@@ -145,14 +208,33 @@ impl Bundle {
         }
         let mut pos = 12;
         let mut sections: Vec<&[u8]> = Vec::with_capacity(3);
-        for name in ["header", "weights", "reference"] {
-            let truncated = || BundleError::Truncated { path: path.clone(), section: name };
-            let len_bytes = bytes.get(pos..pos + 8).ok_or_else(truncated)?;
-            let len = u64::from_le_bytes(len_bytes.try_into().expect("8 bytes"));
-            pos += 8;
-            let end = usize::try_from(len).ok().and_then(|l| pos.checked_add(l)).ok_or_else(truncated)?;
-            sections.push(bytes.get(pos..end).ok_or_else(truncated)?);
-            pos = end;
+        // Three sections, then a (weights, reference) pair per further member until only the
+        // checksum is left; the header, read after the checksum, must agree on the count.
+        while sections.len() < 1 + 2 * MAX_MEMBERS {
+            let further = sections.len() >= 3;
+            if further && bytes.len().saturating_sub(pos) <= 32 {
+                break;
+            }
+            let name = match sections.len() {
+                0 => "header",
+                n if n % 2 == 1 => "weights",
+                _ => "reference",
+            };
+            let section = (|| {
+                let len = u64::from_le_bytes(bytes.get(pos..pos + 8)?.try_into().ok()?);
+                let start = pos + 8;
+                let end = usize::try_from(len).ok().and_then(|l| start.checked_add(l))?;
+                Some((bytes.get(start..end)?, end))
+            })();
+            match section {
+                Some((s, end)) => {
+                    sections.push(s);
+                    pos = end;
+                }
+                // Bytes after the last member that are no section: the checksum check names them.
+                None if further => break,
+                None => return Err(BundleError::Truncated { path, section: name }),
+            }
         }
         let stored =
             bytes.get(pos..pos + 32).ok_or(BundleError::Truncated { path: path.clone(), section: "checksum" })?;
@@ -169,7 +251,25 @@ impl Bundle {
         if header.scaler.n_channels() != header.channels.len() || header.model.features != header.channels.len() {
             return Err(bad("header", "channel count differs between scaler, model and channel list".into()));
         }
-        Ok(Bundle { header, model, reference })
+        if sections.len() != 3 + 2 * header.members.len() {
+            return Err(bad(
+                "header",
+                format!(
+                    "{} ensemble members listed, the file holds tensors for {}",
+                    header.members.len() + 1,
+                    (sections.len() - 1) / 2
+                ),
+            ));
+        }
+        let mut more = Vec::with_capacity(header.members.len());
+        for pair in sections[3..].chunks_exact(2) {
+            let model =
+                GruVae::from_safetensors(header.model, pair[0], origin).map_err(|e| bad("weights", e.to_string()))?;
+            let reference = reference_from_safetensors(pair[1], header.model.latent, header.channels.len())
+                .map_err(|m| bad("reference", m))?;
+            more.push(MemberTensors { model, reference });
+        }
+        Ok(Bundle { header, model, reference, more })
     }
 
     /// Writes the bundle to `path` atomically.
@@ -261,8 +361,9 @@ mod tests {
                 vec!["r0".into(), "r1".into()],
                 &[vec![0.5, 1.0, 2.0], vec![0.25, 3.0, 1e-3]],
             ),
+            members: vec![],
         };
-        Bundle { header, model, reference }
+        Bundle { header, model, reference, more: vec![] }
     }
 
     #[test]
@@ -275,6 +376,46 @@ mod tests {
         assert_eq!(back.reference.latents(), b.reference.latents());
         assert_eq!(back.reference.errors(), b.reference.errors());
         assert_eq!(back.to_bytes(), bytes);
+    }
+
+    /// `bundle()` with two further members (seeds 7 and 8).
+    fn ensemble() -> Bundle {
+        let mut b = bundle();
+        for seed in [7u64, 8] {
+            let model = GruVae::new(b.header.model, seed).unwrap();
+            let reference = KnnReference::new(vec![seed as f32; 4], vec![0.25; 6], 2, 3).unwrap();
+            b.header.members.push(MemberHeader { seed, phases: vec![], calibration: b.header.calibration.clone() });
+            b.more.push(MemberTensors { model, reference });
+        }
+        b
+    }
+
+    #[test]
+    fn an_ensemble_round_trips_and_its_member_count_is_checked() {
+        let b = ensemble();
+        let bytes = b.to_bytes();
+        let back = Bundle::from_bytes(&bytes, "e").unwrap();
+        assert_eq!(back.to_bytes(), bytes);
+        let m = back.members();
+        assert_eq!(m.iter().map(|m| m.seed).collect::<Vec<_>>(), vec![1, 7, 8]);
+        assert_eq!(m[2].model.params, b.more[1].model.params);
+        assert_eq!(m[1].reference.latents(), b.more[0].reference.latents());
+        assert_ne!(m[0].model.params, m[1].model.params);
+        // One member fewer in the header than in the file, and the other way round.
+        let mut h = header_json(&bytes);
+        h["members"].as_array_mut().unwrap().pop();
+        let e = Bundle::from_bytes(&with_header(&bytes, &h), "e.ckp").unwrap_err().to_string();
+        assert!(e.contains("e.ckp") && e.contains("2 ensemble members listed") && e.contains("for 3"), "{e}");
+        let mut h = header_json(&bytes);
+        let extra = h["members"][0].clone();
+        h["members"].as_array_mut().unwrap().push(extra);
+        let e = Bundle::from_bytes(&with_header(&bytes, &h), "e.ckp").unwrap_err().to_string();
+        assert!(e.contains("4 ensemble members listed"), "{e}");
+        // A cut through the last member's tensors is found.
+        for cut in [bytes.len() - 33, bytes.len() - 200] {
+            let e = Bundle::from_bytes(&bytes[..cut], "e.ckp").unwrap_err().to_string();
+            assert!(e.contains("truncated") || e.contains("checksum"), "cut {cut}: {e}");
+        }
     }
 
     #[test]

@@ -401,6 +401,9 @@ settings! {
         latent: usize = 3; check within(1, MAX_LATENT); tune "latent",
         /// GRU depth, 1..=8 (the paper does not say).
         layers: usize = 1; check within(1, MAX_LAYERS); tune "layers",
+        /// Models trained with seeds train.seed, train.seed + 1, ... into one bundle, 1..=16; the
+        /// run score is the mean of theirs (checkup's own; the paper trains one).
+        ensemble: usize = 1; check within(1, crate::bundle::MAX_MEMBERS); tune "ensemble",
     }
 
     /// `[train]`: optimisation and early stopping (paper section 5).

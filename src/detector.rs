@@ -18,7 +18,7 @@ use std::ops::ControlFlow;
 use std::path::Path;
 use std::time::Instant;
 
-use crate::bundle::{Bundle, BundleHeader, Provenance, TrainingPhase, sha256_hex};
+use crate::bundle::{Bundle, BundleHeader, Member, MemberHeader, MemberTensors, Provenance, TrainingPhase, sha256_hex};
 use crate::calibration::{Calibration, ReferenceScores};
 use crate::config::{Checked, Config};
 use crate::data::{DataError, ReadOptions, Run, read_run};
@@ -28,7 +28,7 @@ use crate::knn::KnnReference;
 use crate::model::{GruVae, infer};
 use crate::progress::{Event, Phase, Sink, Stop};
 use crate::scaler::{ScalerFit, StandardScaler};
-use crate::score::{ExpectedError, RunScore, ScoreParams, score_run};
+use crate::score::{ExpectedError, RunScore, ScoreParams, score_run, top_mean};
 use crate::threshold::{Threshold, ThresholdError, choose_on_val};
 use crate::train::{self, Strategy};
 use crate::windows::Mode;
@@ -152,16 +152,28 @@ impl Detector {
     /// Wraps a bundle; its embedded configuration is checked exactly like a configuration file.
     pub fn from_bundle(bundle: Bundle) -> Result<Detector, DetectorError> {
         let checked = bundle.header.config.clone().check()?;
-        if let Some(r) = &bundle.header.calibration
-            && (r.channels() != bundle.header.channels.len() || r.s_f.len() != r.runs.len() * r.channels())
-        {
+        let h = &bundle.header;
+        if h.members.len() != bundle.more.len() || h.members.len() >= crate::bundle::MAX_MEMBERS {
             return Err(DetectorError::Invalid(format!(
-                "the calibration has {} channels and {} values for {} runs; the model has {} channels",
-                r.channels(),
-                r.s_f.len(),
-                r.runs.len(),
-                bundle.header.channels.len()
+                "the header lists {} ensemble members and there are tensors for {} (at most {})",
+                h.members.len() + 1,
+                bundle.more.len() + 1,
+                crate::bundle::MAX_MEMBERS
             )));
+        }
+        for (i, m) in bundle.members().iter().enumerate() {
+            if let Some(r) = m.calibration
+                && (r.channels() != h.channels.len() || r.s_f.len() != r.runs.len() * r.channels())
+            {
+                return Err(DetectorError::Invalid(format!(
+                    "member {}: the calibration has {} channels and {} values for {} runs; the model has {} channels",
+                    i + 1,
+                    r.channels(),
+                    r.s_f.len(),
+                    r.runs.len(),
+                    h.channels.len()
+                )));
+            }
         }
         Ok(Detector { params: checked.score_params(), calibration: checked.score.calibration, bundle })
     }
@@ -246,35 +258,52 @@ impl Detector {
 
     /// Analyses one run's `[T, F]` values (physical units, the model's channel order), with the
     /// calibrated score where `score.calibration` asks for it and the bundle has the reference.
+    ///
+    /// An ensemble's analysis is the mean over its members ([`crate::bundle::Member`]): `s_sample`
+    /// is the mean of the members' run scores, `s_f`, the evidence, the ratios, the
+    /// reconstruction and the errors are member means, and the top channels are ranked by the
+    /// mean evidence (the mean `s_f` uncalibrated). The latents are the first member's (each
+    /// member has its own latent space).
     pub fn analyze_values(&self, values: &[f32]) -> Result<RunAnalysis, DetectorError> {
-        let mut a = self.analyze_raw(values)?;
-        if self.calibration == Calibration::Reference
-            && let Some(r) = &self.bundle.header.calibration
-        {
-            a.score = r.calibrate(a.score, self.params.top_channels);
-        }
-        Ok(a)
+        self.analyze_with(values, self.calibration)
     }
 
     /// [`Detector::analyze_values`] with the paper's uncalibrated score (eq. 5 on raw `s_f`).
     pub fn analyze_raw(&self, values: &[f32]) -> Result<RunAnalysis, DetectorError> {
+        self.analyze_with(values, Calibration::None)
+    }
+
+    fn analyze_with(&self, values: &[f32], calibration: Calibration) -> Result<RunAnalysis, DetectorError> {
+        let x = self.bundle.header.scaler.transform(values)?;
+        let mut each = Vec::with_capacity(1 + self.bundle.more.len());
+        for m in self.bundle.members() {
+            let mut a = self.analyze_member(&m, &x)?;
+            if calibration == Calibration::Reference
+                && let Some(r) = m.calibration
+            {
+                a.score = r.calibrate(a.score, self.params.top_channels);
+            }
+            each.push(a);
+        }
+        let mut a = mean_analysis(each, self.params.top_channels);
+        self.bundle.header.scaler.inverse_in_place(&mut a.recon)?;
+        Ok(a)
+    }
+
+    /// One member's uncalibrated analysis of scaled values `x` `[T, F]`; `recon` stays scaled.
+    fn analyze_member(&self, m: &Member<'_>, x: &[f32]) -> Result<RunAnalysis, DetectorError> {
         let h = &self.bundle.header;
         let f = h.channels.len();
-        let x = h.scaler.transform(values)?;
-        let out = model_outputs(&self.bundle.model, &x, &h.config)?;
+        let out = model_outputs(m.model, x, &h.config)?;
         let n = out.e_rec.len() / f;
         let p = &self.params;
         let e_exp = match p.expected_error {
-            ExpectedError::Knn => {
-                Some(self.bundle.reference.expected_error_threads(&out.mu, p.k, h.config.train.threads)?)
-            }
-            ExpectedError::Channel => Some(self.bundle.reference.channel_mean_error(n)),
+            ExpectedError::Knn => Some(m.reference.expected_error_threads(&out.mu, p.k, h.config.train.threads)?),
+            ExpectedError::Channel => Some(m.reference.channel_mean_error(n)),
             ExpectedError::None => None,
         };
         let score = score_run(&out.e_rec, e_exp.as_deref(), f, p)?;
-        let mut recon = out.recon;
-        h.scaler.inverse_in_place(&mut recon)?;
-        Ok(RunAnalysis { first: out.first, score, recon, e_rec: out.e_rec, mu: out.mu })
+        Ok(RunAnalysis { first: out.first, score, recon: out.recon, e_rec: out.e_rec, mu: out.mu })
     }
 
     pub fn analyze(&self, run: &Run) -> Result<RunAnalysis, DetectorError> {
@@ -298,12 +327,7 @@ impl Detector {
         let mut out = Vec::with_capacity(idx.len());
         for (k, &i) in idx.iter().enumerate() {
             let e = &ds.entries[i];
-            let a = self.analyze_values(&ds.runs[i].values).map_err(|err| match err {
-                DetectorError::Invalid(m) => {
-                    DetectorError::Invalid(format!("{}: {m}", ds.manifest.run_path(e).display()))
-                }
-                other => other,
-            })?;
+            let a = self.analyze_values(&ds.runs[i].values).map_err(|err| in_run(ds, i, err))?;
             out.push(ScoredRun::of_entry(e, a.score.s_sample));
             progress(k + 1, idx.len());
         }
@@ -337,26 +361,30 @@ impl Detector {
         Ok((evaluate_scores(runs, thr), notes))
     }
 
-    /// Rebuilds the calibration ([`crate::calibration`]) from `ds`'s reference runs: the `knn`
-    /// split and the training runs held out for early stopping (the same runs training held out:
-    /// same seed, fraction and window). Returns a note when there are none (scores then stay
-    /// uncalibrated).
+    /// Rebuilds the calibration ([`crate::calibration`]) of every member from `ds`'s reference
+    /// runs: the `knn` split and the training runs the member held out for early stopping (the
+    /// same runs its training held out: same seed, fraction and window). Returns a note when there
+    /// are none (scores then stay uncalibrated).
     pub fn calibrate(&mut self, ds: &Dataset) -> Result<Option<String>, DetectorError> {
-        let mut idx = ds.indices(Split::Knn);
-        idx.extend(holdout_runs(ds, self.config()));
-        let mut names = Vec::with_capacity(idx.len());
-        let mut rows = Vec::with_capacity(idx.len());
-        for &i in &idx {
-            let a = self.analyze_raw(&ds.runs[i].values).map_err(|err| match err {
-                DetectorError::Invalid(m) => {
-                    DetectorError::Invalid(format!("{}: {m}", ds.manifest.run_path(&ds.entries[i]).display()))
-                }
-                other => other,
-            })?;
-            names.push(ds.entries[i].name());
-            rows.push(a.score.s_f);
+        let mut built = Vec::new();
+        for m in self.bundle.members() {
+            let mut idx = ds.indices(Split::Knn);
+            idx.extend(holdout_runs(ds, self.config(), m.seed));
+            let mut names = Vec::with_capacity(idx.len());
+            let mut rows = Vec::with_capacity(idx.len());
+            for &i in &idx {
+                let x = self.bundle.header.scaler.transform(&ds.runs[i].values)?;
+                let a = self.analyze_member(&m, &x).map_err(|err| in_run(ds, i, err))?;
+                names.push(ds.entries[i].name());
+                rows.push(a.score.s_f);
+            }
+            built.push(ReferenceScores::new(names, &rows));
         }
-        self.bundle.header.calibration = ReferenceScores::new(names, &rows);
+        let mut built = built.into_iter();
+        self.bundle.header.calibration = built.next().flatten();
+        for (m, c) in self.bundle.header.members.iter_mut().zip(built) {
+            m.calibration = c;
+        }
         Ok(self.bundle.header.calibration.is_none().then(|| {
             "no knn runs and no hold-out training runs: the score is not calibrated (score.calibration has no effect)"
                 .to_string()
@@ -381,38 +409,50 @@ impl Detector {
         }
         let scaler = Detector::fit_scaler(ds, config)?;
         let scaled: Vec<Vec<f32>> = ds.runs.iter().map(|r| scaler.transform(&r.values)).collect::<Result<_, _>>()?;
-        let mut model = GruVae::new(config.model_shape(ds.channels.len()), config.train.seed)?;
-        let topts = config.train_options();
-        let mut history = Vec::new();
+        let total = config.model.ensemble;
+        let mut trained = Vec::with_capacity(total);
         let mut stopped = None;
-        for (phase, split) in phases(config.train.strategy) {
-            let runs: Vec<&[f32]> = ds.indices(*split).into_iter().map(|i| scaled[i].as_slice()).collect();
-            if let ControlFlow::Break(stop) = sink.event(&Event::Phase { phase: *phase, runs: runs.len() }) {
+        for index in 0..total {
+            let seed = member_seed(config, index);
+            if total > 1
+                && let ControlFlow::Break(stop) = sink.event(&Event::Member { index, total, seed })
+            {
                 stopped = Some(stop);
             } else {
-                let out = train::train(model, &runs, &topts, sink)?;
-                model = out.model;
-                stopped = out.stopped;
-                history.push(TrainingPhase {
-                    name: phase.to_string(),
-                    history: out.history,
-                    best_epoch: out.best_epoch,
-                    stopped_early: out.stopped_early,
-                });
+                let mut topts = config.train_options();
+                topts.seed = seed;
+                let (model, history, stop) = train_member(ds, &scaled, config, &topts, sink)?;
+                trained.push((model, history));
+                stopped = stop;
             }
             match stopped {
                 Some(Stop::Interrupted) => {
-                    note(format!("training interrupted during {phase}: the best weights so far are kept"));
+                    let kept = if total > 1 {
+                        format!(" and {} of {total} ensemble members", trained.len())
+                    } else {
+                        String::new()
+                    };
+                    note(format!("training interrupted: the best weights so far{kept} are kept"));
                     break;
                 }
                 Some(Stop::Pruned) => break,
                 None => {}
             }
         }
-        let (mut det, val, more) = Detector::assemble(ds, config, scaler, model, sink)?;
+        if trained.is_empty() {
+            // Stopped before the first epoch: the untrained first member, so that the
+            // detector is complete (and the stop recorded).
+            trained.push((GruVae::new(config.model_shape(ds.channels.len()), config.train.seed)?, Vec::new()));
+        }
+        let (models, mut histories): (Vec<GruVae>, Vec<Vec<TrainingPhase>>) = trained.into_iter().unzip();
+        let topts = config.train_options();
+        let (mut det, val, more) = Detector::assemble(ds, config, scaler, models, sink)?;
         notes.extend(more);
         let h = &mut det.bundle.header;
-        h.phases = history;
+        for (m, hist) in h.members.iter_mut().zip(histories.drain(1..)) {
+            m.phases = hist;
+        }
+        h.phases = histories.pop().unwrap_or_default();
         h.provenance.interrupted = stopped == Some(Stop::Interrupted);
         h.provenance.threads = topts.threads;
         h.provenance.training_seconds = t_start.elapsed().as_secs_f64();
@@ -439,16 +479,17 @@ impl Detector {
         Ok(StandardScaler::fit(runs, ds.channels.len())?)
     }
 
-    /// Turns a trained model into a detector: builds the KNN reference set, then the detector
-    /// (complete: no placeholder), and chooses the threshold on val. Returns the detector, the val
-    /// runs' scores and notes on fallbacks taken. Also used per epoch by the tuner's pruner, to
-    /// judge a model mid-training. Stops asked by the sink here are ignored: a detector is only
-    /// useful complete.
+    /// Turns trained models (the ensemble's members, seeds [`member_seed`] in order; one model
+    /// without an ensemble) into a detector: builds each member's KNN reference set, then the
+    /// detector (complete: no placeholder), calibrates it and chooses the threshold on val.
+    /// Returns the detector, the val runs' scores and notes on fallbacks taken. Also used per
+    /// epoch by the tuner's pruner, to judge a model mid-training. Stops asked by the sink here
+    /// are ignored: a detector is only useful complete.
     pub fn assemble(
         ds: &Dataset,
         config: &Checked,
         scaler: StandardScaler,
-        model: GruVae,
+        models: Vec<GruVae>,
         sink: &dyn Sink,
     ) -> Result<(Detector, Vec<ScoredRun>, Vec<String>), DetectorError> {
         let mut notes = Vec::new();
@@ -457,7 +498,6 @@ impl Detector {
             notes.push(m);
         };
         let f = ds.channels.len();
-        let shape = model.config;
         let ref_split = if ds.has_split(Split::Knn) {
             Split::Knn
         } else {
@@ -465,16 +505,26 @@ impl Detector {
             Split::Train
         };
         let ref_idx = ds.indices(ref_split);
-        let _ = sink.event(&Event::Phase { phase: Phase::Reference, runs: ref_idx.len() });
-        let (mut lat, mut err) = (Vec::new(), Vec::new());
-        for (k, &i) in ref_idx.iter().enumerate() {
-            let x = scaler.transform(&ds.runs[i].values)?;
-            let out = model_outputs(&model, &x, config)?;
-            lat.extend_from_slice(&out.mu);
-            err.extend_from_slice(&out.e_rec);
-            let _ = sink.event(&Event::RunDone { done: k + 1, total: ref_idx.len() });
+        let scaled: Vec<Vec<f32>> =
+            ref_idx.iter().map(|&i| scaler.transform(&ds.runs[i].values)).collect::<Result<_, _>>()?;
+        let mut members = Vec::with_capacity(models.len());
+        for model in models {
+            let _ = sink.event(&Event::Phase { phase: Phase::Reference, runs: ref_idx.len() });
+            let (mut lat, mut err) = (Vec::new(), Vec::new());
+            for (k, x) in scaled.iter().enumerate() {
+                let out = model_outputs(&model, x, config)?;
+                lat.extend_from_slice(&out.mu);
+                err.extend_from_slice(&out.e_rec);
+                let _ = sink.event(&Event::RunDone { done: k + 1, total: ref_idx.len() });
+            }
+            let reference = KnnReference::new(lat, err, model.config.latent, f)?;
+            members.push(MemberTensors { model, reference });
         }
-        let reference = KnnReference::new(lat, err, shape.latent, f)?;
+        let mut members = members.into_iter();
+        let MemberTensors { model, reference } =
+            members.next().ok_or_else(|| DetectorError::Invalid("an ensemble needs at least one model".into()))?;
+        let more: Vec<MemberTensors> = members.collect();
+        let shape = model.config;
         let mut det = Detector::from_bundle(Bundle {
             header: BundleHeader {
                 config: (**config).clone(),
@@ -497,9 +547,13 @@ impl Detector {
                 },
                 channel_info: ds.channel_info.clone(),
                 calibration: None,
+                members: (1..=more.len())
+                    .map(|i| MemberHeader { seed: member_seed(config, i), phases: Vec::new(), calibration: None })
+                    .collect(),
             },
             model,
             reference,
+            more,
         })?;
         if let Some(n) = det.calibrate(ds)? {
             note(n);
@@ -523,13 +577,94 @@ impl Detector {
     }
 }
 
-/// The `train` runs that training holds out for early stopping ([`train::holdout_split`] over the
-/// runs at least one window long, in manifest order), as dataset indices.
-pub fn holdout_runs(ds: &Dataset, config: &Config) -> Vec<usize> {
+/// Trains one member (every phase of the strategy) from a fresh model seeded with `topts.seed`:
+/// the model, its phases' histories, and why the sink stopped it, if it did.
+fn train_member(
+    ds: &Dataset,
+    scaled: &[Vec<f32>],
+    config: &Checked,
+    topts: &train::TrainOptions,
+    sink: &dyn Sink,
+) -> Result<(GruVae, Vec<TrainingPhase>, Option<Stop>), DetectorError> {
+    let mut model = GruVae::new(config.model_shape(ds.channels.len()), topts.seed)?;
+    let mut history = Vec::new();
+    for (phase, split) in phases(config.train.strategy) {
+        let runs: Vec<&[f32]> = ds.indices(*split).into_iter().map(|i| scaled[i].as_slice()).collect();
+        if let ControlFlow::Break(stop) = sink.event(&Event::Phase { phase: *phase, runs: runs.len() }) {
+            return Ok((model, history, Some(stop)));
+        }
+        let out = train::train(model, &runs, topts, sink)?;
+        model = out.model;
+        history.push(TrainingPhase {
+            name: phase.to_string(),
+            history: out.history,
+            best_epoch: out.best_epoch,
+            stopped_early: out.stopped_early,
+        });
+        if out.stopped.is_some() {
+            return Ok((model, history, out.stopped));
+        }
+    }
+    Ok((model, history, None))
+}
+
+/// The `train` runs that training with `seed` holds out for early stopping
+/// ([`train::holdout_split`] over the runs at least one window long, in manifest order), as
+/// dataset indices.
+pub fn holdout_runs(ds: &Dataset, config: &Config, seed: u64) -> Vec<usize> {
     let usable: Vec<usize> =
         ds.indices(Split::Train).into_iter().filter(|&i| ds.runs[i].len() >= config.model.window).collect();
-    let (_, hold) = train::holdout_split(usable.len(), config.train.holdout_fraction, config.train.seed);
+    let (_, hold) = train::holdout_split(usable.len(), config.train.holdout_fraction, seed);
     hold.into_iter().map(|k| usable[k]).collect()
+}
+
+/// The training seed of ensemble member `index` (0-based): `train.seed + index`, so member 0 is
+/// the model `model.ensemble = 1` trains.
+pub fn member_seed(config: &Config, index: usize) -> u64 {
+    config.train.seed.wrapping_add(index as u64)
+}
+
+/// The member-wise mean of analyses of one run (see [`Detector::analyze_values`]).
+fn mean_analysis(mut each: Vec<RunAnalysis>, top_channels: usize) -> RunAnalysis {
+    let n = each.len();
+    if n == 1 {
+        return each.pop().expect("one analysis");
+    }
+    let mut first = each.remove(0);
+    let mean = |acc: &mut [f64], add: &[f64]| acc.iter_mut().zip(add).for_each(|(a, b)| *a += b);
+    let mean32 = |acc: &mut [f32], add: &[f32]| acc.iter_mut().zip(add).for_each(|(a, b)| *a += b);
+    for a in &each {
+        first.score.s_sample += a.score.s_sample;
+        mean(&mut first.score.s_f, &a.score.s_f);
+        if let (Some(acc), Some(add)) = (first.score.evidence.as_mut(), a.score.evidence.as_ref()) {
+            mean(acc, add);
+        }
+        mean32(&mut first.score.ratio, &a.score.ratio);
+        mean32(&mut first.recon, &a.recon);
+        mean32(&mut first.e_rec, &a.e_rec);
+    }
+    let (k64, k32) = (n as f64, n as f32);
+    first.score.s_sample /= k64;
+    first.score.s_f.iter_mut().for_each(|v| *v /= k64);
+    if let Some(z) = first.score.evidence.as_mut() {
+        z.iter_mut().for_each(|v| *v /= k64);
+    }
+    for v in [&mut first.score.ratio, &mut first.recon, &mut first.e_rec] {
+        v.iter_mut().for_each(|x| *x /= k32);
+    }
+    let rank = first.score.evidence.as_ref().unwrap_or(&first.score.s_f);
+    first.score.top_channels = top_mean(rank, top_channels).1;
+    first
+}
+
+/// `err` with the run file of dataset entry `i` named, where the error does not name it.
+fn in_run(ds: &Dataset, i: usize, err: DetectorError) -> DetectorError {
+    match err {
+        DetectorError::Invalid(m) => {
+            DetectorError::Invalid(format!("{}: {m}", ds.manifest.run_path(&ds.entries[i]).display()))
+        }
+        other => other,
+    }
 }
 
 fn need(ds: &Dataset, split: Split, why: &str) -> Result<(), DetectorError> {

@@ -109,12 +109,17 @@ struct PruneSink<'a> {
     /// phase); a pre-training phase has no comparable AUROC.
     judged: Phase,
     judging: Cell<bool>,
+    /// Whether the member in training is the ensemble's first.
+    first_member: Cell<bool>,
 }
 
 impl Sink for PruneSink<'_> {
     fn event(&self, e: &Event<'_>) -> ControlFlow<Stop> {
         match e {
-            Event::Phase { phase, .. } => self.judging.set(*phase == self.judged),
+            // Only the first ensemble member's epochs are judged (later members repeat the epoch
+            // numbers, and the first member's curve stands for the trial).
+            Event::Member { index, .. } => self.first_member.set(*index == 0),
+            Event::Phase { phase, .. } => self.judging.set(*phase == self.judged && self.first_member.get()),
             Event::EpochEnd { record, model, .. } => {
                 let _ = self.study.heartbeat(self.trial);
                 let (Some(pruner), Some(scaler)) = (&self.pruner, &self.scaler) else {
@@ -123,7 +128,8 @@ impl Sink for PruneSink<'_> {
                 if !self.judging.get() {
                     return ControlFlow::Continue(());
                 }
-                let Ok((_, val, _)) = Detector::assemble(self.ds, self.config, scaler.clone(), (*model).clone(), &())
+                let Ok((_, val, _)) =
+                    Detector::assemble(self.ds, self.config, scaler.clone(), vec![(*model).clone()], &())
                 else {
                     return ControlFlow::Continue(());
                 };
@@ -160,6 +166,7 @@ pub fn run_trial(
         pruner: pruner.copied(),
         judged: phases(cfg.train.strategy).last().map(|(p, _)| *p).unwrap_or(Phase::Train),
         judging: Cell::new(false),
+        first_member: Cell::new(true),
     };
     let (det, rep) = Detector::fit(ds, &cfg, &(sink, judge))?;
     match rep.stopped {

@@ -63,6 +63,9 @@ pub struct EpochRecord {
 pub enum Event<'a> {
     /// A phase of a fit starts over `runs` runs.
     Phase { phase: Phase, runs: usize },
+    /// Training of ensemble member `index` (0-based) of `total` starts, with this seed (only
+    /// sent when `model.ensemble` > 1).
+    Member { index: usize, total: usize, seed: u64 },
     /// Something the user should know (a fallback taken).
     Note(&'a str),
     /// One run of a phase's inference finished.

@@ -142,6 +142,12 @@ impl Sink for Progress {
                     }
                 }
             }
+            Event::Member { index, total, seed } => {
+                self.finish();
+                if !self.quiet {
+                    eprintln!("ensemble member {}/{total} (seed {seed})", index + 1);
+                }
+            }
             Event::Note(m) => {
                 self.finish();
                 eprintln!("note: {m}");
