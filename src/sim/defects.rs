@@ -8,11 +8,13 @@
 //! | `rear_wss` | gain drift at run end, % | sensor gain `1 + s(t)`, offset `0.01 s(t)` m/s, drifting with a random walk | that rear wheel's speed and slip |
 //! | `front_wss` | looseness, 0..1 | lost pulses (reads low), spikes, and above 0.6 dropouts (reads 0); more on rough road and at speed | that front wheel's speed and slip |
 //! | `battery` | fraction of a cell's voltage lost, 0..1 | OCV one cell lower, +30 % resistance, superlinear extra sag, self-discharge, heat | battery voltage (offset and sag under load), battery temperature slope |
+//! | `frozen` | fraction of the run stuck, 0..1 | none: the sensor's driver stops updating (the logged value holds its last reading) or the sensor dies (logs 0) from `(1 - s)` of the run to its end; the robot's controllers keep their own inputs (a logging-side fault) | one of [`FROZEN_CHANNELS`], drawn per run |
 //!
 //! Normal wear (`RunSpec::wear` 0..1) moves the same parameters a little (0.25 mm play, 0.12 mm
 //! runout, 12 % damper, 5 % brake, 15 % battery resistance at wear 1), which is what separates the
 //! paper's "just maintained" training runs from "normal operation" runs.
 
+use super::channels::idx;
 use super::noise::{Ou, gauss, uniform};
 use super::spec::{DefectKind, RunSpec};
 use rand_chacha::ChaCha8Rng;
@@ -56,7 +58,7 @@ impl Effects {
                 }
                 DefectKind::Damper => e.damper[c] *= 1.0 - d.severity.clamp(0.0, 1.0),
                 DefectKind::Battery => e.short = d.severity.clamp(0.0, 1.0),
-                DefectKind::RearWss | DefectKind::FrontWss => {}
+                DefectKind::RearWss | DefectKind::FrontWss | DefectKind::Frozen => {}
             }
         }
         e
@@ -184,5 +186,55 @@ mod tests {
         };
         let (a, b) = (count(0.3), count(1.0));
         assert!(a > 5 && b > 2 * a, "{a} {b}");
+    }
+}
+
+/// The channels a `frozen` defect can hit, one drawn per run: sensors of every subsystem.
+pub const FROZEN_CHANNELS: &[usize] = &[
+    idx::YAW_RATE,
+    idx::ACCEL_Z,
+    idx::WHEEL_SPEED_RL,
+    idx::STEER_ANGLE,
+    idx::BRAKE_P_FRONT,
+    idx::BATTERY_V,
+    idx::MOTOR_I_RR,
+];
+
+/// A stuck sensor (`frozen` defect), applied to the logged row.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Freeze {
+    /// Index of the stuck channel.
+    pub channel: usize,
+    /// First time step whose value is stuck.
+    pub onset: usize,
+    /// Dead (logs 0) rather than frozen at the last reading.
+    pub dead: bool,
+    held: Option<f64>,
+}
+
+impl Freeze {
+    /// The stuck sensor of `spec` (`n` time steps), if its defect is `frozen`.
+    pub fn new(spec: &RunSpec, n: usize, rng: &mut ChaCha8Rng) -> Option<Self> {
+        let d = spec.defect.as_ref()?;
+        if d.kind != DefectKind::Frozen {
+            return None;
+        }
+        let pick = ((uniform(rng, 0.0, 1.0) * FROZEN_CHANNELS.len() as f64) as usize).min(FROZEN_CHANNELS.len() - 1);
+        let stuck = (d.severity.clamp(0.0, 1.0) * n as f64).round() as usize;
+        Some(Freeze {
+            channel: FROZEN_CHANNELS[pick],
+            onset: n - stuck.min(n),
+            dead: uniform(rng, 0.0, 1.0) < 0.5,
+            held: None,
+        })
+    }
+
+    /// Applies the fault to time step `k`'s logged `row`.
+    pub fn apply(&mut self, k: usize, row: &mut [f64]) {
+        if k < self.onset {
+            return;
+        }
+        let v = if self.dead { 0.0 } else { *self.held.get_or_insert(row[self.channel]) };
+        row[self.channel] = v;
     }
 }

@@ -6,7 +6,7 @@ use super::SimRun;
 use super::channels::{CHANNELS, N_CHANNELS, idx};
 use super::conditions::{RoadProfile, environment};
 use super::control::{ControlParams, PathFollower, SpeedController, SpeedEstimator};
-use super::defects::{Effects, SensorFault};
+use super::defects::{Effects, Freeze, SensorFault};
 use super::instance::instance;
 use super::noise::{Ou, gauss, round_to, stream, uniform};
 use super::sensors::{Gps, Imu, WheelEncoder};
@@ -102,6 +102,7 @@ pub fn run(spec: &RunSpec) -> Result<SimRun, SimError> {
     let mut r_steer = stream(spec.seed, S_STEER);
     let mut r_fault = stream(spec.seed, S_FAULT);
     let mut fault = SensorFault::new(spec, &mut r_fault);
+    let mut freeze = Freeze::new(spec, n, &mut r_fault);
     let mut r_wind = stream(spec.seed, S_WIND);
     let mut gust = [
         Ou::new(env.gust_sigma, 2.0, SAMPLE_DT, &mut r_wind),
@@ -212,6 +213,9 @@ pub fn run(spec: &RunSpec) -> Result<SimRun, SimError> {
         row[idx::PATH_DEV] = st.lateral;
         row[idx::HEADING_ERR] = st.heading_err.to_degrees();
         row[idx::DRIVE_TORQUE_CMD] = so.torque_total;
+        if let Some(fz) = &mut freeze {
+            fz.apply(k, &mut row);
+        }
         for (c, v) in row.iter().enumerate() {
             if !v.is_finite() {
                 return Err(SimError::NonFinite {

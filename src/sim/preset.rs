@@ -283,7 +283,7 @@ fn pretrain_run(b: &mut Builder, small: bool) {
     };
     let wear = uniform(&mut b.rng, 0.0, 0.8);
     let defect = if uniform(&mut b.rng, 0.0, 1.0) < 0.15 {
-        let kind = b.pick(DefectKind::ALL);
+        let kind = b.pick(DefectKind::PAPER);
         let (lo, hi) = kind.severity_range();
         Some(Defect { kind, severity: round3(uniform(&mut b.rng, lo, hi)), corner: b.pick(kind.corners()) })
     } else {
@@ -350,6 +350,7 @@ fn test_split(b: &mut Builder, small: bool) {
             (DefectKind::RearWss, (5.0, 8.0), 4, Dry, Winter),
             (DefectKind::FrontWss, (0.7, 1.0), 5, Wet, Spring),
             (DefectKind::Battery, (0.8, 1.0), 1, Dry, Summer),
+            (DefectKind::Frozen, (0.5, 0.8), 2, Dry, Autumn),
         ]
     } else {
         &[
@@ -363,6 +364,8 @@ fn test_split(b: &mut Builder, small: bool) {
             (DefectKind::FrontWss, (0.3, 1.0), 3, Wet, Summer),
             (DefectKind::Battery, (0.4, 0.7), 4, Dry, Autumn),
             (DefectKind::Battery, (0.75, 1.0), 5, Dry, Summer),
+            // Checkup's own addition to the paper's test set: a stuck sensor.
+            (DefectKind::Frozen, (0.2, 0.8), 3, Dry, Autumn),
         ]
     };
     let per_group = if small { 2 } else { 5 };
@@ -389,7 +392,7 @@ mod tests {
         assert_eq!(count(&s, Split::Val, Label::Normal), 15);
         assert_eq!(count(&s, Split::Val, Label::Anomalous), 15);
         assert_eq!(count(&s, Split::Test, Label::Normal), 50);
-        assert_eq!(count(&s, Split::Test, Label::Anomalous), 50);
+        assert_eq!(count(&s, Split::Test, Label::Anomalous), 55, "the paper's 50 and 5 stuck-sensor runs");
         let pre_def = s.iter().filter(|r| r.split == Split::Pretrain && r.defect.is_some()).count();
         assert!((25..=50).contains(&pre_def), "{pre_def}");
         let by = |split: Split| -> Vec<u8> {
@@ -409,7 +412,7 @@ mod tests {
         }
         let test_kinds: std::collections::BTreeSet<_> =
             s.iter().filter_map(|r| (r.split == Split::Test).then_some(r.defect.map(|d| d.kind)).flatten()).collect();
-        assert_eq!(test_kinds.len(), 6);
+        assert_eq!(test_kinds.len(), 7);
         assert!(s.iter().any(|r| r.split == Split::Test && r.label == Label::Normal && r.weather == Weather::Rain));
         assert!(s.iter().any(|r| r.split == Split::Test && r.label == Label::Normal && !r.target));
         assert!(s.iter().filter(|r| r.split != Split::Pretrain).all(|r| r.trajectory == Trajectory::Checkup));
@@ -429,11 +432,11 @@ mod tests {
     #[test]
     fn small_preset_keeps_the_structure_and_seeds_change_it() {
         let s = preset_specs(Preset::Small, 1);
-        assert_eq!(s.len(), 20 + 12 + 6 + 10 + 24);
-        assert_eq!(count(&s, Split::Test, Label::Anomalous), 12);
+        assert_eq!(s.len(), 20 + 12 + 6 + 10 + 26);
+        assert_eq!(count(&s, Split::Test, Label::Anomalous), 14);
         let kinds: std::collections::BTreeSet<_> =
             s.iter().filter(|r| r.split == Split::Test).filter_map(|r| r.defect.map(|d| d.kind)).collect();
-        assert_eq!(kinds.len(), 6);
+        assert_eq!(kinds.len(), 7);
         assert!(s.iter().filter(|r| r.split == Split::Pretrain).all(|r| r.duration_s <= 25.0));
         assert_eq!(s, preset_specs(Preset::Small, 1));
         assert_ne!(s, preset_specs(Preset::Small, 2));

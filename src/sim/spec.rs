@@ -20,7 +20,7 @@ crate::string_enum!(
     Corner { Fl => "fl", Fr => "fr", Rl => "rl", Rr => "rr" }
 );
 crate::string_enum!(
-    /// The six defect classes of the paper.
+    /// The six defect classes of the paper, and a stuck sensor (checkup's own).
     DefectKind {
         /// Play in the steering linkage; severity = play in mm (paper: 0.8, severe 1.6).
         Steering => "steering",
@@ -34,6 +34,10 @@ crate::string_enum!(
         FrontWss => "front_wss",
         /// Short circuit in one battery cell; severity = fraction of the cell's voltage lost (0..1).
         Battery => "battery",
+        /// A stuck sensor (not in the paper): from an onset to the end of the run one channel's
+        /// logged value is frozen at its last reading or dead at zero; severity = fraction of the
+        /// run stuck (0..1).
+        Frozen => "frozen",
     }
 );
 
@@ -49,6 +53,16 @@ impl Corner {
 }
 
 impl DefectKind {
+    /// The paper's six defect classes (what the pre-training runs draw from).
+    pub const PAPER: &'static [DefectKind] = &[
+        DefectKind::Steering,
+        DefectKind::Tire,
+        DefectKind::Damper,
+        DefectKind::RearWss,
+        DefectKind::FrontWss,
+        DefectKind::Battery,
+    ];
+
     /// The severity range the presets draw from (inclusive); the simulator accepts any
     /// severity in `[0, max]` of [`DefectKind::severity_limit`].
     pub fn severity_range(self) -> (f64, f64) {
@@ -59,6 +73,7 @@ impl DefectKind {
             DefectKind::RearWss => (1.5, 8.0),
             DefectKind::FrontWss => (0.3, 1.0),
             DefectKind::Battery => (0.4, 1.0),
+            DefectKind::Frozen => (0.2, 0.8),
         }
     }
     /// Largest severity that still describes a physical state (beyond it the model would no
@@ -70,7 +85,7 @@ impl DefectKind {
             DefectKind::Damper => 1.0,
             DefectKind::RearWss => 20.0,
             DefectKind::FrontWss => 1.0,
-            DefectKind::Battery => 1.0,
+            DefectKind::Battery | DefectKind::Frozen => 1.0,
         }
     }
     /// Unit of the severity, for documentation and reports.
@@ -87,7 +102,7 @@ impl DefectKind {
             DefectKind::Tire | DefectKind::Damper => Corner::ALL,
             DefectKind::RearWss => &[Corner::Rl, Corner::Rr],
             DefectKind::FrontWss => &[Corner::Fl, Corner::Fr],
-            DefectKind::Steering | DefectKind::Battery => &[Corner::Fl],
+            DefectKind::Steering | DefectKind::Battery | DefectKind::Frozen => &[Corner::Fl],
         }
     }
 }

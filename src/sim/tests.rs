@@ -322,7 +322,7 @@ fn normal_variability_across_instances_weather_seasons_and_target() {
 fn physics_stays_finite_for_random_specs() {
     let mut rng = stream(99, 7);
     for i in 0..40 {
-        let kind = DefectKind::ALL[rng.random_range(0..6)];
+        let kind = DefectKind::ALL[rng.random_range(0..DefectKind::ALL.len())];
         let trajectory = match rng.random_range(0..5) {
             0 => Trajectory::Checkup,
             1 => Trajectory::Straight { v_max_kmh: uniform(&mut rng, 5.0, 110.0) },
@@ -423,7 +423,10 @@ fn stats_knn_baseline_is_informative_but_far_from_perfect_on_a_small_set() {
         .collect();
     let b = StatsKnn::fit(&refs, N_CHANNELS, 5).unwrap();
     let (mut scores, mut labels) = (Vec::new(), Vec::new());
-    for (s, r) in specs.iter().zip(&runs).filter(|(s, _)| s.split == Split::Test) {
+    // On the paper's six defects (a stuck sensor is checkup's own addition, and whole-run
+    // statistics barely see it: measured 0.49 with it on this seed).
+    let paper = |s: &RunSpec| s.defect.is_none_or(|d| d.kind != DefectKind::Frozen);
+    for (s, r) in specs.iter().zip(&runs).filter(|(s, _)| s.split == Split::Test && paper(s)) {
         scores.push(b.score(&r.values).unwrap());
         labels.push(s.label == Label::Anomalous);
     }
@@ -453,4 +456,34 @@ fn paper_preset_baseline_auroc_is_below_0_9() {
     let a = auroc(&scores, &labels).unwrap();
     println!("paper preset, seed 0: stats-kNN test AUROC = {a:.3}");
     assert!(a < 0.9 && a > 0.5, "{a}");
+}
+
+#[test]
+fn a_frozen_sensor_holds_or_drops_one_channel_from_its_onset_and_nothing_else() {
+    use crate::sim::defects::{FROZEN_CHANNELS, Freeze};
+    let b = base(1, 16);
+    let normal = sim(&b);
+    let (mut held, mut dead) = (0, 0);
+    for seed in 0..12u64 {
+        let mut s = with_defect(&b, DefectKind::Frozen, 0.6, Corner::Fl);
+        s.seed = b.seed; // the same noise: only the stuck channel may differ
+        let mut rng = crate::sim::noise::stream(seed, 1);
+        let f = Freeze::new(&s, normal.time.len(), &mut rng).unwrap();
+        assert!(FROZEN_CHANNELS.contains(&f.channel));
+        assert_eq!(f.onset, normal.time.len() - (0.6 * normal.time.len() as f64).round() as usize);
+        if f.dead { dead += 1 } else { held += 1 }
+    }
+    assert!(held > 0 && dead > 0, "both kinds are drawn: held {held}, dead {dead}");
+    let r = sim(&with_defect(&b, DefectKind::Frozen, 0.6, Corner::Fl));
+    let onset = normal.time.len() - (0.6 * normal.time.len() as f64).round() as usize;
+    let differing: Vec<usize> = (0..N_CHANNELS).filter(|&c| normal.channel(c) != r.channel(c)).collect();
+    assert_eq!(differing.len(), 1, "one stuck channel: {differing:?}");
+    let c = differing[0];
+    let (x, y) = (normal.channel(c), r.channel(c));
+    assert_eq!(x[..onset], y[..onset], "unchanged before the onset");
+    assert!(y[onset..].iter().all(|v| *v == y[onset]), "constant from the onset");
+    assert!(y[onset] == 0.0 || y[onset] == x[onset], "dead at zero or held at the reading at onset");
+    let spread = x[onset..].iter().fold((f32::MAX, f32::MIN), |(lo, hi), v| (lo.min(*v), hi.max(*v)));
+    assert!(spread.1 > spread.0, "the healthy sensor moved over that time");
+    assert!(Freeze::new(&b, 10, &mut crate::sim::noise::stream(0, 1)).is_none(), "no freeze without the defect");
 }
