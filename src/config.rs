@@ -84,6 +84,23 @@ pub enum ConfigError {
     MalformedOverride { text: String, reason: String },
     #[error("search space parameter `{name}` maps to no config key (use an alias such as `window`, or section.key)")]
     UnknownParam { name: String },
+    #[error("unknown preset `{name}` (presets: {})", PRESETS.iter().map(|(n, _)| *n).collect::<Vec<_>>().join(", "))]
+    UnknownPreset { name: String },
+}
+
+/// Named configurations shipped with checkup (`--preset NAME`), each also a file under
+/// `presets/`: `paper` is the paper's tuned model (W = 100, H = 512, beta = 0.372,
+/// lr = 2.508e-5, batch 128, latent 3, stateless, ps scaler, ft strategy, the KNN expected error
+/// and the uncalibrated score).
+pub const PRESETS: &[(&str, &str)] = &[("paper", include_str!("../presets/paper.toml"))];
+
+/// The TOML text of preset `name`.
+pub fn preset_text(name: &str) -> Result<&'static str, ConfigError> {
+    PRESETS
+        .iter()
+        .find(|(n, _)| *n == name)
+        .map(|(_, t)| *t)
+        .ok_or_else(|| ConfigError::UnknownPreset { name: name.to_string() })
 }
 
 fn prefix(origin: &str) -> String {
@@ -402,8 +419,10 @@ settings! {
         /// GRU depth, 1..=8 (the paper does not say).
         layers: usize = 1; check within(1, MAX_LAYERS); tune "layers",
         /// Models trained with seeds train.seed, train.seed + 1, ... into one bundle, 1..=16; the
-        /// run score is the mean of theirs (checkup's own; the paper trains one).
-        ensemble: usize = 1; check within(1, crate::bundle::MAX_MEMBERS); tune "ensemble",
+        /// run score is the mean of theirs (checkup's own; the paper trains one). 3 had the best
+        /// mean validation AUROC for its cost (README, "Detection quality"); each adds a model's
+        /// training and scoring time.
+        ensemble: usize = 3; check within(1, crate::bundle::MAX_MEMBERS); tune "ensemble",
     }
 
     /// `[train]`: optimisation and early stopping (paper section 5).
@@ -551,8 +570,21 @@ impl Config {
     /// The CLI's full layering: defaults <- the file (if any) <- the `section.key=value`
     /// overrides in order, checked once at the end, so an override may repair a file value.
     pub fn from_sources<S: AsRef<str>>(path: Option<&Path>, overrides: &[S]) -> Result<Checked, ConfigError> {
+        Config::from_layers(None, path, overrides)
+    }
+
+    /// [`Config::from_sources`] on top of a named preset ([`PRESETS`]): defaults <- the preset
+    /// <- the file <- the overrides.
+    pub fn from_layers<S: AsRef<str>>(
+        preset: Option<&str>,
+        path: Option<&Path>,
+        overrides: &[S],
+    ) -> Result<Checked, ConfigError> {
         let mut cfg = Config::default();
         let mut origins = Origins::new();
+        if let Some(name) = preset {
+            cfg.merge_toml(preset_text(name)?, &format!("preset {name}"), &mut origins)?;
+        }
         if let Some(path) = path {
             let text = std::fs::read_to_string(path)
                 .map_err(|source| ConfigError::Read { path: path.to_path_buf(), source })?;
@@ -821,6 +853,22 @@ mod tests {
 
     fn err(s: &str) -> String {
         Config::from_toml_str(s, "test.toml").unwrap_err().to_string()
+    }
+
+    #[test]
+    fn the_paper_preset_is_the_papers_model_and_layers_under_file_and_overrides() {
+        let p = Config::from_layers(Some("paper"), None, &[] as &[&str]).unwrap();
+        assert_eq!((p.model.window, p.model.hidden, p.model.latent, p.model.mode), (100, 512, 3, Mode::Stateless));
+        assert_eq!((p.train.batch, p.train.lr, p.train.kl_weight), (128, 2.508e-5, 0.372));
+        assert_eq!((p.train.strategy, p.train.scaler), (Strategy::Ft, ScalerFit::Pretrain));
+        assert_eq!((p.score.expected_error, p.score.calibration), (ExpectedError::Knn, Calibration::None));
+        let q = Config::from_layers(Some("paper"), None, &["model.hidden=8"]).unwrap();
+        assert_eq!((q.model.hidden, q.model.window), (8, 100), "--set overrides one key of the preset");
+        let e = Config::from_layers(Some("papr"), None, &[] as &[&str]).unwrap_err().to_string();
+        assert!(e.contains("unknown preset `papr`") && e.contains("paper"), "{e}");
+        // The embedded text is the shipped file's.
+        let file = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/presets/paper.toml")).unwrap();
+        assert_eq!(preset_text("paper").unwrap(), file);
     }
 
     #[test]

@@ -31,6 +31,50 @@ use crate::tune::{
 };
 use crate::windows::Mode;
 
+/// The keys of the paper's full model that `checkup experiment` sets unless the user fixed them:
+/// the KNN expected error (eq. 2), the uncalibrated score, one model (the `paper` preset's values).
+pub const PAPER_SCORE_KEYS: &[&str] = &["score.expected_error", "score.calibration", "model.ensemble"];
+
+/// Sets [`PAPER_SCORE_KEYS`] to the paper preset's values where `fixed` (the keys the user set)
+/// does not name them; returns the keys set. Not checked: check the result.
+pub fn use_paper_score(base: &mut Config, fixed: &BTreeSet<String>) -> Vec<&'static str> {
+    let paper = Config::from_layers(Some("paper"), None, &[] as &[&str]).expect("the shipped preset is valid");
+    let mut set = Vec::new();
+    for &key in PAPER_SCORE_KEYS {
+        if fixed.contains(key) {
+            continue;
+        }
+        match key {
+            "score.expected_error" => base.score.expected_error = paper.score.expected_error,
+            "score.calibration" => base.score.calibration = paper.score.calibration,
+            _ => base.model.ensemble = paper.model.ensemble,
+        }
+        set.push(key);
+    }
+    set
+}
+
+/// What a tuning study or the protocol optimises, in words: validation AUROC of which score.
+pub fn objective_line(cfg: &Config) -> String {
+    let s = &cfg.score;
+    let expected = match s.expected_error {
+        crate::score::ExpectedError::Knn => format!("the KNN expected error (eq. 2, k = {})", s.k),
+        crate::score::ExpectedError::None => "no expected error (e_exp = 1, checkup's own variant)".to_string(),
+        crate::score::ExpectedError::Channel => "each channel's mean reference error".to_string(),
+    };
+    let ranking = match s.calibration {
+        crate::calibration::Calibration::None => "raw s_f (eq. 5, as in the paper)",
+        crate::calibration::Calibration::Reference => "calibrated z_f (checkup's own)",
+    };
+    format!(
+        "objective: validation AUROC of the score with {expected}, channels ranked by {ranking}, top {} % of steps, \
+         top {} channels, mean of {} model(s)",
+        s.top_time_fraction * 100.0,
+        s.top_channels,
+        cfg.model.ensemble
+    )
+}
+
 /// Failed trials after which `checkup tune` / `experiment` give up (`--max-failures`).
 pub const DEFAULT_MAX_FAILURES: usize = 5;
 
@@ -520,6 +564,28 @@ pub fn estimate_seconds(ds: &Dataset, base: &Config, space: &SearchSpace, trials
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_protocol_uses_the_papers_score_except_where_the_user_chose() {
+        let mut c = Config::default();
+        let set = use_paper_score(&mut c, &BTreeSet::new());
+        assert_eq!(set, PAPER_SCORE_KEYS);
+        assert_eq!(c.score.expected_error, crate::score::ExpectedError::Knn);
+        assert_eq!(c.score.calibration, crate::calibration::Calibration::None);
+        assert_eq!(c.model.ensemble, 1);
+        let line = objective_line(&c);
+        assert!(
+            line.contains("KNN expected error (eq. 2, k = 100)")
+                && line.contains("raw s_f")
+                && line.contains("1 model"),
+            "{line}"
+        );
+        let mut d = Config::default();
+        let fixed: BTreeSet<String> = ["score.calibration".to_string()].into();
+        assert_eq!(use_paper_score(&mut d, &fixed), ["score.expected_error", "model.ensemble"]);
+        assert_eq!(d.score.calibration, Config::default().score.calibration, "the user's choice stays");
+        assert!(objective_line(&Config::default()).contains("calibrated z_f"));
+    }
 
     #[test]
     fn params_map_to_config_keys_and_fixed_keys_are_not_searched() {

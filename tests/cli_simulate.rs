@@ -19,13 +19,14 @@ fn paper_preset_passes_inspect_with_the_papers_counts() {
     let o = checkup(&["inspect", out.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
     let t = stdout(&o);
-    assert!(t.contains("466 runs, 34 channels, sample rate 100.0 Hz"), "{t}");
+    assert!(t.contains("471 runs, 34 channels, sample rate 100.0 Hz"), "{t}");
     // normal, anomalous, unknown, total
     assert_eq!(counts(&t, "pretrain"), [0, 0, 250, 250]);
     assert_eq!(counts(&t, "train"), [66, 0, 0, 66]);
     assert_eq!(counts(&t, "knn"), [20, 0, 0, 20]);
     assert_eq!(counts(&t, "val"), [15, 15, 0, 30]);
-    assert_eq!(counts(&t, "test"), [50, 50, 0, 100]);
+    // The paper's 50 + 50, and 5 stuck-sensor runs (checkup's own defect).
+    assert_eq!(counts(&t, "test"), [50, 55, 0, 105]);
     for col in ["instance", "defect", "severity", "trajectory", "weather", "season"] {
         assert!(t.contains(col), "metadata column {col} missing: {t}");
     }
@@ -55,5 +56,5 @@ fn small_preset_is_byte_identical_per_seed() {
     let o = checkup(&["inspect", a.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
     let t = stdout(&o);
-    assert_eq!(counts(&t, "test"), [12, 12, 0, 24]);
+    assert_eq!(counts(&t, "test"), [12, 14, 0, 26]);
 }

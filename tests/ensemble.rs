@@ -23,7 +23,7 @@ fn an_ensemble_is_its_members_and_scores_their_mean() {
     let singles: Vec<_> = (0..3)
         .map(|i| {
             let p = d.path().join(format!("m{i}.checkup"));
-            train(&data, &p, &["--set", &format!("train.seed={}", 4 + i)]);
+            train(&data, &p, &["--set", &format!("train.seed={}", 4 + i), "--set", "model.ensemble=1"]);
             p
         })
         .collect();

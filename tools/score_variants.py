@@ -7,8 +7,8 @@ test AUROC per data set, the mean validation AUROC over all sets and the family-
 (each UEA family counts once).  Variants are chosen on the family-weighted mean *validation*
 AUROC only.
 
-    python3 tools/score_variants.py --dumps /work/exp-data/dumps/seed0 [--json out.json]
-        [--sets tep,skab,...] [--check-baseline DIR=value,...]
+    python3 tools/score_variants.py --dumps DUMPS/seed0 [--json out.json] [--sets tep,skab,...]
+    python3 tools/score_variants.py --seeds DUMPS/seed0,DUMPS/seed1,... --exact "NAME;NAME" [--ensemble N]
 
 Nothing here reads test labels to make a choice: test AUROC is only reported.
 """
@@ -459,17 +459,25 @@ def family_means(res, split):
 
 
 def seed_table(a):
+    """Mean +- sd over seeds of per-family AUROC; with --ensemble N, "seed" s is the ensemble of
+    the dumps s .. s+N-1 (its score the mean of theirs), as `model.ensemble = N` with
+    `train.seed = s` trains it (members' seeds s, s+1, ...)."""
     V = variants()
     names = [n for n in a.exact.split(";") if n]
     dirs = a.seeds.split(",")
+    n_ens = a.ensemble
+    groups = [dirs[i : i + n_ens] for i in range(len(dirs) - n_ens + 1)]
+    if a.n_seeds:
+        groups = groups[: a.n_seeds]
     per = {n: {} for n in names}  # name -> family -> [per seed]
-    for d in dirs:
-        sets = [s for s in a.sets.split(",") if os.path.isfile(os.path.join(d, s, "index.json"))]
+    for group in groups:
+        sets = [s for s in a.sets.split(",") if all(os.path.isfile(os.path.join(d, s, "index.json")) for d in group)]
         res = {n: {} for n in names}
         for s in sets:
-            ctx = Ctx(os.path.join(d, s))
+            ctxs = [Ctx(os.path.join(d, s)) for d in group]
+            ctx = ctxs[0]
             for n in names:
-                sc = np.asarray(V[n](ctx), dtype=np.float64)
+                sc = np.mean([np.asarray(V[n](c), dtype=np.float64) for c in ctxs], axis=0)
                 res[n][s] = {sp: auroc(sc[ctx.split == sp], ctx.y[ctx.split == sp]) for sp in ["val", "test"]}
         for n in names:
             for split in ["val", "test"]:
@@ -479,7 +487,7 @@ def seed_table(a):
                         per[n].setdefault((fam, split), []).append(v)
             for s in res[n]:
                 per[n].setdefault(("set " + s, "test"), []).append(res[n][s]["test"])
-        print(f"# {d} done", file=sys.stderr)
+        print(f"# {'+'.join(group)} done", file=sys.stderr)
     keys = sorted({k for n in names for k in per[n]}, key=lambda k: (k[0].startswith("set "), k))
     print("| family/split | " + " | ".join(names) + " |")
     print("|" + "---|" * (len(names) + 1))
@@ -504,6 +512,8 @@ def main():
         "per-family test AUROC for the variants named exactly in --exact",
     )
     ap.add_argument("--exact", default="", help="semicolon-separated exact variant names (with --seeds)")
+    ap.add_argument("--ensemble", type=int, default=1, help="with --seeds: score each seed as the ensemble of N consecutive dumps")
+    ap.add_argument("--n-seeds", type=int, default=0, help="with --seeds: use only the first K ensembles (0 = all)")
     a = ap.parse_args()
     if a.seeds:
         return seed_table(a)

@@ -17,6 +17,10 @@ use indicatif::{ProgressBar, ProgressStyle};
 /// `--config FILE` and repeated `--set section.key=value`.
 #[derive(clap::Args, Debug, Clone, Default)]
 pub struct ConfigArgs {
+    /// Start from a named configuration instead of the defaults: `paper` (the paper's tuned
+    /// model, presets/paper.toml). `--config` and `--set` apply on top of it.
+    #[arg(long, value_name = "NAME")]
+    pub preset: Option<String>,
     /// Configuration file (TOML; see checkup.toml). Keys left out keep their defaults.
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
@@ -27,7 +31,7 @@ pub struct ConfigArgs {
 
 impl ConfigArgs {
     pub fn load(&self) -> Result<Checked> {
-        Ok(Config::from_sources(self.config.as_deref(), &self.set)?)
+        Ok(Config::from_layers(self.preset.as_deref(), self.config.as_deref(), &self.set)?)
     }
 
     /// The keys (`section.key`) the user set, by `--config` file or `--set`: a command's own

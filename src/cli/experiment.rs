@@ -44,6 +44,16 @@ pub struct Args {
 
 pub fn run(a: Args) -> Result<ExitCode> {
     let mut base = a.cfg.load()?.into_inner();
+    // The protocol reproduces the paper: its full score unless the user chose the score keys
+    // (by --set, --config or --preset).
+    let mut fixed = a.cfg.fixed_keys()?;
+    if a.cfg.preset.is_some() {
+        fixed.extend(experiment::PAPER_SCORE_KEYS.iter().map(|k| k.to_string()));
+    }
+    let paper = experiment::use_paper_score(&mut base, &fixed);
+    if !paper.is_empty() {
+        eprintln!("the paper's full model: {} as in the paper (set them to change)", paper.join(", "));
+    }
     if let Some(e) = a.max_epochs {
         base.train.max_epochs = e;
     }
@@ -51,6 +61,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         base.train.max_windows_per_epoch = w;
     }
     let base = base.check()?;
+    eprintln!("{}", experiment::objective_line(&base));
     let space = a.space.space(&a.cfg)?;
     let ds = Dataset::load(&a.data, &LoadOptions { read: base.read_options(), splits: None })?;
     let est = experiment::estimate_seconds(&ds, &base, &space, a.trials);

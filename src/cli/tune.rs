@@ -99,6 +99,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         bail!("--trials must be at least 1");
     }
     let space = a.space.space(&a.cfg)?;
+    eprintln!("{}", experiment::objective_line(&base));
     let ds = Dataset::load(&a.data, &LoadOptions { read: base.read_options(), splits: None })?;
     let seed = a.seed.unwrap_or(base.train.seed);
     let study = Study::open(&a.study, &a.name, &space, Direction::Maximize, TpeSettings::with_seed(seed))?;
