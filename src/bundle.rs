@@ -360,6 +360,7 @@ mod tests {
             calibration: crate::calibration::ReferenceScores::new(
                 vec!["r0".into(), "r1".into()],
                 &[vec![0.5, 1.0, 2.0], vec![0.25, 3.0, 1e-3]],
+                &[vec![0.1, 0.2, 0.3], vec![0.05, 1.0, 1e-4]],
             ),
             members: vec![],
         };

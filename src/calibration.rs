@@ -11,8 +11,17 @@
 //! How: the **reference runs** are known-normal runs the model was not fitted on: the `knn`
 //! split's runs and the training runs held out for early stopping. Their channel scores `s_f`
 //! (eq. 4, with the bundle's own `[score]` settings) give each channel a centre
-//! `m_f = median_r ln max(s_f[r], floor)`. A run's evidence is `z_f = |ln max(s_f, floor) - m_f|`
-//! and its score is the mean of the `top_channels` largest `z_f` (eq. 5 on `z` instead of `s_f`).
+//! `m_f = median_r ln max(s_f[r], floor)`, and their low-side scores `l_f` (the mean of the
+//! *lowest* half of the ratios over time, [`RunScore::s_low`]) a centre `n_f` likewise. A run's
+//! evidence is `z_f = |ln s_f - m_f|` (`"reference"`, the default) or
+//! `z_f = (|ln s_f - m_f| + |ln l_f - n_f|) / 2` (`"both"`), and its score is the mean of the
+//! `top_channels` largest `z_f` (eq. 5 on `z` instead of `s_f`). The low side is meant for a
+//! sensor that is stuck for most of the run: eq. 4's top half of the steps then still holds the
+//! healthy part, and `s_f` barely moves. Measured, it is not the default: with ensembles of 3 it
+//! raised validation AUROC on TEP (0.964 to 0.982), BasicMotions (0.963 to 0.987) and Epilepsy
+//! (0.955 to 0.971) but lowered it on SKAB (0.964 to 0.953) and on the paper preset (0.982 to
+//! 0.924), 0.970 against 0.971 on average, and it did not catch the paper preset's most severe
+//! stuck sensor either (README, "Detection quality").
 //! No spread is divided out: measured, dividing by a robust per-channel spread (MAD, shrunk
 //! towards the pooled one) lowered mean validation AUROC (SKAB most), and with as few as four
 //! reference runs (UEA BasicMotions) a spread is mostly noise.
@@ -32,6 +41,8 @@ crate::string_enum!(
         None => "none",
         /// Eq. 5 on `z_f = |ln s_f - median over reference runs of ln s_f|` (module docs).
         Reference => "reference",
+        /// Eq. 5 on the mean of that and the low-side evidence (module docs).
+        Both => "both",
     }
 );
 
@@ -44,23 +55,41 @@ pub struct ReferenceScores {
     pub s_f: Vec<f64>,
     /// `[F]` centres `m_f`.
     pub centre: Vec<f64>,
+    /// `[R, F]` low-side scores `l_f` of the reference runs (empty in bundles written before
+    /// the low side existed: their evidence is the upper side alone).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub s_low: Vec<f64>,
+    /// `[F]` centres `n_f` of the low side (empty with `s_low`).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub low_centre: Vec<f64>,
 }
 
 impl ReferenceScores {
-    /// From the reference runs' channel scores (`rows[r]` is run `r`'s `[F]` vector). `None`
-    /// without runs, or when the rows' lengths differ.
-    pub fn new(runs: Vec<String>, rows: &[Vec<f64>]) -> Option<ReferenceScores> {
+    /// From the reference runs' channel scores `rows` and low-side scores `low` (`rows[r]` and
+    /// `low[r]` are run `r`'s `[F]` vectors). `None` without runs, or when the rows' lengths
+    /// differ.
+    pub fn new(runs: Vec<String>, rows: &[Vec<f64>], low: &[Vec<f64>]) -> Option<ReferenceScores> {
         let f = rows.first()?.len();
-        if f == 0 || rows.iter().any(|r| r.len() != f) || runs.len() != rows.len() {
+        if f == 0 || rows.iter().chain(low).any(|r| r.len() != f) || runs.len() != rows.len() || low.len() != rows.len()
+        {
             return None;
         }
-        let centre = (0..f)
-            .map(|c| {
-                let mut v: Vec<f64> = rows.iter().map(|r| ln(r[c])).collect();
-                median(&mut v)
-            })
-            .collect();
-        Some(ReferenceScores { runs, s_f: rows.concat(), centre })
+        Some(ReferenceScores {
+            runs,
+            s_f: rows.concat(),
+            centre: centres(rows, f),
+            s_low: low.concat(),
+            low_centre: centres(low, f),
+        })
+    }
+
+    /// Whether every length agrees with `f` channels (a bundle's calibration is outside input).
+    pub fn is_consistent(&self, f: usize) -> bool {
+        let r = self.runs.len();
+        self.centre.len() == f
+            && self.s_f.len() == r * f
+            && (self.s_low.is_empty() && self.low_centre.is_empty()
+                || self.s_low.len() == r * f && self.low_centre.len() == f)
     }
 
     /// Channels of the reference.
@@ -73,15 +102,56 @@ impl ReferenceScores {
         s_f.iter().zip(&self.centre).map(|(&s, &m)| (ln(s) - m).abs()).collect()
     }
 
-    /// `score` with its run score and top channels taken from the calibrated evidence.
-    pub fn calibrate(&self, mut score: RunScore, top_channels: usize) -> RunScore {
-        let z = self.evidence(&score.s_f);
-        let (s_sample, order) = top_mean(&z, top_channels);
-        score.s_sample = s_sample;
-        score.top_channels = order;
-        score.evidence = Some(z);
-        score
+    /// `z_f = (|ln s_f - m_f| + |ln l_f - n_f|) / 2`, or the upper side alone where this
+    /// reference or the score has no low side.
+    pub fn evidence_both(&self, s_f: &[f64], s_low: &[f64]) -> Vec<f64> {
+        let upper = self.evidence(s_f);
+        if self.low_centre.is_empty() || s_low.len() != upper.len() {
+            return upper;
+        }
+        upper
+            .iter()
+            .zip(s_low.iter().zip(&self.low_centre))
+            .map(|(u, (&l, &n))| 0.5 * (u + (ln(l) - n).abs()))
+            .collect()
     }
+
+    /// `score` with its run score and top channels taken from the calibrated evidence of
+    /// `calibration` (`Reference`: the upper side; `Both`: both sides; `None`: unchanged).
+    pub fn calibrate_with(&self, score: RunScore, top_channels: usize, calibration: Calibration) -> RunScore {
+        match calibration {
+            Calibration::None => score,
+            Calibration::Reference => self.calibrate(score, top_channels),
+            Calibration::Both => {
+                let z = self.evidence_both(&score.s_f, &score.s_low);
+                with_evidence(score, z, top_channels)
+            }
+        }
+    }
+
+    /// `score` with its run score and top channels taken from the upper-side evidence.
+    pub fn calibrate(&self, score: RunScore, top_channels: usize) -> RunScore {
+        let z = self.evidence(&score.s_f);
+        with_evidence(score, z, top_channels)
+    }
+}
+
+fn with_evidence(mut score: RunScore, z: Vec<f64>, top_channels: usize) -> RunScore {
+    let (s_sample, order) = top_mean(&z, top_channels);
+    score.s_sample = s_sample;
+    score.top_channels = order;
+    score.evidence = Some(z);
+    score
+}
+
+/// Per channel, the median over rows of `ln max(row[c], floor)`.
+fn centres(rows: &[Vec<f64>], f: usize) -> Vec<f64> {
+    (0..f)
+        .map(|c| {
+            let mut v: Vec<f64> = rows.iter().map(|r| ln(r[c])).collect();
+            median(&mut v)
+        })
+        .collect()
 }
 
 fn ln(s: f64) -> f64 {
@@ -99,8 +169,31 @@ fn median(v: &mut [f64]) -> f64 {
 mod tests {
     use super::*;
 
+    #[test]
+    fn the_low_side_sees_a_channel_that_went_quiet_for_part_of_the_run() {
+        let e = std::f64::consts::E;
+        let names: Vec<String> = (0..3).map(|i| format!("r{i}")).collect();
+        // Every reference run: upper score 1, low-side score 1 on both channels.
+        let ones = vec![vec![1.0, 1.0]; 3];
+        let r = ReferenceScores::new(names, &ones, &ones).unwrap();
+        assert!(r.is_consistent(2) && !r.is_consistent(3));
+        // Channel 1's upper score is normal, its low side fell to e^-4 (quiet half the run).
+        let mut s = score(vec![1.0, 1.0]);
+        s.s_low = vec![1.0, e.powf(-4.0)];
+        let both = r.calibrate_with(s.clone(), 1, Calibration::Both);
+        assert_eq!(both.top_channels, vec![1]);
+        assert!((both.s_sample - 2.0).abs() < 1e-12, "(0 + 4) / 2: {}", both.s_sample);
+        let upper = r.calibrate_with(s.clone(), 1, Calibration::Reference);
+        assert!(upper.s_sample.abs() < 1e-12, "the upper side alone misses it");
+        assert_eq!(r.calibrate_with(s.clone(), 1, Calibration::None).s_sample, s.s_sample);
+        // A reference without a low side (an older bundle) scores the upper side.
+        let old = ReferenceScores { s_low: vec![], low_centre: vec![], ..r.clone() };
+        assert!(old.is_consistent(2));
+        assert_eq!(old.calibrate_with(s, 1, Calibration::Both).s_sample, upper.s_sample);
+    }
+
     fn score(s_f: Vec<f64>) -> RunScore {
-        RunScore { s_sample: 0.0, s_f, top_channels: vec![], evidence: None, ratio: vec![] }
+        RunScore { s_sample: 0.0, s_f, s_low: vec![], top_channels: vec![], evidence: None, ratio: vec![] }
     }
 
     #[test]
@@ -108,7 +201,7 @@ mod tests {
         let e = std::f64::consts::E;
         let rows = vec![vec![1.0, e], vec![e, e * e], vec![e * e, 1.0], vec![1.0, 0.0]];
         let names = (0..4).map(|i| format!("r{i}")).collect();
-        let r = ReferenceScores::new(names, &rows).unwrap();
+        let r = ReferenceScores::new(names, &rows, &rows).unwrap();
         // ln: channel 0 {0, 1, 2, 0} -> median 0.5; channel 1 {1, 2, 0, ln 1e-12} -> 0.5.
         assert!((r.centre[0] - 0.5).abs() < 1e-12 && (r.centre[1] - 0.5).abs() < 1e-12, "{:?}", r.centre);
         // A channel that went quiet (s_f far below normal) counts as much as one that rose.
@@ -122,8 +215,11 @@ mod tests {
 
     #[test]
     fn no_reference_or_ragged_rows_give_none() {
-        assert!(ReferenceScores::new(vec![], &[]).is_none());
-        assert!(ReferenceScores::new(vec!["a".into(), "b".into()], &[vec![1.0], vec![1.0, 2.0]]).is_none());
-        assert!(ReferenceScores::new(vec!["a".into()], &[vec![1.0], vec![1.0]]).is_none());
+        assert!(ReferenceScores::new(vec![], &[], &[]).is_none());
+        let ragged = [vec![1.0], vec![1.0, 2.0]];
+        assert!(ReferenceScores::new(vec!["a".into(), "b".into()], &ragged, &ragged).is_none());
+        assert!(ReferenceScores::new(vec!["a".into()], &[vec![1.0], vec![1.0]], &[vec![1.0], vec![1.0]]).is_none());
+        let two = [vec![1.0], vec![2.0]];
+        assert!(ReferenceScores::new(vec!["a".into(), "b".into()], &two, &two[..1]).is_none(), "low rows missing");
     }
 }

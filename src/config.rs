@@ -477,7 +477,9 @@ settings! {
         error_floor: f64 = 1e-12; check positive(),
         /// "reference": rank channels by |ln s_f - its median over the reference runs (knn split +
         /// hold-out training runs)|, so a channel that goes quiet counts and each channel is
-        /// measured against its own normal level; "none": the paper's raw s_f (README, "Detection quality").
+        /// measured against its own normal level; "both": the mean of that and the same distance
+        /// of the lowest half of the steps' ratios; "none": the paper's raw s_f (README,
+        /// "Detection quality").
         calibration: Calibration = Calibration::Reference,
     }
 }

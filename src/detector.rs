@@ -163,13 +163,14 @@ impl Detector {
         }
         for (i, m) in bundle.members().iter().enumerate() {
             if let Some(r) = m.calibration
-                && (r.channels() != h.channels.len() || r.s_f.len() != r.runs.len() * r.channels())
+                && !r.is_consistent(h.channels.len())
             {
                 return Err(DetectorError::Invalid(format!(
-                    "member {}: the calibration has {} channels and {} values for {} runs; the model has {} channels",
+                    "member {}: the calibration has {} channels, {} values and {} low-side values for {} runs; the model has {} channels",
                     i + 1,
                     r.channels(),
                     r.s_f.len(),
+                    r.s_low.len(),
                     r.runs.len(),
                     h.channels.len()
                 )));
@@ -278,10 +279,8 @@ impl Detector {
         let mut each = Vec::with_capacity(1 + self.bundle.more.len());
         for m in self.bundle.members() {
             let mut a = self.analyze_member(&m, &x)?;
-            if calibration == Calibration::Reference
-                && let Some(r) = m.calibration
-            {
-                a.score = r.calibrate(a.score, self.params.top_channels);
+            if let Some(r) = m.calibration {
+                a.score = r.calibrate_with(a.score, self.params.top_channels, calibration);
             }
             each.push(a);
         }
@@ -345,7 +344,7 @@ impl Detector {
         progress: &dyn Fn(usize, usize),
     ) -> Result<(Evaluation, Vec<String>), DetectorError> {
         let mut notes = Vec::new();
-        if rechoose_threshold && self.calibration == Calibration::Reference {
+        if rechoose_threshold && self.calibration != Calibration::None {
             notes.extend(self.calibrate(ds)?);
         }
         let runs = self.score_dataset(ds, &[Split::Val, Split::Test], progress)?;
@@ -372,13 +371,15 @@ impl Detector {
             idx.extend(holdout_runs(ds, self.config(), m.seed));
             let mut names = Vec::with_capacity(idx.len());
             let mut rows = Vec::with_capacity(idx.len());
+            let mut low = Vec::with_capacity(idx.len());
             for &i in &idx {
                 let x = self.bundle.header.scaler.transform(&ds.runs[i].values)?;
                 let a = self.analyze_member(&m, &x).map_err(|err| in_run(ds, i, err))?;
                 names.push(ds.entries[i].name());
                 rows.push(a.score.s_f);
+                low.push(a.score.s_low);
             }
-            built.push(ReferenceScores::new(names, &rows));
+            built.push(ReferenceScores::new(names, &rows, &low));
         }
         let mut built = built.into_iter();
         self.bundle.header.calibration = built.next().flatten();
@@ -636,6 +637,7 @@ fn mean_analysis(mut each: Vec<RunAnalysis>, top_channels: usize) -> RunAnalysis
     for a in &each {
         first.score.s_sample += a.score.s_sample;
         mean(&mut first.score.s_f, &a.score.s_f);
+        mean(&mut first.score.s_low, &a.score.s_low);
         if let (Some(acc), Some(add)) = (first.score.evidence.as_mut(), a.score.evidence.as_ref()) {
             mean(acc, add);
         }
@@ -646,6 +648,7 @@ fn mean_analysis(mut each: Vec<RunAnalysis>, top_channels: usize) -> RunAnalysis
     let (k64, k32) = (n as f64, n as f32);
     first.score.s_sample /= k64;
     first.score.s_f.iter_mut().for_each(|v| *v /= k64);
+    first.score.s_low.iter_mut().for_each(|v| *v /= k64);
     if let Some(z) = first.score.evidence.as_mut() {
         z.iter_mut().for_each(|v| *v /= k64);
     }

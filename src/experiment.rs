@@ -65,6 +65,7 @@ pub fn objective_line(cfg: &Config) -> String {
     let ranking = match s.calibration {
         crate::calibration::Calibration::None => "raw s_f (eq. 5, as in the paper)",
         crate::calibration::Calibration::Reference => "calibrated z_f (checkup's own)",
+        crate::calibration::Calibration::Both => "calibrated z_f, upper and low side (checkup's own)",
     };
     format!(
         "objective: validation AUROC of the score with {expected}, channels ranked by {ranking}, top {} % of steps, \

@@ -84,6 +84,12 @@ pub struct RunScore {
     /// The channels averaged into `s_sample`, highest score first (ties: lower index first);
     /// `min(top_channels, F)` of them. Ranked by `evidence` when the score is calibrated.
     pub top_channels: Vec<usize>,
+    /// Low-side channel scores `l_f` `[F]`: the mean of the *lowest* `top_time_fraction` of the
+    /// ratios over time (checkup's own, beside eq. 4's highest): where a channel that goes quiet
+    /// (a frozen or dead sensor, reconstructed almost perfectly) shows, which the top of the
+    /// ratios hides while less than half the run is quiet. Used by [`crate::calibration`].
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub s_low: Vec<f64>,
     /// Calibrated channel evidence `z_f` `[F]` ([`crate::calibration`]); when present,
     /// `s_sample` is the mean of its `top_channels` largest values instead of `s_f`'s.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -93,7 +99,7 @@ pub struct RunScore {
 }
 
 /// Scores one run from its squared reconstruction errors `e_rec` `[T, F]` and expected errors
-/// `e_exp` `[T, F]` (`None`: `e_exp = 1` everywhere, the paper's ablation without the KNN).
+/// `e_exp` `[T, F]` (`None`: `e_exp = 1` everywhere, checkup's own variant without the KNN; the paper always uses it).
 ///
 /// Errors (never panics): `F = 0`, `T = 0`, shapes that do not match, or a value that is NaN,
 /// infinite or negative, named by `(t, f)`.
@@ -127,12 +133,14 @@ pub fn score_run(e_rec: &[f32], e_exp: Option<&[f32]>, f: usize, params: &ScoreP
 
     let n_top = params.n_top_time(t_len);
     let mut column = Vec::with_capacity(t_len);
+    let mut s_low = Vec::with_capacity(f);
     let s_f: Vec<f64> = (0..f)
         .map(|c| {
             column.clear();
             column.extend(ratio64.iter().skip(c).step_by(f).copied());
             // Descending; a full sort keeps the summation order, and so the bytes, fixed.
             column.sort_unstable_by(|a, b| b.total_cmp(a));
+            s_low.push(column[t_len - n_top..].iter().sum::<f64>() / n_top as f64);
             column[..n_top].iter().sum::<f64>() / n_top as f64
         })
         .collect();
@@ -141,6 +149,7 @@ pub fn score_run(e_rec: &[f32], e_exp: Option<&[f32]>, f: usize, params: &ScoreP
     Ok(RunScore {
         s_sample,
         s_f,
+        s_low,
         top_channels: order,
         evidence: None,
         ratio: ratio64.iter().map(|&r| r as f32).collect(),

@@ -413,6 +413,20 @@ def variants():
         for ref in ["knn", "knn+ho", "all", "train"]:
             V[f"logratio2 {b} ref={ref}"] = lambda c, b=b, ref=ref: logratio(c, b, ref)
         V[f"logratio1 {b} ref=knn+ho"] = lambda c, b=b: logratio(c, b, "knn+ho", False)
+    # both sides of the time distribution: eq. 4's top half and the lowest half of the ratios
+    # (checkup's default `score.calibration = "reference"`)
+    def bottom_mean_time(r, frac=0.5):
+        k = n_top(r.shape[0], frac)
+        return np.sort(r, axis=0)[:k].mean(axis=0)
+
+    def logratio_both(c, ref="knn+ho"):
+        m = c.refmask(ref)
+        lo = np.log(np.maximum(np.array([bottom_mean_time(r.e_rec) for r in c.runs]), 1e-12))
+        hi = np.log(np.maximum(c.sf("none"), 1e-12))
+        z = 0.5 * (np.abs(hi - np.median(hi[m], axis=0)) + np.abs(lo - np.median(lo[m], axis=0)))
+        return top_mean(z, 3)
+
+    V["logratio2 both none ref=knn+ho"] = logratio_both
     V["comb geo logratio2 none ref=knn+ho + stats top3"] = lambda c: np.log(np.maximum(logratio(c), 1e-6)) + np.log(
         np.maximum(top_mean(calib_stats(c), 3), 1e-6)
     )

@@ -27,8 +27,7 @@ pub fn score_settings(det: &Detector) -> ScoreSettings {
             ExpectedError::Channel => ExpectedErrorSource::Channel,
             ExpectedError::None => ExpectedErrorSource::None,
         },
-        calibrated: s.calibration == crate::calibration::Calibration::Reference
-            && det.bundle.header.calibration.is_some(),
+        calibrated: s.calibration != crate::calibration::Calibration::None && det.bundle.header.calibration.is_some(),
     }
 }
 
