@@ -277,6 +277,34 @@ impl Detector {
         Ok(RunAnalysis { first: out.first, score, recon, e_rec: out.e_rec, mu: out.mu })
     }
 
+    /// The expected errors `e_exp` `[n, F]` of `n` scored steps with latent means `mu` `[n, L]`,
+    /// as [`Detector::analyze_raw`] computes them (`None` when `score.expected_error = "none"`).
+    /// Each step's value depends on its own latent only, so steps may be passed in any batches:
+    /// the incremental scorer of [`crate::watch`] does.
+    pub fn expected_error_of(&self, mu: &[f32]) -> Result<Option<Vec<f32>>, DetectorError> {
+        let h = &self.bundle.header;
+        let n = mu.len() / h.model.latent.max(1);
+        let p = &self.params;
+        Ok(match p.expected_error {
+            ExpectedError::Knn => {
+                Some(self.bundle.reference.expected_error_threads(mu, p.k, h.config.train.threads)?)
+            }
+            ExpectedError::Channel => Some(self.bundle.reference.channel_mean_error(n)),
+            ExpectedError::None => None,
+        })
+    }
+
+    /// The run score of scored steps' squared errors `e_rec` `[n, F]` and expected errors `e_exp`
+    /// (from [`Detector::expected_error_of`]), calibrated as [`Detector::analyze_values`] does:
+    /// the reduction over time and channels alone, without the model.
+    pub fn score_errors(&self, e_rec: &[f32], e_exp: Option<&[f32]>) -> Result<RunScore, DetectorError> {
+        let score = score_run(e_rec, e_exp, self.channels().len(), &self.params)?;
+        Ok(match (&self.bundle.header.calibration, self.calibration) {
+            (Some(r), Calibration::Reference) => r.calibrate(score, self.params.top_channels),
+            _ => score,
+        })
+    }
+
     pub fn analyze(&self, run: &Run) -> Result<RunAnalysis, DetectorError> {
         if run.channels != self.channels() {
             return Err(DetectorError::Invalid(format!(

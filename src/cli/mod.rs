@@ -10,11 +10,14 @@ mod common;
 mod demo;
 mod evaluate;
 mod experiment;
+mod history;
+mod history_args;
 mod inspect;
 mod score;
 mod simulate;
 mod train;
 mod tune;
+mod watch;
 
 /// Exit code for errors (bad input, I/O). `score` uses 1 for "anomalous", so errors are 2.
 pub const EXIT_ERROR: u8 = 2;
@@ -44,6 +47,10 @@ enum Command {
     Train(train::Args),
     /// Score runs with a model bundle: anomaly score, verdict and the channels that caused it.
     Score(score::Args),
+    /// Score a run while it is recorded (a file being appended to, or standard input).
+    Watch(watch::Args),
+    /// A fleet's run history: runs over time per robot, trends, robots whose score is rising.
+    History(history::Args),
     /// Metrics of a model on a dataset's val and test splits.
     Evaluate(evaluate::Args),
     /// Hyper-parameter search (TPE) on validation AUROC, persisted in a study file.
@@ -110,6 +117,8 @@ pub fn main() -> ExitCode {
         Command::Simulate(a) => simulate::run(a),
         Command::Train(a) => train::run(a),
         Command::Score(a) => score::run(a),
+        Command::Watch(a) => watch::run(a),
+        Command::History(a) => history::run(a),
         Command::Evaluate(a) => evaluate::run(a),
         Command::Demo(a) => demo::run(a),
         Command::Tune(a) => tune::run(a),

@@ -33,6 +33,8 @@ pub struct Args {
     /// Write an HTML report per run into this folder (one sub-folder per run when several).
     #[arg(long)]
     pub report: Option<PathBuf>,
+    #[command(flatten)]
+    pub history: super::history_args::HistoryArgs,
 }
 
 #[derive(Serialize)]
@@ -56,14 +58,18 @@ struct RunOut {
     top_channels: Vec<ChannelOut>,
     scored_steps: usize,
     report: Option<String>,
+    /// Where the run was recorded (with `--history`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    history: Option<String>,
 }
 
 pub fn run(a: Args) -> Result<ExitCode> {
     let det = Detector::load(&a.model)?;
+    let mut recorder = a.history.open(&a.model)?;
     let mut outs = Vec::new();
     let mut failed = 0usize;
     for (i, path) in a.runs.iter().enumerate() {
-        match score_one(&det, &a, i, path) {
+        match score_one(&det, &a, i, path, recorder.as_mut()) {
             Ok(o) => outs.push(o),
             Err(e) => {
                 failed += 1;
@@ -89,6 +95,9 @@ pub fn run(a: Args) -> Result<ExitCode> {
             if let Some(r) = &o.report {
                 println!("    report: {r}");
             }
+            if let Some(h) = &o.history {
+                println!("    history: {h}");
+            }
         }
     }
     if failed > 0 {
@@ -99,7 +108,13 @@ pub fn run(a: Args) -> Result<ExitCode> {
     Ok(if any { ExitCode::from(1) } else { ExitCode::SUCCESS })
 }
 
-fn score_one(det: &Detector, a: &Args, i: usize, path: &std::path::Path) -> Result<RunOut> {
+fn score_one(
+    det: &Detector,
+    a: &Args,
+    i: usize,
+    path: &std::path::Path,
+    recorder: Option<&mut super::history_args::Recorder>,
+) -> Result<RunOut> {
     let f = det.channels().len();
     let run = det.read_run(path)?;
     let an = det.analyze(&run)?;
@@ -125,7 +140,12 @@ fn score_one(det: &Detector, a: &Args, i: usize, path: &std::path::Path) -> Resu
         }
         None => None,
     };
+    let history = match recorder {
+        Some(r) => Some(r.record_score(det, path, run.time.first().copied(), &an.score, an.recon.len() / f)?),
+        None => None,
+    };
     Ok(RunOut {
+        history,
         run: path.display().to_string(),
         s_sample: an.score.s_sample,
         threshold: det.threshold().map(|t| t.value),

@@ -12,7 +12,7 @@ fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> DataError + '_ {
 }
 
 /// The delimiter that occurs most often in the header line (comma on a tie or when none occurs).
-fn detect_delimiter(header_line: &[u8]) -> u8 {
+pub(super) fn detect_delimiter(header_line: &[u8]) -> u8 {
     let count = |c: u8| header_line.iter().filter(|&&b| b == c).count();
     let (comma, semi, tab) = (count(b','), count(b';'), count(b'\t'));
     if tab > comma && tab >= semi {
@@ -24,7 +24,7 @@ fn detect_delimiter(header_line: &[u8]) -> u8 {
     }
 }
 
-fn parse_cell(path: &Path, line: u64, column: &str, bytes: &[u8]) -> Result<f64, DataError> {
+pub(super) fn parse_cell(path: &Path, line: u64, column: &str, bytes: &[u8]) -> Result<f64, DataError> {
     let not_numeric = || DataError::NotNumeric {
         path: path.to_path_buf(),
         at: Location::Line(line),

@@ -10,10 +10,12 @@
 mod check;
 mod csv_io;
 mod parquet_io;
+mod stream;
 
 use std::path::{Path, PathBuf};
 
 pub use check::{RATE_TOLERANCE, estimate_sample_rate};
+pub use stream::{CsvRows, Fed};
 
 /// Name of the time column every run file must have (seconds).
 pub const TIME_COLUMN: &str = "time";

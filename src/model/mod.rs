@@ -22,6 +22,7 @@ pub mod gru;
 pub mod infer;
 pub mod kernels;
 pub mod packed;
+pub mod stream;
 pub mod vae;
 
 use std::collections::HashMap;

@@ -11,6 +11,7 @@
 
 mod axis;
 pub mod build;
+mod history;
 mod html;
 mod losses;
 mod plots;
@@ -22,6 +23,9 @@ use std::path::{Path, PathBuf};
 
 use crate::fsutil::write_bytes_atomic;
 
+pub use history::{
+    Driver, HISTORY_REPORT_FILE, HistoryPoint, HistoryReport, RobotHistory, render_history_report, write_history_report,
+};
 use html::{Cell, escape, figure, page, table};
 pub use losses::{LOSSES_HEADER, read_losses_csv, write_losses_csv};
 pub use types::{

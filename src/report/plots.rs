@@ -5,6 +5,8 @@
 //! area, so the legend never hides data. Text sizes are given in plotters units, which the SVG
 //! backend divides by 1.24: 15 here is about 12 px in the browser.
 
+pub(crate) mod history;
+
 use std::borrow::Cow;
 use std::error::Error;
 
