@@ -14,6 +14,9 @@ pub enum PresetArg {
     Paper,
     /// The same structure scaled down (tests and the demo).
     Small,
+    /// Half a year of checkup runs of five robots, one developing steering play gradually (for
+    /// `checkup history`; `fleet.csv` names each run's robot and start).
+    Fleet,
 }
 
 #[derive(clap::Args, Debug)]
@@ -42,11 +45,19 @@ pub fn simulate(preset: Preset, seed: u64, out: &std::path::Path, quiet: bool) -
 }
 
 pub fn run(a: Args) -> Result<ExitCode> {
-    let preset = match a.preset {
-        PresetArg::Paper => Preset::Paper,
-        PresetArg::Small => Preset::Small,
+    let s = match a.preset {
+        PresetArg::Paper => simulate(Preset::Paper, a.seed, &a.out, false)?,
+        PresetArg::Small => simulate(Preset::Small, a.seed, &a.out, false)?,
+        PresetArg::Fleet => {
+            let pb = common::bar(0, "simulating [{bar:30}] {pos}/{len} runs ({elapsed}, eta {eta})");
+            let s = sim::fleet::write_fleet(&sim::fleet::FleetOptions::default(), a.seed, &a.out, &|d, t| {
+                pb.set_length(t as u64);
+                pb.set_position(d as u64);
+            })?;
+            pb.finish_and_clear();
+            s
+        }
     };
-    let s = simulate(preset, a.seed, &a.out, false)?;
     let splits: Vec<String> = s.per_split.iter().map(|(sp, n)| format!("{} {n}", sp.as_str())).collect();
     println!(
         "wrote {} runs ({}) to {}, {:.1} MB; manifest {}",

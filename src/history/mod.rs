@@ -297,6 +297,14 @@ mod tests {
         }
     }
 
+    #[test]
+    fn start_time_prefers_flag_then_unix_data_then_file() {
+        assert_eq!(start_time(Some(5.0), Some(1.7e9), Some(9.0)), (5.0, StartSource::Flag));
+        assert_eq!(start_time(None, Some(1.7e9), Some(9.0)), (1.7e9, StartSource::Data));
+        assert_eq!(start_time(None, Some(0.0), Some(9.0)), (9.0, StartSource::File), "t = 0 is not a date");
+        assert_eq!(start_time(None, None, None).1, StartSource::Clock);
+    }
+
     /// A robot whose score creeps up is flagged before it crosses the threshold, with the
     /// channel that rises named; a flat one never is.
     #[test]

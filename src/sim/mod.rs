@@ -80,6 +80,7 @@ pub mod conditions;
 pub mod control;
 pub mod defects;
 mod engine;
+pub mod fleet;
 pub mod instance;
 mod noise;
 pub mod powertrain;
