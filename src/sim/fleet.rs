@@ -6,8 +6,8 @@
 //! * Robots: instances 1..=`robots` of the simulator (`robot-1`, ...), dates from
 //!   [`FleetOptions::start_unix`], two runs a week at a random hour of the working day; the
 //!   season follows the calendar month, the weather is dry or wet (wet more often in autumn and
-//!   winter), a random track, and normal wear that grows between maintenance visits (every
-//!   eight weeks, wear back to 0).
+//!   winter), one of the site's three checkup tracks (those of the presets' training runs), and
+//!   the wear of a robot just maintained (0-0.05): a checkup run follows maintenance.
 //! * The degrading robot: from `onset_week` on, steering play `max_severity * (w - onset) /
 //!   (weeks - onset)` mm in week `w`; its runs are labelled anomalous from the onset.
 //!
@@ -21,10 +21,14 @@ use std::path::Path;
 use rand::Rng;
 
 use super::noise::{mix64, stream, uniform};
-use super::spec::{CHECKUP_DURATION_S, Corner, Defect, DefectKind, Label, N_TRACKS, RunSpec, Season, Split};
+use super::spec::{CHECKUP_DURATION_S, Corner, Defect, DefectKind, Label, RunSpec, Season, Split};
 use super::{SimError, Summary, Trajectory, Weather, write_runs};
 use crate::fsutil::write_atomic;
 use crate::history::date::{civil_from_days, format_datetime};
+
+/// Track positions the fleet's checkup runs use: the site's first three, where the presets'
+/// training runs are recorded too.
+const HOME_TRACKS: u8 = 3;
 
 /// The fleet's size and the developing defect.
 #[derive(Debug, Clone, PartialEq)]
@@ -95,8 +99,6 @@ pub fn fleet_runs(opts: &FleetOptions, seed: u64) -> Result<Vec<FleetRun>, SimEr
     let mut out = Vec::new();
     for robot in 1..=opts.robots {
         let mut rng = stream(seed, 0xF1EE7 + robot as u64);
-        // Each robot is maintained every 8 weeks, at its own phase.
-        let phase = rng.random_range(0..8usize);
         let corner = Corner::Fl;
         for week in 0..opts.weeks {
             for k in 0..opts.runs_per_week {
@@ -109,8 +111,7 @@ pub fn fleet_runs(opts: &FleetOptions, seed: u64) -> Result<Vec<FleetRun>, SimEr
                     _ => 0.25,
                 };
                 let weather = if uniform(&mut rng, 0.0, 1.0) < wet { Weather::Wet } else { Weather::Dry };
-                let since_maintenance = (week + phase) % 8;
-                let wear = (0.05 + 0.06 * since_maintenance as f64 + uniform(&mut rng, 0.0, 0.03)).min(1.0);
+                let wear = uniform(&mut rng, 0.0, 0.05);
                 let defect = (robot == opts.degrading && week >= opts.onset_week).then(|| Defect {
                     kind: opts.defect,
                     severity: opts.max_severity * (week - opts.onset_week) as f64
@@ -129,7 +130,7 @@ pub fn fleet_runs(opts: &FleetOptions, seed: u64) -> Result<Vec<FleetRun>, SimEr
                         season,
                         target: true,
                         wear,
-                        track: rng.random_range(0..N_TRACKS),
+                        track: rng.random_range(0..HOME_TRACKS),
                         defect,
                         group: format!("robot-{robot}"),
                         seed: mix64(seed ^ mix64(0xF1_0000 + n)),

@@ -125,7 +125,15 @@ impl<'d> IncrementalScore<'d> {
                     self.model_time += t0.elapsed();
                     return Ok(());
                 }
-                infer::stateless(model, &self.x[next * f..t_len * f], self.window, self.threads)
+                // A backlog (the watcher fell behind) is split over the threads even when it
+                // is smaller than the batch scorer's chunk.
+                let n_win = t_len - next - self.window + 1;
+                let threads = match self.threads {
+                    0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
+                    n => n,
+                };
+                let chunk = n_win.div_ceil(threads).clamp(1, infer::DEFAULT_CHUNK);
+                infer::stateless_chunked(model, &self.x[next * f..t_len * f], self.window, threads, chunk)
             }
         };
         let n = out.n_steps(f);

@@ -132,7 +132,18 @@ impl Source for ReaderSource {
             return Ok(Chunk::End);
         }
         match self.rx.recv_timeout(wait) {
-            Ok(Ok(bytes)) => Ok(Chunk::Data(bytes)),
+            Ok(Ok(mut bytes)) => {
+                // Take everything that is already waiting, so that a watcher that fell behind
+                // catches up in one batch instead of one small read at a time.
+                while bytes.len() < READ_CHUNK {
+                    match self.rx.try_recv() {
+                        Ok(Ok(more)) => bytes.extend_from_slice(&more),
+                        Ok(Err(e)) => return Err(e),
+                        Err(_) => break,
+                    }
+                }
+                Ok(Chunk::Data(bytes))
+            }
             Ok(Err(e)) => Err(e),
             Err(RecvTimeoutError::Timeout) => Ok(Chunk::Nothing),
             Err(RecvTimeoutError::Disconnected) => {
