@@ -43,11 +43,13 @@ fn write_in_chunks(path: &Path, text: &str, delay: Duration) {
     }
 }
 
-fn check_followed_file_equals_score(mode: &str) {
+fn check_followed_file_equals_score(sets: &[&str]) {
+    let mode = sets.join(" ");
     let d = tempfile::tempdir().unwrap();
     let data = write_dataset(&d.path().join("data"), false);
     let model = d.path().join("m.checkup");
-    train(&data, &model, &["--set", &format!("model.mode={mode}")]);
+    let extra: Vec<&str> = sets.iter().flat_map(|s| ["--set", *s]).collect();
+    train(&data, &model, &extra);
     let text = run_csv(55, true, 160);
     let complete = d.path().join("complete.csv");
     std::fs::write(&complete, &text).unwrap();
@@ -98,12 +100,18 @@ fn check_followed_file_equals_score(mode: &str) {
 
 #[test]
 fn followed_file_in_chunks_gives_the_score_stateless() {
-    check_followed_file_equals_score("stateless");
+    check_followed_file_equals_score(&["model.mode=stateless"]);
 }
 
 #[test]
 fn followed_file_in_chunks_gives_the_score_stateful() {
-    check_followed_file_equals_score("stateful");
+    check_followed_file_equals_score(&["model.mode=stateful"]);
+}
+
+/// With the paper's KNN expected error, queried step by step as the latents arrive.
+#[test]
+fn followed_file_in_chunks_gives_the_score_with_the_knn() {
+    check_followed_file_equals_score(&["model.mode=stateful", "score.expected_error=knn"]);
 }
 
 /// Pipes `input` into `watch -` at once and returns the output.

@@ -34,7 +34,7 @@ pub struct Args {
     /// Report progress every this many seconds of run time (the data's time column).
     #[arg(long, default_value_t = 1.0, value_name = "SECONDS")]
     pub every: f64,
-    /// End when a followed file has had no new data for this long.
+    /// End when no new data arrived for this long (a followed file's end, besides --steps).
     #[arg(long, default_value_t = 5.0, value_name = "SECONDS")]
     pub idle: f64,
     /// Give up when no data at all arrives within this long (the file may not exist yet).
