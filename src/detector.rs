@@ -294,15 +294,60 @@ impl Detector {
         let h = &self.bundle.header;
         let f = h.channels.len();
         let out = model_outputs(m.model, x, &h.config)?;
-        let n = out.e_rec.len() / f;
+        let e_exp = self.expected_error(m, &out.mu)?;
+        let score = score_run(&out.e_rec, e_exp.as_deref(), f, &self.params)?;
+        Ok(RunAnalysis { first: out.first, score, recon: out.recon, e_rec: out.e_rec, mu: out.mu })
+    }
+
+    /// The expected errors `e_exp` `[n, F]` of ensemble member `member`'s `n` scored steps with
+    /// latent means `mu` `[n, L]`, as [`Detector::analyze_raw`] computes them (`None` when
+    /// `score.expected_error = "none"`). Each step's value depends on its own latent only, so
+    /// steps may be passed in any batches: the incremental scorer of [`crate::watch`] does.
+    pub fn expected_error_of(&self, member: usize, mu: &[f32]) -> Result<Option<Vec<f32>>, DetectorError> {
+        let m = self.member(member)?;
+        Ok(self.expected_error(&m, mu)?)
+    }
+
+    /// The ensemble member `member` (0-based, [`crate::bundle::Bundle::members`]).
+    pub fn member(&self, member: usize) -> Result<Member<'_>, DetectorError> {
+        let members = self.bundle.members();
+        let n = members.len();
+        members.into_iter().nth(member).ok_or_else(|| DetectorError::Invalid(format!("no member {member} of {n}")))
+    }
+
+    fn expected_error(&self, m: &Member<'_>, mu: &[f32]) -> Result<Option<Vec<f32>>, crate::knn::KnnError> {
+        let h = &self.bundle.header;
+        let n = mu.len() / h.model.latent.max(1);
         let p = &self.params;
-        let e_exp = match p.expected_error {
-            ExpectedError::Knn => Some(m.reference.expected_error_threads(&out.mu, p.k, h.config.train.threads)?),
+        Ok(match p.expected_error {
+            ExpectedError::Knn => Some(m.reference.expected_error_threads(mu, p.k, h.config.train.threads)?),
             ExpectedError::Channel => Some(m.reference.channel_mean_error(n)),
             ExpectedError::None => None,
-        };
-        let score = score_run(&out.e_rec, e_exp.as_deref(), f, p)?;
-        Ok(RunAnalysis { first: out.first, score, recon: out.recon, e_rec: out.e_rec, mu: out.mu })
+        })
+    }
+
+    /// The run score of every member's scored steps' squared errors `e_rec[m]` `[n, F]` and
+    /// expected errors `e_exp[m]` (from [`Detector::expected_error_of`]), calibrated and averaged
+    /// over the members as [`Detector::analyze_values`] does: the reduction over time, channels
+    /// and members alone, without the model.
+    pub fn score_errors(&self, e_rec: &[&[f32]], e_exp: &[Option<&[f32]>]) -> Result<RunScore, DetectorError> {
+        let members = self.bundle.members();
+        if e_rec.len() != members.len() || e_exp.len() != members.len() {
+            return Err(DetectorError::Invalid(format!(
+                "errors of {} members given, the model has {}",
+                e_rec.len(),
+                members.len()
+            )));
+        }
+        let mut scores = Vec::with_capacity(members.len());
+        for ((m, rec), exp) in members.iter().zip(e_rec).zip(e_exp) {
+            let mut score = score_run(rec, *exp, self.channels().len(), &self.params)?;
+            if let Some(r) = m.calibration {
+                score = r.calibrate_with(score, self.params.top_channels, self.calibration);
+            }
+            scores.push(score);
+        }
+        Ok(mean_score(scores, self.params.top_channels))
     }
 
     pub fn analyze(&self, run: &Run) -> Result<RunAnalysis, DetectorError> {
@@ -627,36 +672,52 @@ pub fn member_seed(config: &Config, index: usize) -> u64 {
 
 /// The member-wise mean of analyses of one run (see [`Detector::analyze_values`]).
 fn mean_analysis(mut each: Vec<RunAnalysis>, top_channels: usize) -> RunAnalysis {
-    let n = each.len();
-    if n == 1 {
+    if each.len() == 1 {
         return each.pop().expect("one analysis");
     }
-    let mut first = each.remove(0);
-    let mean = |acc: &mut [f64], add: &[f64]| acc.iter_mut().zip(add).for_each(|(a, b)| *a += b);
-    let mean32 = |acc: &mut [f32], add: &[f32]| acc.iter_mut().zip(add).for_each(|(a, b)| *a += b);
+    let k = each.len() as f32;
+    let mut recon = vec![0f32; each[0].recon.len()];
+    let mut e_rec = vec![0f32; each[0].e_rec.len()];
     for a in &each {
-        first.score.s_sample += a.score.s_sample;
-        mean(&mut first.score.s_f, &a.score.s_f);
-        mean(&mut first.score.s_low, &a.score.s_low);
-        if let (Some(acc), Some(add)) = (first.score.evidence.as_mut(), a.score.evidence.as_ref()) {
-            mean(acc, add);
+        recon.iter_mut().zip(&a.recon).for_each(|(x, y)| *x += y);
+        e_rec.iter_mut().zip(&a.e_rec).for_each(|(x, y)| *x += y);
+    }
+    recon.iter_mut().chain(e_rec.iter_mut()).for_each(|x| *x /= k);
+    let first = each[0].first;
+    let mu = std::mem::take(&mut each[0].mu);
+    let score = mean_score(each.into_iter().map(|a| a.score).collect(), top_channels);
+    RunAnalysis { first, score, recon, e_rec, mu }
+}
+
+/// The member-wise mean of one run's scores: `s_sample`, `s_f`, `s_low`, the evidence and the
+/// ratios averaged; the top channels ranked by the mean evidence (the mean `s_f` uncalibrated).
+fn mean_score(mut each: Vec<RunScore>, top_channels: usize) -> RunScore {
+    let n = each.len();
+    if n == 1 {
+        return each.pop().expect("one score");
+    }
+    let mut first = each.remove(0);
+    let add = |acc: &mut [f64], v: &[f64]| acc.iter_mut().zip(v).for_each(|(a, b)| *a += b);
+    for a in &each {
+        first.s_sample += a.s_sample;
+        add(&mut first.s_f, &a.s_f);
+        add(&mut first.s_low, &a.s_low);
+        if let (Some(acc), Some(v)) = (first.evidence.as_mut(), a.evidence.as_ref()) {
+            add(acc, v);
         }
-        mean32(&mut first.score.ratio, &a.score.ratio);
-        mean32(&mut first.recon, &a.recon);
-        mean32(&mut first.e_rec, &a.e_rec);
+        first.ratio.iter_mut().zip(&a.ratio).for_each(|(x, y)| *x += y);
     }
     let (k64, k32) = (n as f64, n as f32);
-    first.score.s_sample /= k64;
-    first.score.s_f.iter_mut().for_each(|v| *v /= k64);
-    first.score.s_low.iter_mut().for_each(|v| *v /= k64);
-    if let Some(z) = first.score.evidence.as_mut() {
+    first.s_sample /= k64;
+    for v in [&mut first.s_f, &mut first.s_low] {
+        v.iter_mut().for_each(|x| *x /= k64);
+    }
+    if let Some(z) = first.evidence.as_mut() {
         z.iter_mut().for_each(|v| *v /= k64);
     }
-    for v in [&mut first.score.ratio, &mut first.recon, &mut first.e_rec] {
-        v.iter_mut().for_each(|x| *x /= k32);
-    }
-    let rank = first.score.evidence.as_ref().unwrap_or(&first.score.s_f);
-    first.score.top_channels = top_mean(rank, top_channels).1;
+    first.ratio.iter_mut().for_each(|x| *x /= k32);
+    let rank = first.evidence.as_ref().unwrap_or(&first.s_f);
+    first.top_channels = top_mean(rank, top_channels).1;
     first
 }
 
