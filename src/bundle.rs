@@ -16,6 +16,16 @@
 //! Written atomically. Reading checks, in order: magic (not a checkup model), version (written
 //! by another checkup format), length fields (truncated), checksum (corrupt), then each section's
 //! own validity, so every failure names what is wrong with which file.
+//!
+//! **A bundle is untrusted input.** The checksum guards against accidental corruption
+//! (integrity), not against a deliberately crafted file: anyone can recompute it. So every header
+//! field is checked against every other before anything is sized from it ([`BundleHeader::validate`]):
+//! the model shape within the `model::MAX_*` limits, with checked arithmetic for its parameter
+//! count, and the weights section long enough for that count; the embedded configuration checked
+//! exactly like a configuration file and agreeing with the model shape; the scaler's vectors, the
+//! calibration's reference scores and the KNN reference's dimensions the length of the channel list
+//! (and latent size); the sample rate and threshold finite. Only a regular file of at most
+//! [`MAX_BUNDLE_BYTES`] is read.
 
 use std::path::Path;
 
@@ -33,6 +43,10 @@ use crate::train::EpochRecord;
 pub const MAGIC: &[u8; 8] = b"CHKUPMDL";
 /// Bumped whenever the layout or the header's meaning changes.
 pub const FORMAT_VERSION: u32 = 1;
+/// The largest bundle checkup reads or writes (2 GiB): far above any model within the
+/// configuration limits that checkup trains in practice (the default model is well under 1 MiB),
+/// and a bound on what a hostile or mistaken `--model` can make it read into memory.
+pub const MAX_BUNDLE_BYTES: u64 = 2 << 30;
 
 /// Where a model came from.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -97,6 +111,8 @@ pub struct Bundle {
 pub enum BundleError {
     #[error("{path}: cannot read: {source}")]
     Io { path: String, source: std::io::Error },
+    #[error("{path}: cannot write: {source}")]
+    Write { path: String, source: std::io::Error },
     #[error("{path}: not a checkup model file (bad magic bytes)")]
     NotABundle { path: String },
     #[error(
@@ -162,6 +178,7 @@ impl Bundle {
         let bad =
             |section: &'static str, message: String| BundleError::Section { path: path.clone(), section, message };
         let header: BundleHeader = serde_json::from_slice(sections[0]).map_err(|e| bad("header", e.to_string()))?;
+        header.validate(sections[1].len()).map_err(|m| bad("header", m))?;
         let model =
             GruVae::from_safetensors(header.model, sections[1], origin).map_err(|e| bad("weights", e.to_string()))?;
         let reference = reference_from_safetensors(sections[2], header.model.latent, header.channels.len())
@@ -172,16 +189,96 @@ impl Bundle {
         Ok(Bundle { header, model, reference })
     }
 
-    /// Writes the bundle to `path` atomically.
+    /// Writes the bundle to `path` atomically (only over a regular file or a new name, under the
+    /// output's lock: see [`crate::fsutil`]). A bundle that could not be read back (its header
+    /// fails [`BundleHeader::validate`], or it is over [`MAX_BUNDLE_BYTES`]) is not written.
     pub fn save(&self, path: &Path) -> Result<(), BundleError> {
-        crate::fsutil::write_bytes_atomic(path, &self.to_bytes())
-            .map_err(|source| BundleError::Io { path: path.display().to_string(), source })
+        let write_err = |source| BundleError::Write { path: path.display().to_string(), source };
+        // What could not be read back is not written.
+        self.header.validate(self.model.n_params().saturating_mul(4)).map_err(|message| BundleError::Section {
+            path: path.display().to_string(),
+            section: "header",
+            message,
+        })?;
+        let bytes = self.to_bytes();
+        if bytes.len() as u64 > MAX_BUNDLE_BYTES {
+            return Err(write_err(std::io::Error::new(
+                std::io::ErrorKind::InvalidInput,
+                format!("the bundle is {} bytes, over the limit of {MAX_BUNDLE_BYTES}", bytes.len()),
+            )));
+        }
+        crate::fsutil::write_bytes_atomic(path, &bytes).map_err(write_err)
     }
 
+    /// Reads and checks a bundle file: a regular file of at most [`MAX_BUNDLE_BYTES`].
     pub fn load(path: &Path) -> Result<Bundle, BundleError> {
-        let bytes =
-            std::fs::read(path).map_err(|source| BundleError::Io { path: path.display().to_string(), source })?;
+        let bytes = crate::fsutil::read_regular(path, MAX_BUNDLE_BYTES)
+            .map_err(|source| BundleError::Io { path: path.display().to_string(), source })?;
         Bundle::from_bytes(&bytes, &path.display().to_string())
+    }
+}
+
+impl BundleHeader {
+    /// Checks every field against every other before anything is allocated from them;
+    /// `weights_len` is the byte length of the weights section. The message says which field.
+    pub fn validate(&self, weights_len: usize) -> Result<(), String> {
+        let m = &self.model;
+        m.validate().map_err(|e| format!("model: {e}"))?;
+        let params = m.param_count().ok_or("model: the parameter count overflows")?;
+        let need = params.checked_mul(4).ok_or("model: the parameter count overflows")?;
+        if weights_len < need {
+            return Err(format!(
+                "the model shape needs {params} parameters ({need} bytes), the weights section has {weights_len} bytes"
+            ));
+        }
+        let f = self.channels.len();
+        if m.features != f {
+            return Err(format!("model.features is {}, the channel list has {f} channels", m.features));
+        }
+        let mut seen = std::collections::HashSet::new();
+        if let Some(c) = self.channels.iter().find(|c| c.is_empty() || !seen.insert(c.as_str())) {
+            return Err(format!("channel `{c}` is empty or listed twice"));
+        }
+        let checked = self.config.clone().check().map_err(|e| format!("config: {e}"))?;
+        let shape = checked.model_shape(f);
+        if shape != *m {
+            return Err(format!("config.model gives the shape {shape:?}, the model is {m:?}"));
+        }
+        if !(self.sample_rate_hz.is_finite() && self.sample_rate_hz > 0.0) {
+            return Err(format!("sample_rate_hz must be finite and > 0, got {}", self.sample_rate_hz));
+        }
+        let s = &self.scaler;
+        for (name, len) in [("mean", s.mean.len()), ("scale", s.scale.len()), ("constant", s.constant.len())] {
+            if len != f {
+                return Err(format!("scaler.{name} has {len} values for {f} channels"));
+            }
+        }
+        if let Some(i) = s.mean.iter().position(|v| !v.is_finite()) {
+            return Err(format!("scaler.mean of channel `{}` is not finite", self.channels[i]));
+        }
+        if let Some(i) = s.scale.iter().position(|v| !(v.is_finite() && *v > 0.0)) {
+            return Err(format!("scaler.scale of channel `{}` must be finite and > 0", self.channels[i]));
+        }
+        if let Some(t) = &self.threshold
+            && !t.value.is_finite()
+        {
+            return Err(format!("threshold.value must be finite, got {}", t.value));
+        }
+        if let Some(r) = &self.calibration {
+            let cells = r.runs.len().checked_mul(f);
+            if r.centre.len() != f || cells != Some(r.s_f.len()) || r.runs.is_empty() {
+                return Err(format!(
+                    "calibration has {} centres and {} scores of {} runs; the model has {f} channels",
+                    r.centre.len(),
+                    r.s_f.len(),
+                    r.runs.len()
+                ));
+            }
+            if r.centre.iter().chain(&r.s_f).any(|v| !v.is_finite()) {
+                return Err("calibration has a value that is not finite".into());
+            }
+        }
+        Ok(())
     }
 }
 
@@ -232,8 +329,10 @@ mod tests {
         let model = GruVae::new(GruVaeConfig { features: 3, hidden: 8, latent: 2, layers: 1 }, 5).unwrap();
         let scaler = StandardScaler::fit([&[1.0f32, 2.0, 3.0, 2.0, 5.0, 9.0][..]], 3).unwrap();
         let reference = KnnReference::new(vec![0.1, 0.2, 0.3, -0.4, 1e-7, 5.0], vec![0.5; 9], 2, 3).unwrap();
+        let mut config = Config::default();
+        (config.model.hidden, config.model.latent) = (8, 2);
         let header = BundleHeader {
-            config: Config::default(),
+            config,
             model: model.config,
             channels: vec!["a".into(), "b".into(), "c".into()],
             sample_rate_hz: 100.0,
@@ -344,6 +443,75 @@ mod tests {
         let old = Bundle::from_bytes(&with_header(&bytes, &h), "old").unwrap();
         assert!(old.header.channel_info.is_empty());
         assert_eq!(old.to_bytes(), plain);
+    }
+
+    /// The error of `bytes` with the header edited by `edit` and the checksum recomputed.
+    fn crafted(edit: impl FnOnce(&mut serde_json::Value)) -> String {
+        let bytes = bundle().to_bytes();
+        let mut h = header_json(&bytes);
+        edit(&mut h);
+        Bundle::from_bytes(&with_header(&bytes, &h), "m.ckp").unwrap_err().to_string()
+    }
+
+    #[test]
+    fn a_crafted_header_is_an_error_not_an_allocation() {
+        let e = crafted(|h| h["model"]["features"] = 1_000_000_000u64.into());
+        assert!(e.contains("m.ckp") && e.contains("features must be in 1..=4096"), "{e}");
+        let e = crafted(|h| h["model"]["features"] = (1u64 << 62).into());
+        assert!(e.contains("features must be in 1..=4096"), "{e}");
+        let e = crafted(|h| h["model"]["hidden"] = 4096.into());
+        assert!(e.contains("weights section has"), "a shape the weights cannot hold: {e}");
+        let e = crafted(|h| h["config"]["model"]["window"] = 0.into());
+        assert!(e.contains("model.window must be"), "{e}");
+        let e = crafted(|h| h["config"]["model"]["hidden"] = 16.into());
+        assert!(e.contains("config.model gives the shape"), "{e}");
+        let e = crafted(|h| {
+            h["scaler"]["scale"].as_array_mut().unwrap().pop();
+        });
+        assert!(e.contains("scaler.scale has 2 values for 3 channels"), "{e}");
+        let e = crafted(|h| h["scaler"]["scale"][1] = 0.0.into());
+        assert!(e.contains("scaler.scale of channel `b`"), "{e}");
+        let e = crafted(|h| {
+            h["scaler"]["constant"].as_array_mut().unwrap().push(true.into());
+        });
+        assert!(e.contains("scaler.constant has 4 values"), "{e}");
+        let e = crafted(|h| {
+            h["calibration"]["s_f"].as_array_mut().unwrap().pop();
+        });
+        assert!(e.contains("calibration has 3 centres and 5 scores of 2 runs"), "{e}");
+        let e = crafted(|h| h["sample_rate_hz"] = 0.0.into());
+        assert!(e.contains("sample_rate_hz must be finite and > 0"), "{e}");
+        let e = crafted(|h| h["channels"][2] = "a".into());
+        assert!(e.contains("channel `a` is empty or listed twice"), "{e}");
+        let e = crafted(|h| {
+            h["channels"].as_array_mut().unwrap().pop();
+        });
+        assert!(e.contains("model.features is 3, the channel list has 2"), "{e}");
+    }
+
+    #[test]
+    fn knn_reference_dimensions_must_match_the_model() {
+        let mut b = bundle();
+        // A reference of latent size 1 in a model of latent size 2.
+        b.reference = KnnReference::new(vec![0.1, 0.2], vec![0.5; 6], 1, 3).unwrap();
+        let e = Bundle::from_bytes(&b.to_bytes(), "m.ckp").unwrap_err().to_string();
+        assert!(e.contains("invalid reference section") && e.contains("expected F32 [N, 2]"), "{e}");
+    }
+
+    #[test]
+    fn only_a_regular_file_is_read_as_a_bundle() {
+        let e = Bundle::load(Path::new("/dev/zero")).unwrap_err().to_string();
+        assert!(e.contains("/dev/zero: cannot read: not a regular file (a character device)"), "{e}");
+        let d = tempfile::tempdir().unwrap();
+        let e = Bundle::load(d.path()).unwrap_err().to_string();
+        assert!(e.contains("not a regular file (a folder)"), "{e}");
+    }
+
+    #[test]
+    fn a_failed_write_says_cannot_write() {
+        let d = tempfile::tempdir().unwrap();
+        let e = bundle().save(&d.path().join("no/such/dir/m.ckp")).unwrap_err().to_string();
+        assert!(e.contains("m.ckp: cannot write"), "{e}");
     }
 
     #[test]

@@ -81,6 +81,23 @@ impl GruVaeConfig {
         }
         Ok(())
     }
+
+    /// The number of parameters of this shape (what [`Layout::new`] lays out), with checked
+    /// arithmetic: `None` when it overflows `usize`, so an unchecked shape (read from a file)
+    /// can be sized before anything is allocated.
+    pub fn param_count(&self) -> Option<usize> {
+        let (f, h, l) = (self.features, self.hidden, self.latent);
+        let h3 = h.checked_mul(3)?;
+        // One GRU layer with input `i`: [3H, i] + [3H, H] + 2 * [3H].
+        let layer = |i: usize| h3.checked_mul(i.checked_add(h)?.checked_add(2)?);
+        let deep = |first: usize| -> Option<usize> {
+            let rest = layer(h)?.checked_mul(self.layers.checked_sub(1)?)?;
+            layer(first)?.checked_add(rest)
+        };
+        let heads = l.checked_mul(2)?.checked_mul(h.checked_add(1)?)?;
+        let out = f.checked_mul(h.checked_add(1)?)?;
+        deep(f)?.checked_add(heads)?.checked_add(deep(l)?)?.checked_add(out)
+    }
 }
 
 /// Offsets of one GRU layer's parameters in the flat buffer.
@@ -320,6 +337,20 @@ mod tests {
         // Head: mu.weight then logvar.weight, adjacent.
         let lv = l.tensors.iter().find(|t| t.name == "logvar.weight").unwrap();
         assert_eq!(lv.offset, l.head_w + 3 * 8);
+    }
+
+    #[test]
+    fn param_count_is_the_layout_total_and_checked() {
+        for c in [
+            cfg(),
+            GruVaeConfig { features: 1, hidden: 1, latent: 1, layers: 1 },
+            GruVaeConfig { features: 17, hidden: 32, latent: 16, layers: 8 },
+        ] {
+            assert_eq!(c.param_count(), Some(Layout::new(&c).total), "{c:?}");
+        }
+        let huge = GruVaeConfig { features: 1 << 62, hidden: 8, latent: 3, layers: 1 };
+        assert_eq!(huge.param_count(), None);
+        assert_eq!(GruVaeConfig { layers: 0, ..cfg() }.param_count(), None);
     }
 
     #[test]
