@@ -511,12 +511,14 @@ impl Checked {
         }
     }
 
-    /// What the runs of a data set trained with this configuration must satisfy (`[data]`).
+    /// What the runs of a data set trained with this configuration must satisfy (`[data]`): in
+    /// stateless mode, at least one window of time steps each (every run of every split, so a
+    /// run that could not be scored is found before training, not after it).
     pub fn read_options(&self) -> crate::data::ReadOptions {
         crate::data::ReadOptions {
             channels: (!self.data.channels.is_empty()).then(|| self.data.channels.clone()),
             sample_rate_hz: self.data.sample_rate_hz,
-            min_len: None,
+            min_len: (self.model.mode == Mode::Stateless).then_some(self.model.window),
         }
     }
 

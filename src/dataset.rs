@@ -1,6 +1,8 @@
 //! Dataset layout: a folder with `manifest.csv` (`path,split,label` plus any extra columns such
 //! as `group`, `instance`, `defect`, kept as metadata) and the run files it names, with paths
-//! relative to the folder.
+//! relative to the folder. A path that is absolute or climbs out of the folder (`../x.csv`) is an
+//! error naming its manifest line, and so is one file listed twice under any spelling
+//! (`runs/a.csv` and `./runs/a.csv`), since it would be one run in two places (train and test).
 //!
 //! [`Dataset::load`] validates every run and reports *all* bad files at once: a user fixing a
 //! folder of logs should not have to rerun once per broken file.
@@ -93,6 +95,10 @@ pub enum DatasetError {
     BadRuns { dir: PathBuf, errors: Vec<DataError> },
     #[error(transparent)]
     ChannelInfo(#[from] ChannelInfoError),
+    #[error(
+        "{path}: the run has {len} time step(s), too few to tell the sample rate every run must share (set data.sample_rate_hz, or put a longer run first)"
+    )]
+    NoSampleRate { path: PathBuf, len: usize },
 }
 
 fn list(errors: &[DataError]) -> String {
@@ -117,7 +123,8 @@ impl Manifest {
         if !path.is_file() {
             return Err(DatasetError::NoManifest { dir: dir.to_path_buf() });
         }
-        let raw = std::fs::read(&path).map_err(|source| DatasetError::Io { path: path.clone(), source })?;
+        let raw = crate::fsutil::read_regular(&path, MAX_MANIFEST_BYTES)
+            .map_err(|source| DatasetError::Io { path: path.clone(), source })?;
         let bad = |line: u64, message: String| DatasetError::Manifest { path: path.clone(), line, message };
         let mut rdr = csv::ReaderBuilder::new().trim(csv::Trim::All).from_reader(raw.as_slice());
         let header: Vec<String> = rdr
@@ -148,8 +155,23 @@ impl Manifest {
             if p.is_empty() {
                 return Err(bad(line, "column `path` is empty".into()));
             }
-            if let Some(prev) = seen.insert(p.clone(), line) {
-                return Err(bad(line, format!("run `{p}` is listed twice (also on line {prev})")));
+            let inside = inside_path(&p).ok_or_else(|| {
+                bad(
+                    line,
+                    format!(
+                        "run `{p}` is not inside the dataset folder (paths are relative to it, without `..` above it)"
+                    ),
+                )
+            })?;
+            // The same file under two spellings (`runs/a.csv`, `./runs/a.csv`, a link) is one run.
+            let key = std::fs::canonicalize(dir.join(&inside)).unwrap_or_else(|_| dir.join(&inside));
+            if let Some((prev, prev_path)) = seen.insert(key, (line, p.clone())) {
+                return Err(bad(
+                    line,
+                    format!(
+                        "run `{p}` is listed twice (also on line {prev}, as `{prev_path}`): one file cannot be two runs"
+                    ),
+                ));
             }
             let split = field(sc)
                 .parse()
@@ -190,6 +212,30 @@ impl Manifest {
     }
 }
 
+/// A manifest path as a normal relative path inside the dataset folder (`.` removed, `..`
+/// resolved); `None` when it is absolute or climbs above the folder. Symbolic links inside the
+/// folder are followed: they are the folder owner's choice, while a manifest line is just text.
+fn inside_path(p: &str) -> Option<PathBuf> {
+    use std::path::Component;
+    let mut out = PathBuf::new();
+    for c in Path::new(p).components() {
+        match c {
+            Component::Normal(n) => out.push(n),
+            Component::CurDir => {}
+            Component::ParentDir => {
+                if !out.pop() {
+                    return None;
+                }
+            }
+            Component::RootDir | Component::Prefix(_) => return None,
+        }
+    }
+    (!out.as_os_str().is_empty()).then_some(out)
+}
+
+/// The largest manifest read (64 MiB: about a million runs).
+pub const MAX_MANIFEST_BYTES: u64 = 64 << 20;
+
 /// What [`Dataset::load`] checks every run against.
 #[derive(Debug, Clone, Default)]
 pub struct LoadOptions {
@@ -209,6 +255,7 @@ pub struct Dataset {
     /// `runs[i]` belongs to `entries[i]`.
     pub runs: Vec<Run>,
     pub channels: Vec<String>,
+    /// The sample rate every run shares: finite and > 0.
     pub sample_rate_hz: f64,
     /// Unit, subsystem and description of `channels` from the folder's `channels.csv`; empty
     /// without one.
@@ -249,7 +296,12 @@ impl Dataset {
             }
         };
         let channels = first_run.channels.clone();
-        let rate = opts.read.sample_rate_hz.or_else(|| first_run.sample_rate_hz()).unwrap_or(f64::NAN);
+        // Without a rate every run's rate check would be off: a rate that cannot be told from the
+        // reference run (one time step) is an error, not NaN.
+        let rate = match opts.read.sample_rate_hz.or_else(|| first_run.sample_rate_hz()) {
+            Some(r) if r.is_finite() && r > 0.0 => r,
+            _ => return Err(DatasetError::NoSampleRate { path: first_run.source.clone(), len: first_run.len() }),
+        };
         // channels.csv may describe columns a channel selection leaves out: its names are checked
         // against all columns of the reference run.
         let channel_info = channel_info::load_for(dir, &channels, || match opts.read.channels {
@@ -257,7 +309,7 @@ impl Dataset {
             Some(_) => data::read_columns(&first_run.source),
         })?;
         base.channels = Some(channels.clone());
-        base.sample_rate_hz = rate.is_finite().then_some(rate);
+        base.sample_rate_hz = Some(rate);
         let results = load_parallel(&manifest, &entries, &base);
         let mut runs = Vec::with_capacity(entries.len());
         let mut errors = Vec::new();
@@ -271,6 +323,18 @@ impl Dataset {
             return Err(DatasetError::BadRuns { dir: dir.to_path_buf(), errors });
         }
         Ok(Dataset { manifest, entries, runs, channels, sample_rate_hz: rate, channel_info })
+    }
+
+    /// Checks that every run has at least `min` time steps (a stateless model's window),
+    /// reporting every shorter run at once, so training finds them before its first epoch.
+    pub fn check_min_len(&self, min: usize) -> Result<(), DatasetError> {
+        let errors: Vec<DataError> = self
+            .runs
+            .iter()
+            .filter(|r| r.len() < min)
+            .map(|r| DataError::TooShort { path: r.source.clone(), len: r.len(), needed: min })
+            .collect();
+        if errors.is_empty() { Ok(()) } else { Err(DatasetError::BadRuns { dir: self.manifest.dir.clone(), errors }) }
     }
 
     /// Indices (into `entries`/`runs`) of one split, in manifest order.
@@ -313,4 +377,19 @@ fn load_parallel(manifest: &Manifest, entries: &[ManifestEntry], opts: &ReadOpti
         slots[i] = Some(r);
     }
     slots.into_iter().map(|s| s.expect("every index is loaded exactly once")).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn manifest_paths_stay_inside_the_folder() {
+        assert_eq!(inside_path("runs/a.csv"), Some(PathBuf::from("runs/a.csv")));
+        assert_eq!(inside_path("./runs/./a.csv"), Some(PathBuf::from("runs/a.csv")));
+        assert_eq!(inside_path("runs/../b.csv"), Some(PathBuf::from("b.csv")));
+        for escape in ["../x.csv", "../../x.csv", "runs/../../x.csv", "/etc/passwd", ".", "runs/.."] {
+            assert_eq!(inside_path(escape), None, "{escape}");
+        }
+    }
 }

@@ -376,6 +376,9 @@ impl Detector {
         for (_, s) in phases(config.train.strategy) {
             need(ds, *s, &format!("train.strategy = \"{}\"", config.train.strategy))?;
         }
+        if let Some(min) = config.read_options().min_len {
+            ds.check_min_len(min)?;
+        }
         if config.train.scaler == ScalerFit::Pretrain && !ds.has_split(Split::Pretrain) {
             note("no pretrain split: the ps scaler is fit on train + knn".to_string());
         }

@@ -11,6 +11,13 @@
 
 use serde::{Deserialize, Serialize};
 
+/// The largest magnitude of a scaled value, in standard deviations of the fit data (`1e6`).
+/// [`StandardScaler::transform`] clamps to it, so an extreme but finite sample (`3e38` in a CSV
+/// cell) reaches the model as "a million standard deviations off": its reconstruction error and
+/// score stay finite and the run is scored (anomalous) instead of failing on an infinite error.
+/// Real sensor data never come near it, so ordinary runs are scaled exactly as without it.
+pub const MAX_SCALED: f64 = 1e6;
+
 crate::string_enum!(
     /// Which runs the per-channel standardisation is fitted on (paper section 5: `ts` / `ps`).
     ScalerFit {
@@ -137,13 +144,13 @@ impl StandardScaler {
         Ok(f)
     }
 
-    /// Scales `[T, F]` values in place.
+    /// Scales `[T, F]` values in place, clamped to `±`[`MAX_SCALED`].
     pub fn transform_in_place(&self, values: &mut [f32]) -> Result<(), ScalerError> {
         let f = self.check(values)?;
         let inv: Vec<f64> = self.scale.iter().map(|s| 1.0 / s).collect();
         for row in values.chunks_exact_mut(f) {
             for ((v, m), i) in row.iter_mut().zip(&self.mean).zip(&inv) {
-                *v = ((*v as f64 - m) * i) as f32;
+                *v = ((*v as f64 - m) * i).clamp(-MAX_SCALED, MAX_SCALED) as f32;
             }
         }
         Ok(())
@@ -216,6 +223,14 @@ mod tests {
         assert!(matches!(StandardScaler::fit([&[1.0f32, 2.0, 3.0][..]], 2), Err(ScalerError::Shape { .. })));
         let s = StandardScaler::fit([&[1.0f32, 2.0][..]], 2).unwrap();
         assert!(s.transform(&[1.0, 2.0, 3.0]).is_err());
+    }
+
+    #[test]
+    fn extreme_values_are_clamped_not_infinite() {
+        let s = StandardScaler::fit([&[0.0f32, 1.0, 2.0, 3.0][..]], 1).unwrap();
+        let t = s.transform(&[3e38, -3e38, f32::MAX, 1.5]).unwrap();
+        assert_eq!(&t[..3], &[MAX_SCALED as f32, -MAX_SCALED as f32, MAX_SCALED as f32]);
+        assert!((t[3] - 0.0).abs() < 1e-6, "ordinary values are scaled as before");
     }
 
     #[test]

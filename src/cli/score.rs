@@ -67,7 +67,14 @@ pub fn run(a: Args) -> Result<ExitCode> {
             Ok(o) => outs.push(o),
             Err(e) => {
                 failed += 1;
-                eprintln!("error: {}", super::error_text(&e));
+                // Every failure names its run, whether or not the library's error does.
+                let text = super::error_text(&e);
+                let shown = path.display().to_string();
+                if text.contains(&shown) {
+                    eprintln!("error: {text}");
+                } else {
+                    eprintln!("error: {shown}: {text}");
+                }
             }
         }
     }

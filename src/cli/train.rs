@@ -3,9 +3,10 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use checkup::dataset::{Dataset, LoadOptions};
 use checkup::detector::Detector;
+use checkup::fsutil;
 use checkup::report;
 
 use super::common::{self, ConfigArgs, Progress};
@@ -30,12 +31,19 @@ pub struct Args {
 
 pub fn run(a: Args) -> Result<ExitCode> {
     let cfg = a.cfg.load()?;
+    let losses = common::sibling(&a.out, ".losses.csv");
+    // Both outputs are checked, and the bundle's lock is held from before training until both
+    // are written: a second `train --out` of the same name fails at once instead of mixing its
+    // bundle with this one's losses.
+    for p in [&a.out, &losses] {
+        fsutil::check_writable_target(p).with_context(|| format!("cannot write {}", p.display()))?;
+    }
+    let _lock = fsutil::OutputLock::acquire(&a.out).with_context(|| format!("cannot write {}", a.out.display()))?;
     let ds = Dataset::load(&a.data, &LoadOptions { read: cfg.read_options(), splits: None })?;
     let (det, _report) = Detector::fit(&ds, &cfg, &Progress::new(a.quiet))?;
     det.save(&a.out)?;
     let h = &det.bundle.header;
     let curve = report::build::training_curve(&h.phases);
-    let losses = common::sibling(&a.out, ".losses.csv");
     report::write_losses_csv(&losses, &curve)?;
     if let Some(dir) = &a.report {
         common::report_dir(dir)?;

@@ -1,14 +1,97 @@
 //! CSV run files: header row, then one row per time step. The delimiter (`,`, `;` or tab) is
 //! taken from the header line, so files exported by European spreadsheet tools read unchanged.
+//!
+//! The file is streamed, and no line may be longer than [`MAX_LINE_BYTES`] (a quoted field
+//! spanning lines counts as one line): a file with no newline, or a giant header, is an error
+//! naming the line once the limit is passed, not a read of the whole file into memory.
 
 use std::fs::File;
-use std::io::{BufRead, BufReader, Seek, SeekFrom, Write};
+use std::io::{self, BufRead, BufReader, Read, Seek, SeekFrom, Write};
 use std::path::Path;
 
 use super::{DataError, Location, RawTable, Run, TIME_COLUMN, select_columns};
 
+/// The longest line of a CSV run file, in bytes (1 MiB: some 30 000 channels of `-1.2345678e-10`).
+pub const MAX_LINE_BYTES: usize = 1 << 20;
+
+/// The error a [`LineLimit`] reader returns, carried through the CSV reader's I/O error.
+#[derive(Debug, thiserror::Error)]
+#[error("line {line} is longer than the limit of {limit} bytes")]
+struct LineTooLong {
+    line: u64,
+    limit: usize,
+}
+
+/// Where the CSV grammar is, as far as line ends are concerned (the `csv` crate's own rules: a
+/// quote opens a quoted field only at the start of a field, `""` inside it is a quote).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Quote {
+    FieldStart,
+    Unquoted,
+    Quoted,
+    /// A quote inside a quoted field: the field's end, or the first half of `""`.
+    QuoteInQuoted,
+}
+
+/// A reader that fails once a line (outside quoted fields) grows past `limit` bytes.
+struct LineLimit<R> {
+    inner: R,
+    limit: usize,
+    delimiter: u8,
+    /// Bytes since the last line end outside a quoted field.
+    run: usize,
+    /// 1-based line being read (every `\n` counts, as the CSV reader counts them).
+    line: u64,
+    state: Quote,
+}
+
+impl<R: Read> LineLimit<R> {
+    fn new(inner: R, limit: usize, delimiter: u8) -> Self {
+        LineLimit { inner, limit, delimiter, run: 0, line: 1, state: Quote::FieldStart }
+    }
+}
+
+impl<R: Read> Read for LineLimit<R> {
+    fn read(&mut self, buf: &mut [u8]) -> io::Result<usize> {
+        let n = self.inner.read(buf)?;
+        for &b in &buf[..n] {
+            use Quote::*;
+            let end_of_line = b == b'\n' && self.state != Quoted;
+            self.state = match (self.state, b) {
+                (Quoted, b'"') => QuoteInQuoted,
+                (Quoted, _) => Quoted,
+                (QuoteInQuoted, b'"') | (FieldStart, b'"') => Quoted,
+                (_, b'\n') => FieldStart,
+                (_, d) if d == self.delimiter => FieldStart,
+                _ => Unquoted,
+            };
+            if b == b'\n' {
+                self.line += 1;
+            }
+            if end_of_line {
+                self.run = 0;
+            } else {
+                self.run += 1;
+                if self.run > self.limit {
+                    let line = self.line;
+                    return Err(io::Error::new(io::ErrorKind::InvalidData, LineTooLong { line, limit: self.limit }));
+                }
+            }
+        }
+        Ok(n)
+    }
+}
+
+/// An I/O error as the data error that says what it is about.
+fn from_io(path: &Path, source: io::Error) -> DataError {
+    if let Some(t) = source.get_ref().and_then(|e| e.downcast_ref::<LineTooLong>()) {
+        return DataError::LineTooLong { path: path.to_path_buf(), at: Location::Line(t.line), limit: t.limit };
+    }
+    DataError::Io { path: path.to_path_buf(), source }
+}
+
 fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> DataError + '_ {
-    move |source| DataError::Io { path: path.to_path_buf(), source }
+    move |source| from_io(path, source)
 }
 
 /// The delimiter that occurs most often in the header line (comma on a tie or when none occurs).
@@ -49,7 +132,7 @@ fn malformed(path: &Path) -> impl Fn(csv::Error) -> DataError + '_ {
     move |e: csv::Error| {
         let line = e.position().map(|p| p.line()).unwrap_or(1);
         match e.into_kind() {
-            csv::ErrorKind::Io(source) => DataError::Io { path: path.to_path_buf(), source },
+            csv::ErrorKind::Io(source) => from_io(path, source),
             kind => DataError::Malformed {
                 path: path.to_path_buf(),
                 at: Location::Line(line),
@@ -59,11 +142,18 @@ fn malformed(path: &Path) -> impl Fn(csv::Error) -> DataError + '_ {
     }
 }
 
-/// Opens a run file: the reader, positioned after the header, and the column names.
-fn open(path: &Path) -> Result<(csv::Reader<BufReader<File>>, Vec<String>), DataError> {
-    let mut file = File::open(path).map_err(io_err(path))?;
+type Reader = csv::Reader<LineLimit<BufReader<File>>>;
+
+/// Opens a run file (a regular file: see [`crate::fsutil::open_regular`]): the reader,
+/// positioned after the header, and the column names. No line may exceed `limit` bytes.
+fn open(path: &Path, limit: usize) -> Result<(Reader, Vec<String>), DataError> {
+    let mut file = crate::fsutil::open_regular(path).map_err(io_err(path))?;
     let mut first = Vec::new();
-    BufReader::new(&mut file).read_until(b'\n', &mut first).map_err(io_err(path))?;
+    // The header line, read only up to the limit (plus its line end).
+    BufReader::new((&mut file).take(limit as u64 + 2)).read_until(b'\n', &mut first).map_err(io_err(path))?;
+    if first.len() > limit + usize::from(first.ends_with(b"\n")) {
+        return Err(DataError::LineTooLong { path: path.to_path_buf(), at: Location::Line(1), limit });
+    }
     if first.iter().all(|b| b.is_ascii_whitespace()) {
         return Err(DataError::Empty { path: path.to_path_buf() });
     }
@@ -74,7 +164,7 @@ fn open(path: &Path) -> Result<(csv::Reader<BufReader<File>>, Vec<String>), Data
         .has_headers(true)
         .flexible(true)
         .trim(csv::Trim::All)
-        .from_reader(BufReader::with_capacity(1 << 20, file));
+        .from_reader(LineLimit::new(BufReader::with_capacity(1 << 20, file), limit, delimiter));
     let header: Vec<String> = rdr
         .byte_headers()
         .map_err(malformed(path))?
@@ -86,11 +176,16 @@ fn open(path: &Path) -> Result<(csv::Reader<BufReader<File>>, Vec<String>), Data
 
 /// The column names of a run file, from its header alone.
 pub(crate) fn read_header(path: &Path) -> Result<Vec<String>, DataError> {
-    open(path).map(|(_, header)| header)
+    open(path, MAX_LINE_BYTES).map(|(_, header)| header)
 }
 
 pub(crate) fn read_csv(path: &Path, wanted: Option<&[String]>) -> Result<RawTable, DataError> {
-    let (mut rdr, header) = open(path)?;
+    read_csv_limited(path, wanted, MAX_LINE_BYTES)
+}
+
+/// [`read_csv`] with a line limit of `limit` bytes.
+fn read_csv_limited(path: &Path, wanted: Option<&[String]>, limit: usize) -> Result<RawTable, DataError> {
+    let (mut rdr, header) = open(path, limit)?;
     let malformed = malformed(path);
     let (time_col, selected) = select_columns(path, &header, wanted)?;
     let n_fields = header.len();
@@ -172,5 +267,47 @@ mod tests {
         // Decimal commas inside a semicolon file do not fool it: the header has no decimals.
         assert_eq!(detect_delimiter(b"time;speed, m/s;b\n"), b';');
         assert_eq!(detect_delimiter(b"time\n"), b',');
+    }
+
+    fn limited(text: &[u8], limit: usize) -> Result<RawTable, DataError> {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("r.csv");
+        std::fs::write(&p, text).unwrap();
+        read_csv_limited(&p, None, limit)
+    }
+
+    #[test]
+    fn a_line_over_the_limit_is_an_error_naming_it() {
+        let ok = b"time,a\n0,1.5\n1,2.5\n";
+        assert_eq!(limited(ok, 6).unwrap().values, vec![1.5, 2.5]);
+        let long_row = b"time,a\n0,1.5\n1,2.500000\n";
+        let e = limited(long_row, 6).unwrap_err();
+        assert!(matches!(e, DataError::LineTooLong { at: Location::Line(3), limit: 6, .. }), "{e}");
+        assert!(e.to_string().contains("r.csv, line 3: the line is longer than the limit of 6 bytes"), "{e}");
+        // A header with no newline at all, longer than the limit.
+        let e = limited(&[b'a'; 100], 10).unwrap_err();
+        assert!(matches!(e, DataError::LineTooLong { at: Location::Line(1), .. }), "{e}");
+        // A quoted field spanning lines is one line: its length counts as a whole.
+        let quoted = b"time,\"a\nb\"\n0,1\n";
+        assert_eq!(limited(quoted, 10).unwrap().header, vec!["time", "a\nb"]);
+        let e = limited(quoted, 9).unwrap_err();
+        assert!(matches!(e, DataError::LineTooLong { .. }), "{e}");
+        // `""` inside a quoted field does not end it.
+        let escaped = b"time,\"x\"\"\ny\"\n0,1\n";
+        assert_eq!(limited(escaped, 12).unwrap().header, vec!["time", "x\"\ny"]);
+        assert!(limited(escaped, 11).is_err());
+    }
+
+    #[test]
+    fn a_long_line_is_not_read_whole() {
+        // 8 MiB without a newline and a 64 KiB limit: the error comes after the limit, from a
+        // reader that never held more than its buffers.
+        let big = vec![b'1'; 8 << 20];
+        let e = limited(&big, 64 << 10).unwrap_err();
+        assert!(matches!(e, DataError::LineTooLong { at: Location::Line(1), limit: 65536, .. }), "{e}");
+        let mut body = b"time,a\n0,".to_vec();
+        body.extend_from_slice(&big);
+        let e = limited(&body, 64 << 10).unwrap_err();
+        assert!(matches!(e, DataError::LineTooLong { at: Location::Line(2), .. }), "{e}");
     }
 }

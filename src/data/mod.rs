@@ -6,6 +6,9 @@
 //! channels, non-numeric or non-finite cells, an empty or truncated file, a time axis that is not
 //! strictly increasing or not sampled at the expected rate, and a run shorter than the window.
 //! Every error names the file and, where there is one, the line (CSV) or row (Parquet) and column.
+//!
+//! Only regular files are read (a FIFO or device is an error, not a hang:
+//! [`crate::fsutil::open_regular`]), and CSV is streamed with lines of at most [`MAX_LINE_BYTES`].
 
 mod check;
 mod csv_io;
@@ -14,6 +17,7 @@ mod parquet_io;
 use std::path::{Path, PathBuf};
 
 pub use check::{RATE_TOLERANCE, estimate_sample_rate};
+pub use csv_io::MAX_LINE_BYTES;
 
 /// Name of the time column every run file must have (seconds).
 pub const TIME_COLUMN: &str = "time";
@@ -139,6 +143,8 @@ pub enum DataError {
     TooShort { path: PathBuf, len: usize, needed: usize },
     #[error("{path}, {at}: {message}")]
     Malformed { path: PathBuf, at: Location, message: String },
+    #[error("{path}, {at}: the line is longer than the limit of {limit} bytes (not a run file, or a missing line end)")]
+    LineTooLong { path: PathBuf, at: Location, limit: usize },
     #[error("{path}: not a readable Parquet file: {message}")]
     Parquet { path: PathBuf, message: String },
     #[error("{path}: column `{column}` has type {dtype}, expected a numeric column")]
@@ -168,6 +174,7 @@ impl DataError {
             | SampleRate { path, .. }
             | TooShort { path, .. }
             | Malformed { path, .. }
+            | LineTooLong { path, .. }
             | Parquet { path, .. }
             | ColumnType { path, .. } => path,
         }
@@ -194,6 +201,7 @@ impl Format {
 }
 
 /// Raw columns as read from a file, before channel selection and checks.
+#[derive(Debug)]
 pub(crate) struct RawTable {
     /// All column names in file order, `time` included.
     pub header: Vec<String>,

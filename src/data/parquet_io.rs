@@ -53,7 +53,8 @@ fn append_f64(path: &Path, name: &str, col: &ArrayRef, row0: usize, out: &mut Ve
 
 /// Opens a run file: the reader builder (its metadata read) and the column names.
 fn open(path: &Path) -> Result<(ParquetRecordBatchReaderBuilder<File>, Vec<String>), DataError> {
-    let file = File::open(path).map_err(|source| DataError::Io { path: path.to_path_buf(), source })?;
+    let file =
+        crate::fsutil::open_regular(path).map_err(|source| DataError::Io { path: path.to_path_buf(), source })?;
     if file.metadata().map(|m| m.len() == 0).unwrap_or(false) {
         return Err(DataError::Empty { path: path.to_path_buf() });
     }
