@@ -164,7 +164,8 @@ impl ChannelTable {
         if !path.exists() {
             return Ok(None);
         }
-        let text = std::fs::read(&path).map_err(|source| ChannelInfoError::Io { path: path.clone(), source })?;
+        let text = crate::fsutil::read_regular(&path, crate::dataset::MAX_MANIFEST_BYTES)
+            .map_err(|source| ChannelInfoError::Io { path: path.clone(), source })?;
         ChannelTable::parse(&text, &path, columns).map(Some)
     }
 

@@ -60,6 +60,15 @@ pub const MAX_K: usize = 100_000;
 /// The most epochs of one training phase.
 pub const MAX_EPOCHS: usize = 100_000;
 
+/// The largest configuration file read (1 MiB; the full example is a few KiB).
+pub const MAX_CONFIG_BYTES: u64 = 1 << 20;
+
+/// The text of a configuration file: a regular file of at most [`MAX_CONFIG_BYTES`].
+pub fn read_config_text(path: &Path) -> Result<String, ConfigError> {
+    crate::fsutil::read_regular_string(path, MAX_CONFIG_BYTES)
+        .map_err(|source| ConfigError::Read { path: path.to_path_buf(), source })
+}
+
 /// Why a configuration could not be loaded or is invalid. `origin` says where the value came
 /// from: `checkup.toml line 12`, `--set model.window=0`, or empty for a value set in code.
 #[derive(Debug, Error)]
@@ -553,8 +562,7 @@ impl Config {
         let mut cfg = Config::default();
         let mut origins = Origins::new();
         if let Some(path) = path {
-            let text = std::fs::read_to_string(path)
-                .map_err(|source| ConfigError::Read { path: path.to_path_buf(), source })?;
+            let text = read_config_text(path)?;
             cfg.merge_toml(&text, &path.display().to_string(), &mut origins)?;
         }
         cfg.merge_overrides(overrides, &mut origins)?;

@@ -35,8 +35,7 @@ impl ConfigArgs {
     pub fn fixed_keys(&self) -> Result<BTreeSet<String>> {
         let mut keys = BTreeSet::new();
         if let Some(path) = &self.config {
-            let text =
-                std::fs::read_to_string(path).with_context(|| format!("cannot read config {}", path.display()))?;
+            let text = checkup::config::read_config_text(path)?;
             let table: toml::Table = text.parse().with_context(|| format!("{}: invalid TOML", path.display()))?;
             for (section, v) in &table {
                 if let Some(t) = v.as_table() {
