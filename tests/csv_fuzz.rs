@@ -1,5 +1,5 @@
-//! Property test: the CSV reader never panics, whatever the bytes, and anything it accepts
-//! satisfies the run invariants.
+//! Property test (the CSV fuzz target; the other readers' are in `fuzz.rs`): the CSV reader never
+//! panics, whatever the bytes, and anything it accepts satisfies the run invariants.
 
 use checkup::data::{ReadOptions, read_run};
 use proptest::prelude::*;
@@ -21,7 +21,14 @@ fn check(bytes: &[u8]) {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 400, ..ProptestConfig::default() })]
+    // Seeded, no regression files in the tree; PROPTEST_CASES / PROPTEST_RNG_SEED override both
+    // (tools/fuzz.sh does, for long runs).
+    #![proptest_config(ProptestConfig {
+        cases: 400,
+        rng_seed: proptest::test_runner::RngSeed::Fixed(0x00c5_7f22),
+        failure_persistence: None,
+        ..ProptestConfig::default()
+    })]
     #[test]
     fn arbitrary_bytes_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..400)) {
         check(&bytes);

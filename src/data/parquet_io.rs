@@ -58,9 +58,41 @@ fn open(path: &Path) -> Result<(ParquetRecordBatchReaderBuilder<File>, Vec<Strin
     if file.metadata().map(|m| m.len() == 0).unwrap_or(false) {
         return Err(DataError::Empty { path: path.to_path_buf() });
     }
+    let file_len = file.metadata().map_err(|source| DataError::Io { path: path.to_path_buf(), source })?.len();
     let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(pq_err(path))?;
+    check_column_chunks(path, builder.metadata(), file_len)?;
     let header: Vec<String> = builder.schema().fields().iter().map(|f| f.name().clone()).collect();
     Ok((builder, header))
+}
+
+/// Every column chunk's byte range must lie inside the file: the `parquet` crate asserts (panics
+/// on) a negative one when it reads the chunk.
+fn check_column_chunks(
+    path: &Path,
+    meta: &parquet::file::metadata::ParquetMetaData,
+    file_len: u64,
+) -> Result<(), DataError> {
+    for (g, rg) in meta.row_groups().iter().enumerate() {
+        for c in rg.columns() {
+            let start = c.dictionary_page_offset().unwrap_or(c.data_page_offset());
+            let inside = u64::try_from(start)
+                .ok()
+                .zip(u64::try_from(c.compressed_size()).ok())
+                .and_then(|(s, l)| s.checked_add(l))
+                .is_some_and(|end| end <= file_len);
+            if !inside {
+                return Err(DataError::Parquet {
+                    path: path.to_path_buf(),
+                    message: format!(
+                        "row group {g}, column `{}`: its byte range (start {start}, {} bytes) is outside the file",
+                        c.column_path(),
+                        c.compressed_size()
+                    ),
+                });
+            }
+        }
+    }
+    Ok(())
 }
 
 /// The column names of a run file, from its metadata alone.
@@ -68,7 +100,23 @@ pub(crate) fn read_header(path: &Path) -> Result<Vec<String>, DataError> {
     open(path).map(|(_, header)| header)
 }
 
+/// Reads a Parquet run file. The `parquet` crate can still panic on corrupt metadata that
+/// [`check_column_chunks`] does not catch: such a panic is this file's error, not the process's.
 pub(crate) fn read_parquet(path: &Path, wanted: Option<&[String]>) -> Result<RawTable, DataError> {
+    std::panic::catch_unwind(|| read_parquet_unguarded(path, wanted)).unwrap_or_else(|panic| {
+        let why = panic
+            .downcast_ref::<&str>()
+            .map(|s| s.to_string())
+            .or_else(|| panic.downcast_ref::<String>().cloned())
+            .unwrap_or_else(|| "unknown".into());
+        Err(DataError::Parquet {
+            path: path.to_path_buf(),
+            message: format!("corrupt file (the reader failed: {why})"),
+        })
+    })
+}
+
+fn read_parquet_unguarded(path: &Path, wanted: Option<&[String]>) -> Result<RawTable, DataError> {
     let (builder, header) = open(path)?;
     let (time_col, selected) = select_columns(path, &header, wanted)?;
     let reader = builder.with_batch_size(8192).build().map_err(pq_err(path))?;
