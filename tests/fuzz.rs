@@ -493,14 +493,13 @@ proptest! {
             text += &format!("[{section}]\n{key} = {v}\n");
         }
         let overrides: Vec<String> = sets.iter().map(|(k, v, eq)| format!("{k}{eq}{v}")).collect();
-        for result in [Config::from_toml_str(&text, "fuzz.toml"), Config::default().with_overrides(&overrides)] {
-            if let Ok(c) = result {
-                // Whatever passes the check is within every resource limit.
-                c.model_shape(3).validate().unwrap();
-                assert!((1..=checkup::config::MAX_WINDOW).contains(&c.model.window));
-                assert!((1..=checkup::config::MAX_BATCH).contains(&c.train.batch));
-                assert!(c.train.threads <= checkup::config::MAX_THREADS);
-            }
+        let results = [Config::from_toml_str(&text, "fuzz.toml"), Config::default().with_overrides(&overrides)];
+        // Whatever passes the check is within every resource limit.
+        for c in results.into_iter().flatten() {
+            c.model_shape(3).validate().unwrap();
+            assert!((1..=checkup::config::MAX_WINDOW).contains(&c.model.window));
+            assert!((1..=checkup::config::MAX_BATCH).contains(&c.train.batch));
+            assert!(c.train.threads <= checkup::config::MAX_THREADS);
         }
     }
 

@@ -25,12 +25,12 @@ struct LineTooLong {
 /// Where the CSV grammar is, as far as line ends are concerned (the `csv` crate's own rules: a
 /// quote opens a quoted field only at the start of a field, `""` inside it is a quote).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Quote {
+enum Scan {
     FieldStart,
     Unquoted,
     Quoted,
     /// A quote inside a quoted field: the field's end, or the first half of `""`.
-    QuoteInQuoted,
+    QuoteInside,
 }
 
 /// A reader that fails once a line (outside quoted fields) grows past `limit` bytes.
@@ -42,12 +42,12 @@ struct LineLimit<R> {
     run: usize,
     /// 1-based line being read (every `\n` counts, as the CSV reader counts them).
     line: u64,
-    state: Quote,
+    state: Scan,
 }
 
 impl<R: Read> LineLimit<R> {
     fn new(inner: R, limit: usize, delimiter: u8) -> Self {
-        LineLimit { inner, limit, delimiter, run: 0, line: 1, state: Quote::FieldStart }
+        LineLimit { inner, limit, delimiter, run: 0, line: 1, state: Scan::FieldStart }
     }
 }
 
@@ -55,12 +55,12 @@ impl<R: Read> Read for LineLimit<R> {
     fn read(&mut self, buf: &mut [u8]) -> io::Result<usize> {
         let n = self.inner.read(buf)?;
         for &b in &buf[..n] {
-            use Quote::*;
+            use Scan::*;
             let end_of_line = b == b'\n' && self.state != Quoted;
             self.state = match (self.state, b) {
-                (Quoted, b'"') => QuoteInQuoted,
+                (Quoted, b'"') => QuoteInside,
                 (Quoted, _) => Quoted,
-                (QuoteInQuoted, b'"') | (FieldStart, b'"') => Quoted,
+                (QuoteInside, b'"') | (FieldStart, b'"') => Quoted,
                 (_, b'\n') => FieldStart,
                 (_, d) if d == self.delimiter => FieldStart,
                 _ => Unquoted,
