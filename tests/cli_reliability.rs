@@ -257,6 +257,14 @@ fn run_files_that_are_not_regular_or_have_endless_lines_are_errors() {
     assert!(err.contains("long.csv, line 1: the line is longer than the limit of 1048576 bytes"), "{err}");
     assert!(err.contains("long_row.csv, line 22: the line is longer than the limit"), "{err}");
     assert!(err.contains("3 of 3 runs could not be scored"), "{err}");
+    // A FIFO as the configuration file.
+    let cfg_fifo = tmp.path().join("checkup.toml");
+    mkfifo(&cfg_fifo);
+    let mut args = train_args(&data, &tmp.path().join("m3.checkup"), &[]);
+    args.extend(["--config".to_string(), cfg_fifo.display().to_string()]);
+    let o = checkup_within(&as_strs(&args), 60);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("checkup.toml: not a regular file (a FIFO)"), "{}", stderr(&o));
     // A FIFO as a dataset's run file: the data set load reports it, it does not hang.
     std::fs::remove_file(data.join("runs/test_5.csv")).unwrap();
     mkfifo(&data.join("runs/test_5.csv"));
@@ -289,6 +297,8 @@ fn outputs_are_written_only_over_regular_files_under_a_lock() {
     assert!(err.contains("another process is writing") && err.contains("same.checkup"), "{err}");
     assert!(!out.exists() && !tmp.path().join("same.checkup.losses.csv").exists());
     drop(lock);
+    // A lock file left by a killed writer (nobody holds it) does not stop the next one.
+    std::fs::write(tmp.path().join(".same.checkup.lock"), b"").unwrap();
     // The temp file of a writer killed mid-write goes on the next write of that name.
     let mut child = Command::new("true").spawn().unwrap();
     let dead = child.id();
@@ -349,4 +359,36 @@ fn an_extreme_finite_value_is_scored_anomalous() {
         assert!(j[0]["s_sample"].as_f64().unwrap().is_finite(), "{v}");
         assert_eq!(j[0]["top_channels"][0]["channel"], "a", "{v}");
     }
+}
+
+#[test]
+fn a_second_concurrent_train_of_the_same_output_fails_at_once() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = write_dataset(&tmp.path().join("ds"), false);
+    let out = tmp.path().join("same.checkup");
+    let long = ["--set", "train.max_epochs=400", "--set", "train.patience=400", "--set", "train.min_delta=0"];
+    let mut first = Command::new(env!("CARGO_BIN_EXE_checkup"))
+        .args(train_args(&data, &out, &long))
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The first holds the lock from before training until both its files are written.
+    let lock_file = tmp.path().join(".same.checkup.lock");
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    while !lock_file.exists() {
+        assert!(std::time::Instant::now() < deadline, "the first train never took the lock");
+        assert!(first.try_wait().unwrap().is_none(), "the first train ended before taking the lock");
+        std::thread::sleep(std::time::Duration::from_millis(2));
+    }
+    // The file is created an instant before it is locked.
+    std::thread::sleep(std::time::Duration::from_millis(100));
+    let second = checkup_s(&train_args(&data, &out, &[]));
+    let first = first.wait_with_output().unwrap();
+    assert!(first.status.success(), "{}", stderr(&first));
+    assert_eq!(second.status.code(), Some(2), "{}", stderr(&second));
+    assert!(stderr(&second).contains("another process is writing"), "{}", stderr(&second));
+    // The bundle and its losses are the first run's: 400 epochs' worth of loss rows.
+    let losses = std::fs::read_to_string(tmp.path().join("same.checkup.losses.csv")).unwrap();
+    assert!(losses.lines().count() > 100, "{losses}");
 }
