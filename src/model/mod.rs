@@ -293,8 +293,8 @@ impl GruVae {
 
     /// Reads weights from a `.safetensors` file.
     pub fn load_safetensors(config: GruVaeConfig, path: &Path) -> Result<GruVae, ModelError> {
-        let bytes =
-            std::fs::read(path).map_err(|source| ModelError::Io { path: path.display().to_string(), source })?;
+        let bytes = crate::fsutil::read_regular(path, crate::bundle::MAX_BUNDLE_BYTES)
+            .map_err(|source| ModelError::Io { path: path.display().to_string(), source })?;
         GruVae::from_safetensors(config, &bytes, &path.display().to_string())
     }
 }

@@ -232,6 +232,10 @@ impl Study {
     ) -> Result<Study> {
         space.validate()?;
         let sampler = TpeSampler::new(sampler)?;
+        // SQLite would block opening a FIFO, or write into a device: only a regular file or a
+        // new name is a study file.
+        crate::fsutil::check_writable_target(path)
+            .map_err(|source| StudyError::Io { path: path.to_owned(), source })?;
         let conn = Connection::open(path).at(path)?;
         conn.busy_timeout(Duration::from_secs(60)).at(path)?;
         conn.pragma_update(None, "foreign_keys", true).at(path)?;
@@ -1074,6 +1078,15 @@ mod tests {
         let e =
             Study::open(&junk, "s", &SearchSpace::paper(), Direction::Maximize, TpeSettings::default()).unwrap_err();
         assert!(matches!(e, StudyError::Sqlite { .. }) && e.to_string().contains("notes.txt"), "{e}");
+        let e = Study::open(
+            Path::new("/dev/null"),
+            "s",
+            &SearchSpace::paper(),
+            Direction::Maximize,
+            TpeSettings::default(),
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("/dev/null") && e.to_string().contains("character device"), "{e}");
 
         let path = dir.path().join("s.db");
         let s = open(&path);
