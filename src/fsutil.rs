@@ -16,7 +16,8 @@
 //!   several files that belong together (`train`: the bundle and its losses) holds the lock for the
 //!   whole command; within one process the lock is re-entrant, so its writes still go through.
 //! * Temporary files `.NAME.PID.tmp` left by a process that no longer exists (killed during a
-//!   write) are removed by the next write of `NAME`.
+//!   write) are removed by the next write of `NAME` (a process lists each folder once, at its
+//!   first write there).
 
 use std::collections::HashMap;
 use std::fs::{self, File, OpenOptions};
@@ -212,22 +213,36 @@ fn process_alive(pid: u32) -> bool {
     r == 0 || io::Error::last_os_error().raw_os_error() != Some(libc::ESRCH)
 }
 
+/// The temporary files `.NAME.PID.tmp` of other processes in each folder this process has
+/// written to, by `NAME`: listed once per folder (a simulator writing thousands of runs into one
+/// folder must not list it once per file), consumed by the writes of each name.
+type Temps = HashMap<PathBuf, HashMap<String, Vec<(u32, PathBuf)>>>;
+static TEMPS: Mutex<Option<Temps>> = Mutex::new(None);
+
+/// `.NAME.PID.tmp` as (NAME, PID).
+fn parse_temp(file_name: &str) -> Option<(&str, u32)> {
+    let (name, pid) = file_name.strip_prefix('.')?.strip_suffix(".tmp")?.rsplit_once('.')?;
+    Some((name, pid.parse().ok()?))
+}
+
 /// Removes the `.NAME.PID.tmp` files in `dir` of processes that no longer exist.
 fn remove_stale_temps(dir: &Path, name: &str) {
-    let prefix = format!(".{name}.");
-    let Ok(entries) = fs::read_dir(dir) else { return };
-    for e in entries.flatten() {
-        let file_name = e.file_name();
-        let Some(pid) = file_name
-            .to_str()
-            .and_then(|n| n.strip_prefix(&prefix))
-            .and_then(|rest| rest.strip_suffix(".tmp"))
-            .and_then(|pid| pid.parse::<u32>().ok())
-        else {
-            continue;
-        };
-        if pid != std::process::id() && !process_alive(pid) && e.file_type().is_ok_and(|t| t.is_file()) {
-            let _ = fs::remove_file(e.path());
+    let mut g = TEMPS.lock().unwrap_or_else(|p| p.into_inner());
+    let by_name = g.get_or_insert_with(HashMap::new).entry(dir.to_path_buf()).or_insert_with(|| {
+        let mut m: HashMap<String, Vec<(u32, PathBuf)>> = HashMap::new();
+        for e in fs::read_dir(dir).into_iter().flatten().flatten() {
+            let file_name = e.file_name();
+            if let Some((n, pid)) = file_name.to_str().and_then(parse_temp)
+                && pid != std::process::id()
+            {
+                m.entry(n.to_string()).or_default().push((pid, e.path()));
+            }
+        }
+        m
+    });
+    for (pid, path) in by_name.remove(name).unwrap_or_default() {
+        if !process_alive(pid) && fs::symlink_metadata(&path).is_ok_and(|m| m.is_file()) {
+            let _ = fs::remove_file(path);
         }
     }
 }
@@ -359,6 +374,14 @@ mod tests {
         assert!(!lock_file.exists(), "the lock file is removed on release");
         let again = OutputLock::acquire(&p).unwrap();
         drop(again);
+    }
+
+    #[test]
+    fn temp_names_parse() {
+        assert_eq!(parse_temp(".m.ckp.123.tmp"), Some(("m.ckp", 123)));
+        assert_eq!(parse_temp(".a.12x.tmp"), None);
+        assert_eq!(parse_temp("m.ckp.123.tmp"), None);
+        assert_eq!(parse_temp(".m.ckp.lock"), None);
     }
 
     #[test]
