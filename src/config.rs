@@ -60,6 +60,15 @@ pub const MAX_K: usize = 100_000;
 /// The most epochs of one training phase.
 pub const MAX_EPOCHS: usize = 100_000;
 
+/// The largest configuration file read (1 MiB; the full example is a few KiB).
+pub const MAX_CONFIG_BYTES: u64 = 1 << 20;
+
+/// The text of a configuration file: a regular file of at most [`MAX_CONFIG_BYTES`].
+pub fn read_config_text(path: &Path) -> Result<String, ConfigError> {
+    crate::fsutil::read_regular_string(path, MAX_CONFIG_BYTES)
+        .map_err(|source| ConfigError::Read { path: path.to_path_buf(), source })
+}
+
 /// Why a configuration could not be loaded or is invalid. `origin` says where the value came
 /// from: `checkup.toml line 12`, `--set model.window=0`, or empty for a value set in code.
 #[derive(Debug, Error)]
@@ -535,12 +544,14 @@ impl Checked {
         }
     }
 
-    /// What the runs of a data set trained with this configuration must satisfy (`[data]`).
+    /// What the runs of a data set trained with this configuration must satisfy (`[data]`): in
+    /// stateless mode, at least one window of time steps each (every run of every split, so a
+    /// run that could not be scored is found before training, not after it).
     pub fn read_options(&self) -> crate::data::ReadOptions {
         crate::data::ReadOptions {
             channels: (!self.data.channels.is_empty()).then(|| self.data.channels.clone()),
             sample_rate_hz: self.data.sample_rate_hz,
-            min_len: None,
+            min_len: (self.model.mode == Mode::Stateless).then_some(self.model.window),
         }
     }
 
@@ -588,8 +599,7 @@ impl Config {
             cfg.merge_toml(preset_text(name)?, &format!("preset {name}"), &mut origins)?;
         }
         if let Some(path) = path {
-            let text = std::fs::read_to_string(path)
-                .map_err(|source| ConfigError::Read { path: path.to_path_buf(), source })?;
+            let text = read_config_text(path)?;
             cfg.merge_toml(&text, &path.display().to_string(), &mut origins)?;
         }
         cfg.merge_overrides(overrides, &mut origins)?;

@@ -95,6 +95,7 @@ impl CsvRows {
         while let Some(nl) = rest.iter().position(|&b| b == b'\n') {
             let (line, tail) = rest.split_at(nl);
             rest = &tail[1..];
+            self.bound(self.partial.len() + line.len())?;
             if self.partial.is_empty() {
                 self.line(line, values, &mut fed)?;
             } else {
@@ -103,8 +104,22 @@ impl CsvRows {
                 self.line(&whole, values, &mut fed)?;
             }
         }
+        self.bound(self.partial.len() + rest.len())?;
         self.partial.extend_from_slice(rest);
         Ok(fed)
+    }
+
+    /// A line of `len` bytes is an error past [`super::MAX_LINE_BYTES`], as in the file reader:
+    /// input without newlines cannot grow the buffer without bound.
+    fn bound(&self, len: usize) -> Result<(), DataError> {
+        if len > super::MAX_LINE_BYTES {
+            return Err(DataError::LineTooLong {
+                path: self.path.clone(),
+                at: super::Location::Line(self.lines + 1),
+                limit: super::MAX_LINE_BYTES,
+            });
+        }
+        Ok(())
     }
 
     /// The input ended: an unfinished last line is parsed as the last row (as the file reader
@@ -240,6 +255,24 @@ impl CsvRows {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_line_without_end_is_an_error_not_an_endless_buffer() {
+        let mut r = CsvRows::new(Path::new("live.csv"), None);
+        let mut v = Vec::new();
+        r.feed(b"time,a\n0,1\n", &mut v).unwrap();
+        let chunk = vec![b'1'; 64 * 1024];
+        let mut err = None;
+        for _ in 0..(crate::data::MAX_LINE_BYTES / chunk.len() + 2) {
+            if let Err(e) = r.feed(&chunk, &mut v) {
+                err = Some(e.to_string());
+                break;
+            }
+        }
+        let e = err.expect("the endless line is refused");
+        assert!(e.contains("live.csv") && e.contains("line 3"), "{e}");
+        assert!(!r.has_partial_line() || r.partial.len() <= crate::data::MAX_LINE_BYTES);
+    }
     use crate::data::{ReadOptions, read_run};
 
     const RUN: &str = "time;a;b\r\n0.0;1;2\r\n\r\n0.1;3;4.5\r\n0.2; 5 ;6\r\n0.3;7;8";
