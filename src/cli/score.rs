@@ -37,15 +37,16 @@ pub struct Args {
     pub history: super::history_args::HistoryArgs,
 }
 
+/// One top channel in `score --json` and `watch --json` lines.
 #[derive(Serialize)]
-struct ChannelOut {
-    channel: String,
-    subsystem: String,
-    s_f: f64,
+pub(super) struct ChannelOut {
+    pub(super) channel: String,
+    pub(super) subsystem: String,
+    pub(super) s_f: f64,
     /// Calibrated evidence `z_f` (absent when the score is not calibrated); channels are listed
     /// by it when present, as the score ranks them.
     #[serde(skip_serializing_if = "Option::is_none")]
-    z_f: Option<f64>,
+    pub(super) z_f: Option<f64>,
 }
 
 #[derive(Serialize)]
@@ -125,19 +126,7 @@ fn score_one(
     let f = det.channels().len();
     let run = det.read_run(path)?;
     let an = det.analyze(&run)?;
-    // The score's own ranking (calibrated evidence when there is one), then the rest.
-    let key: &[f64] = an.score.evidence.as_deref().unwrap_or(&an.score.s_f);
-    let (_, order) = top_mean(key, a.top);
-    let top_channels = order
-        .iter()
-        .take(a.top)
-        .map(|&c| ChannelOut {
-            channel: det.channels()[c].clone(),
-            subsystem: report::build::channel_info(det, &det.channels()[c]).0,
-            s_f: an.score.s_f[c],
-            z_f: an.score.evidence.as_ref().map(|z| z[c]),
-        })
-        .collect();
+    let top_channels = top_channels_out(det, &an.score, a.top);
     let report_path = match &a.report {
         Some(dir) => {
             let d = if a.runs.len() > 1 { dir.join(format!("{:02}_{}", i, run_stem(path))) } else { dir.clone() };
@@ -165,4 +154,20 @@ fn score_one(
 
 fn run_stem(p: &std::path::Path) -> String {
     p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "run".into())
+}
+
+/// The `n` top channels of `score` in the score's own ranking (calibrated evidence when there is
+/// one, else `s_f`), with their subsystems.
+pub(super) fn top_channels_out(det: &Detector, score: &checkup::score::RunScore, n: usize) -> Vec<ChannelOut> {
+    let key: &[f64] = score.evidence.as_deref().unwrap_or(&score.s_f);
+    let (_, order) = top_mean(key, n);
+    order
+        .iter()
+        .map(|&c| ChannelOut {
+            channel: det.channels()[c].clone(),
+            subsystem: report::build::channel_info(det, &det.channels()[c]).0,
+            s_f: score.s_f[c],
+            z_f: score.evidence.as_ref().map(|z| z[c]),
+        })
+        .collect()
 }

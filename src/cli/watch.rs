@@ -11,14 +11,14 @@ use std::time::Duration;
 
 use anyhow::Result;
 use checkup::detector::Detector;
-use checkup::report;
-use checkup::score::{RunScore, top_mean};
+use checkup::score::RunScore;
 use checkup::watch::source::{FollowFile, ReaderSource, Source};
 use checkup::watch::{self, Event, Outcome, Snapshot, WatchOptions};
 use serde::Serialize;
 
 use super::common;
 use super::history_args::HistoryArgs;
+use super::score::{ChannelOut, top_channels_out};
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -51,15 +51,6 @@ pub struct Args {
 }
 
 #[derive(Serialize)]
-struct ChannelOut {
-    channel: String,
-    subsystem: String,
-    s_f: f64,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    z_f: Option<f64>,
-}
-
-#[derive(Serialize)]
 struct Line<'a> {
     event: &'a str,
     step: usize,
@@ -89,18 +80,7 @@ struct Final<'a> {
 }
 
 fn channels(det: &Detector, score: Option<&RunScore>, n: usize) -> Vec<ChannelOut> {
-    let Some(s) = score else { return Vec::new() };
-    let key: &[f64] = s.evidence.as_deref().unwrap_or(&s.s_f);
-    let (_, order) = top_mean(key, n);
-    order
-        .iter()
-        .map(|&c| ChannelOut {
-            channel: det.channels()[c].clone(),
-            subsystem: report::build::channel_info(det, &det.channels()[c]).0,
-            s_f: s.s_f[c],
-            z_f: s.evidence.as_ref().map(|z| z[c]),
-        })
-        .collect()
+    score.map(|s| top_channels_out(det, s, n)).unwrap_or_default()
 }
 
 fn line<'a>(det: &Detector, event: &'a str, s: &Snapshot, top: usize) -> Line<'a> {
