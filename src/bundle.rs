@@ -50,7 +50,7 @@ pub const FORMAT_VERSION: u32 = 1;
 /// The largest bundle checkup reads or writes (2 GiB): far above any model within the
 /// configuration limits that checkup trains in practice (the default model is well under 1 MiB),
 /// and a bound on what a hostile or mistaken `--model` can make it read into memory.
-pub const MAX_BUNDLE_BYTES: u64 = 2 << 30;
+pub const MAX_BUNDLE_BYTES: u64 = crate::model::MAX_WEIGHTS_BYTES;
 
 /// Where a model came from.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -132,8 +132,7 @@ pub struct Member<'a> {
     pub calibration: Option<&'a crate::calibration::ReferenceScores>,
 }
 
-/// The most members a bundle may hold.
-pub const MAX_MEMBERS: usize = 16;
+pub use crate::model::MAX_MEMBERS;
 
 /// A whole model bundle in memory.
 #[derive(Debug)]

@@ -164,7 +164,7 @@ impl ChannelTable {
         if !path.exists() {
             return Ok(None);
         }
-        let text = crate::fsutil::read_regular(&path, crate::dataset::MAX_MANIFEST_BYTES)
+        let text = crate::fsutil::read_regular(&path, crate::fsutil::MAX_TABLE_BYTES)
             .map_err(|source| ChannelInfoError::Io { path: path.clone(), source })?;
         ChannelTable::parse(&text, &path, columns).map(Some)
     }

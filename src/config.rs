@@ -431,7 +431,7 @@ settings! {
         /// run score is the mean of theirs (checkup's own; the paper trains one). 3 had the best
         /// mean validation AUROC for its cost (README, "Detection quality"); each adds a model's
         /// training and scoring time.
-        ensemble: usize = 3; check within(1, crate::bundle::MAX_MEMBERS); tune "ensemble",
+        ensemble: usize = 3; check within(1, crate::model::MAX_MEMBERS); tune "ensemble",
     }
 
     /// `[train]`: optimisation and early stopping (paper section 5).

@@ -234,7 +234,7 @@ fn inside_path(p: &str) -> Option<PathBuf> {
 }
 
 /// The largest manifest read (64 MiB: about a million runs).
-pub const MAX_MANIFEST_BYTES: u64 = 64 << 20;
+pub const MAX_MANIFEST_BYTES: u64 = crate::fsutil::MAX_TABLE_BYTES;
 
 /// What [`Dataset::load`] checks every run against.
 #[derive(Debug, Clone, Default)]

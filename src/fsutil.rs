@@ -53,6 +53,9 @@ fn not_regular(m: &fs::Metadata) -> io::Error {
 /// Opens `path` for reading if it is a regular file (symbolic links followed). A FIFO, device,
 /// socket or folder is an [`io::ErrorKind::InvalidInput`] error saying which it is. The open
 /// itself does not block: it is non-blocking, and the file type is checked on the opened file.
+/// The largest text table read whole: a manifest or a `channels.csv` (64 MiB).
+pub const MAX_TABLE_BYTES: u64 = 64 << 20;
+
 pub fn open_regular(path: &Path) -> io::Result<File> {
     use std::os::unix::fs::OpenOptionsExt;
     // Checked before opening too, so a FIFO is not even opened (opening one wakes a writer).

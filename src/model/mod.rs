@@ -64,6 +64,10 @@ pub const MAX_HIDDEN: usize = 4096;
 pub const MAX_LATENT: usize = 16;
 /// The deepest GRU stack a model accepts.
 pub const MAX_LAYERS: usize = 8;
+/// The most models one bundle may hold (`model.ensemble`).
+pub const MAX_MEMBERS: usize = 16;
+/// The largest safetensors weights file read ([`crate::bundle::MAX_BUNDLE_BYTES`] is the same).
+pub const MAX_WEIGHTS_BYTES: u64 = 2 << 30;
 
 impl GruVaeConfig {
     /// The shape rule of a model, the one place it is written: `1..=MAX_*` for every size. Checked
@@ -294,7 +298,7 @@ impl GruVae {
 
     /// Reads weights from a `.safetensors` file.
     pub fn load_safetensors(config: GruVaeConfig, path: &Path) -> Result<GruVae, ModelError> {
-        let bytes = crate::fsutil::read_regular(path, crate::bundle::MAX_BUNDLE_BYTES)
+        let bytes = crate::fsutil::read_regular(path, MAX_WEIGHTS_BYTES)
             .map_err(|source| ModelError::Io { path: path.display().to_string(), source })?;
         GruVae::from_safetensors(config, &bytes, &path.display().to_string())
     }

@@ -263,3 +263,55 @@ impl TrainingCurve {
         TrainingCurve { epochs, best_epoch }
     }
 }
+
+// --- the fleet history page (`checkup history --report`) ---
+
+/// One run of a robot on the history chart.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct HistoryPoint {
+    /// Start of the run, Unix seconds (UTC).
+    pub started_unix: f64,
+    pub score: f64,
+    /// Verdict at the threshold of the model it was scored with (`None`: no threshold).
+    pub anomalous: Option<bool>,
+    /// The robot was flagged rising on the history up to and including this run.
+    pub flagged: bool,
+}
+
+/// A channel whose rise drives a robot's trend.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Driver {
+    pub channel: String,
+    pub subsystem: String,
+    /// Theil–Sen slope of its evidence per day.
+    pub slope_per_day: f64,
+    /// One-sided Mann–Kendall p-value.
+    pub p_rising: f64,
+}
+
+/// One robot's section of the page.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RobotHistory {
+    pub robot: String,
+    /// `anomalous`, `rising`, `stable` or `too few runs`.
+    pub status: String,
+    /// Oldest first.
+    pub points: Vec<HistoryPoint>,
+    /// The threshold of the newest run's model.
+    pub threshold: Option<f64>,
+    /// The trend line over the recent runs: `(start_unix, score)` to `(end_unix, score)`.
+    pub trend_line: Option<((f64, f64), (f64, f64))>,
+    /// A sentence on the trend (slope, p-value, window).
+    pub trend_text: String,
+    pub drivers: Vec<Driver>,
+}
+
+/// Everything on the history page.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct HistoryReport {
+    /// The history file, as named to the command.
+    pub source: String,
+    /// How "rising" is decided, in words.
+    pub method: String,
+    pub robots: Vec<RobotHistory>,
+}

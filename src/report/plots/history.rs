@@ -3,7 +3,7 @@
 use plotters::prelude::*;
 
 use super::super::ReportError;
-use super::super::history::RobotHistory;
+use super::super::types::RobotHistory;
 use super::{
     ANOMALOUS, Axis, BEST, HOLDOUT, Mark, Mesh, NORMAL, OTHER, REFERENCE, UNLABELLED, WIDE, chart, draw_lines, hline,
     render,
