@@ -371,8 +371,7 @@ impl BundleHeader {
         for (i, r) in calibrations.enumerate() {
             let Some(r) = r else { continue };
             let which = if i == 0 { "calibration".to_string() } else { format!("members[{}].calibration", i - 1) };
-            let cells = r.runs.len().checked_mul(f);
-            if r.centre.len() != f || cells != Some(r.s_f.len()) || r.runs.is_empty() || !r.is_consistent(f) {
+            if r.runs.is_empty() || !r.is_consistent(f) {
                 return Err(format!(
                     "{which} has {} centres, {} scores and {} low-side scores of {} runs; the model has {f} channels",
                     r.centre.len(),

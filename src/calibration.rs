@@ -85,11 +85,11 @@ impl ReferenceScores {
 
     /// Whether every length agrees with `f` channels (a bundle's calibration is outside input).
     pub fn is_consistent(&self, f: usize) -> bool {
-        let r = self.runs.len();
+        let cells = self.runs.len().checked_mul(f);
         self.centre.len() == f
-            && self.s_f.len() == r * f
+            && cells == Some(self.s_f.len())
             && (self.s_low.is_empty() && self.low_centre.is_empty()
-                || self.s_low.len() == r * f && self.low_centre.len() == f)
+                || cells == Some(self.s_low.len()) && self.low_centre.len() == f)
     }
 
     /// Channels of the reference.

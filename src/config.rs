@@ -617,6 +617,13 @@ impl Config {
 
     /// Sets the key a search-space parameter names (its alias, e.g. `window`, or `section.key`)
     /// to a typed value. Not checked: [`Config::check`] the result.
+    /// The value of the key a name maps to (an alias such as `window`, or `section.key`) as TOML;
+    /// `None` for an unset optional key. [`Config::set_param`] takes it back.
+    pub fn param_value(&self, name: &str) -> Result<Option<Value>, ConfigError> {
+        let spec = param_key(name)?;
+        Ok(self.value_of(spec.section, spec.key))
+    }
+
     pub fn set_param(&mut self, name: &str, value: Value) -> Result<&'static KeySpec, ConfigError> {
         let spec = param_key(name)?;
         let origin = format!("search space parameter `{name}`");

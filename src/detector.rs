@@ -299,20 +299,12 @@ impl Detector {
         Ok(RunAnalysis { first: out.first, score, recon: out.recon, e_rec: out.e_rec, mu: out.mu })
     }
 
-    /// The expected errors `e_exp` `[n, F]` of ensemble member `member`'s `n` scored steps with
+    /// The expected errors `e_exp` `[n, F]` of ensemble member `m`'s `n` scored steps with
     /// latent means `mu` `[n, L]`, as [`Detector::analyze_raw`] computes them (`None` when
     /// `score.expected_error = "none"`). Each step's value depends on its own latent only, so
     /// steps may be passed in any batches: the incremental scorer of [`crate::watch`] does.
-    pub fn expected_error_of(&self, member: usize, mu: &[f32]) -> Result<Option<Vec<f32>>, DetectorError> {
-        let m = self.member(member)?;
-        Ok(self.expected_error(&m, mu)?)
-    }
-
-    /// The ensemble member `member` (0-based, [`crate::bundle::Bundle::members`]).
-    pub fn member(&self, member: usize) -> Result<Member<'_>, DetectorError> {
-        let members = self.bundle.members();
-        let n = members.len();
-        members.into_iter().nth(member).ok_or_else(|| DetectorError::Invalid(format!("no member {member} of {n}")))
+    pub fn expected_error_of(&self, m: &Member<'_>, mu: &[f32]) -> Result<Option<Vec<f32>>, DetectorError> {
+        Ok(self.expected_error(m, mu)?)
     }
 
     fn expected_error(&self, m: &Member<'_>, mu: &[f32]) -> Result<Option<Vec<f32>>, crate::knn::KnnError> {

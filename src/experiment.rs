@@ -44,11 +44,8 @@ pub fn use_paper_score(base: &mut Config, fixed: &BTreeSet<String>) -> Vec<&'sta
         if fixed.contains(key) {
             continue;
         }
-        match key {
-            "score.expected_error" => base.score.expected_error = paper.score.expected_error,
-            "score.calibration" => base.score.calibration = paper.score.calibration,
-            _ => base.model.ensemble = paper.model.ensemble,
-        }
+        let value = paper.param_value(key).expect("a declared key").expect("the preset sets it");
+        base.set_param(key, value).expect("a value of the key's own type");
         set.push(key);
     }
     set

@@ -136,7 +136,7 @@ impl<'d> IncrementalScore<'d> {
             return Ok(());
         }
         let base = self.first + next;
-        for (index, (m, work)) in self.det.bundle.members().iter().zip(&mut self.members).enumerate() {
+        for (m, work) in self.det.bundle.members().iter().zip(&mut self.members) {
             let out = match &mut work.state {
                 Some(s) => s.advance(m.model, &self.x[from * f..]),
                 None => {
@@ -161,7 +161,7 @@ impl<'d> IncrementalScore<'d> {
                     work.e_rec.push(d * d);
                 }
             }
-            if let Some(e) = self.det.expected_error_of(index, &out.mu)? {
+            if let Some(e) = self.det.expected_error_of(m, &out.mu)? {
                 work.e_exp.get_or_insert_with(Vec::new).extend_from_slice(&e);
             }
         }
