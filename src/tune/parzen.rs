@@ -272,6 +272,162 @@ impl CategoricalParzen {
     }
 }
 
+/// One parameter's kernels in a [`JointParzen`]: kernel `k` of every parameter belongs to
+/// observation `k`, the last to the prior.
+#[derive(Debug, Clone)]
+pub(crate) enum DimKernels {
+    /// Truncated normals on the transformed axis (see [`NumericParzen`] for `discrete`).
+    Numeric { low: f64, high: f64, discrete: bool, mus: Vec<f64>, sigmas: Vec<f64>, log_norms: Vec<f64> },
+    /// `probs[k][c]`: probability of choice `c` under kernel `k` (each row sums to 1).
+    Categorical { probs: Vec<Vec<f64>> },
+}
+
+impl DimKernels {
+    /// Kernels of a numeric parameter from observations `obs` `[n]` on the transformed axis,
+    /// with Optuna 5's multivariate bandwidths: each kernel as wide as the larger gap to its
+    /// sorted neighbours among the *observations* (the bounds as outer neighbours; the prior
+    /// takes no part), the outermost ones their inner gap only (unless `consider_endpoints`),
+    /// clipped to `[range / min(100, n + 2), range]`. The prior kernel sits at the middle with
+    /// the whole range as its width. Requires `low < high`.
+    pub fn numeric(obs: &[f64], low: f64, high: f64, discrete: bool, s: ParzenSettings) -> Self {
+        let n = obs.len();
+        let range = high - low;
+        let mut order: Vec<usize> = (0..n).collect();
+        order.sort_by(|&a, &b| obs[a].total_cmp(&obs[b]).then(a.cmp(&b)));
+        // 0 = low, 1..=n the sorted observations, n + 1 = high.
+        let point = |i: usize| -> f64 {
+            if i == 0 {
+                low
+            } else if i == n + 1 {
+                high
+            } else {
+                obs[order[i - 1]]
+            }
+        };
+        let mut sorted: Vec<f64> = (1..=n).map(|i| (point(i) - point(i - 1)).max(point(i + 1) - point(i))).collect();
+        if !s.consider_endpoints && n >= 2 {
+            sorted[0] = point(2) - point(1);
+            sorted[n - 1] = point(n) - point(n - 1);
+        }
+        let (min_sigma, max_sigma) =
+            if s.consider_magic_clip { (range / (n as f64 + 2.0).min(100.0), range) } else { (1e-12, range) };
+        let mut sigmas = vec![0.0; n];
+        for (rank, &idx) in order.iter().enumerate() {
+            sigmas[idx] = sorted[rank].clamp(min_sigma, max_sigma);
+        }
+        let mut mus: Vec<f64> = obs.iter().map(|&m| m.clamp(low, high)).collect();
+        mus.push(0.5 * (low + high));
+        sigmas.push(range);
+        let log_norms =
+            mus.iter().zip(&sigmas).map(|(&m, &sg)| log_diff_ndtr((low - m) / sg, (high - m) / sg)).collect();
+        DimKernels::Numeric { low, high, discrete, mus, sigmas, log_norms }
+    }
+
+    /// Kernels of a categorical parameter from choice indices `obs` `[n]` (each `< n_choices`):
+    /// kernel k puts `1 + prior_weight / (n + 1)` on its choice and `prior_weight / (n + 1)` on
+    /// every choice, normalised; the prior kernel is uniform.
+    pub fn categorical(obs: &[usize], n_choices: usize, s: ParzenSettings) -> Self {
+        let smooth = s.prior_weight / (obs.len() as f64 + 1.0);
+        let total = 1.0 + smooth * n_choices as f64;
+        let mut probs: Vec<Vec<f64>> = obs
+            .iter()
+            .map(|&o| (0..n_choices).map(|c| if c == o { (1.0 + smooth) / total } else { smooth / total }).collect())
+            .collect();
+        probs.push(vec![1.0 / n_choices as f64; n_choices]);
+        DimKernels::Categorical { probs }
+    }
+
+    fn n_kernels(&self) -> usize {
+        match self {
+            DimKernels::Numeric { mus, .. } => mus.len(),
+            DimKernels::Categorical { probs } => probs.len(),
+        }
+    }
+
+    /// ln density (continuous), ln mass (discrete) or ln probability (categorical; `x` the
+    /// choice index) of kernel `k` at `x`.
+    fn log_pdf(&self, k: usize, x: f64) -> f64 {
+        match self {
+            DimKernels::Numeric { low, high, discrete, mus, sigmas, log_norms } => {
+                let (mu, sg) = (mus[k], sigmas[k]);
+                let lp = if *discrete {
+                    log_diff_ndtr(((x - 0.5).max(*low) - mu) / sg, ((x + 0.5).min(*high) - mu) / sg)
+                } else {
+                    let z = (x - mu) / sg;
+                    -0.5 * z * z - sg.ln() - LN_SQRT_2PI
+                };
+                lp - log_norms[k]
+            }
+            DimKernels::Categorical { probs } => {
+                let row = &probs[k];
+                if x >= 0.0 && (x as usize) < row.len() { row[x as usize].ln() } else { f64::NEG_INFINITY }
+            }
+        }
+    }
+
+    /// A draw from kernel `k`: a point of the transformed axis (the caller rounds discrete
+    /// ones) or a choice index.
+    fn sample<R: Rng + ?Sized>(&self, k: usize, rng: &mut R) -> f64 {
+        match self {
+            DimKernels::Numeric { low, high, mus, sigmas, .. } => {
+                let (mu, sigma) = (mus[k], sigmas[k]);
+                // As in NumericParzen::sample: at least a third of the mass is inside.
+                for _ in 0..200 {
+                    let z: f64 = StandardNormal.sample(rng);
+                    let x = mu + sigma * z;
+                    if (*low..=*high).contains(&x) {
+                        return x;
+                    }
+                }
+                mu
+            }
+            DimKernels::Categorical { probs } => weighted_index(&probs[k], rng) as f64,
+        }
+    }
+}
+
+/// A joint Parzen estimator over several parameters (Optuna's multivariate TPE): a mixture
+/// whose kernel `k` is the *product* of observation k's kernels in every parameter, plus a
+/// prior kernel. Unlike one estimator per parameter it keeps which values were observed
+/// together, so l(x)/g(x) can follow a valley that runs diagonally through the space.
+#[derive(Debug, Clone)]
+pub(crate) struct JointParzen {
+    /// Normalised mixture weights `[K]` (observations then prior).
+    weights: Vec<f64>,
+    log_weights: Vec<f64>,
+    /// One entry per parameter, each with `K` kernels.
+    dims: Vec<DimKernels>,
+}
+
+impl JointParzen {
+    /// `obs_weights` `[n]` weigh the observations (older trials may weigh less); every entry
+    /// of `dims` holds their `n` kernels plus the prior's.
+    pub fn new(obs_weights: &[f64], dims: Vec<DimKernels>, s: ParzenSettings) -> Self {
+        debug_assert!(dims.iter().all(|d| d.n_kernels() == obs_weights.len() + 1));
+        let mut weights: Vec<f64> = obs_weights.to_vec();
+        weights.push(if obs_weights.is_empty() { 1.0 } else { s.prior_weight });
+        let total: f64 = weights.iter().sum();
+        for w in &mut weights {
+            *w /= total;
+        }
+        let log_weights = weights.iter().map(|w| w.ln()).collect();
+        Self { weights, log_weights, dims }
+    }
+
+    /// A joint draw: one kernel by weight, then each parameter from that kernel. `[D]`
+    pub fn sample<R: Rng + ?Sized>(&self, rng: &mut R) -> Vec<f64> {
+        let k = weighted_index(&self.weights, rng);
+        self.dims.iter().map(|d| d.sample(k, rng)).collect()
+    }
+
+    /// ln joint density of the point `x` `[D]`.
+    pub fn log_pdf(&self, x: &[f64]) -> f64 {
+        let terms = (0..self.weights.len())
+            .map(|k| self.log_weights[k] + self.dims.iter().zip(x).map(|(d, &v)| d.log_pdf(k, v)).sum::<f64>());
+        log_sum_exp(terms)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -1,14 +1,22 @@
-//! The tree-structured Parzen estimator (TPE) sampler, as Optuna's `TPESampler` with its
-//! defaults (univariate).
+//! The tree-structured Parzen estimator (TPE) sampler, as Optuna 5's `TPESampler` with its
+//! defaults: multivariate, with the constant liar.
 //!
 //! TPE splits the finished trials into a small *good* set (the best `gamma(n)`) and the rest,
 //! fits a Parzen density to each, l(x) on the good and g(x) on the rest, and proposes the point
 //! that maximises l(x)/g(x) among `n_ei_candidates` draws from l(x): that ratio is monotone in
-//! the expected improvement of Bergstra et al. (2011). Every parameter is modelled and chosen
-//! on its own (univariate), which is Optuna's default and works well for a handful of weakly
-//! coupled hyper-parameters like checkup's.
+//! the expected improvement of Bergstra et al. (2011).
 //!
-//! How trial states enter the history:
+//! Two ways to build l and g ([`TpeSettings::multivariate`]):
+//! * **multivariate** (the default, as in Optuna 5): one joint estimator over all parameters,
+//!   whose kernels are products over the parameters of one observation's kernels
+//!   ([`super::parzen::JointParzen`]); candidates are drawn and judged as whole points, so the
+//!   sampler can follow a valley that couples parameters (a learning rate that must fall as the
+//!   KL weight rises). Bandwidths follow Optuna 5's rule (neighbour gaps among the
+//!   observations, the prior not among them).
+//! * **univariate** (Optuna's old default): every parameter is modelled and chosen on its own,
+//!   with the bandwidth rule of Optuna before version 3.x (the prior among the neighbours).
+//!
+//! How trial states enter the history (Optuna 5):
 //! * COMPLETE trials with a finite value are ranked; the best `gamma(n)` form the good set,
 //!   the others the bad set.
 //! * PRUNED trials always go to the bad set: they were stopped because they looked worse than
@@ -17,21 +25,23 @@
 //!   here the good set is simply smaller then.)
 //! * FAILED trials are ignored: a crash (out of memory, a NaN loss, a killed process) says
 //!   nothing reliable about the objective, and failed trials are re-run.
-//! * RUNNING trials are ignored, unless `constant_liar` is set: then they join the bad set, so
-//!   that parallel workers do not all propose the same point (Optuna's constant liar).
+//! * RUNNING trials of other workers join the bad set when `constant_liar` is set (the
+//!   default): a point being evaluated elsewhere is treated as if it had turned out badly, so
+//!   that parallel workers do not all propose the same point. Without it they are ignored.
 //!
-//! `n` (for `gamma(n)` and the start-up phase) counts the COMPLETE and PRUNED trials (plus
-//! RUNNING ones under `constant_liar`).
+//! `n` (for `gamma(n)` and the start-up phase) counts the COMPLETE and PRUNED trials only;
+//! RUNNING trials never count (Optuna's rule since its pull request 4073).
 //!
 //! Determinism: the parameters of trial `number` are a pure function of (`seed`, `number`,
-//! the history), since each parameter draws from its own ChaCha stream keyed by seed, parameter
-//! name and trial number, and the history is put in trial-number order before use.
+//! the history), since every draw comes from a ChaCha stream keyed by seed, parameter name (or
+//! the joint draw's own key) and trial number, and the history is put in trial-number order
+//! before use.
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use super::parzen::{CategoricalParzen, NumericParzen, ParzenSettings};
+use super::parzen::{CategoricalParzen, DimKernels, JointParzen, NumericParzen, ParzenSettings};
 use super::space::{Distribution, ParamValue, Params, SearchSpace, SpaceError};
 use super::trial::{Direction, Trial, TrialState};
 
@@ -44,7 +54,7 @@ pub enum TpeError {
     Space(#[from] SpaceError),
 }
 
-/// Sampler settings; the defaults are Optuna's `TPESampler()` defaults.
+/// Sampler settings; the defaults are Optuna 5's `TPESampler()` defaults.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct TpeSettings {
@@ -60,8 +70,10 @@ pub struct TpeSettings {
     pub consider_magic_clip: bool,
     /// Let the outermost kernels' bandwidth include the gap to the bound (false).
     pub consider_endpoints: bool,
-    /// Treat RUNNING trials as bad observations, for parallel workers (false).
+    /// Treat other workers' RUNNING trials as bad observations (true).
     pub constant_liar: bool,
+    /// One joint estimator over all parameters instead of one per parameter (true).
+    pub multivariate: bool,
 }
 
 impl Default for TpeSettings {
@@ -73,7 +85,8 @@ impl Default for TpeSettings {
             prior_weight: 1.0,
             consider_magic_clip: true,
             consider_endpoints: false,
-            constant_liar: false,
+            constant_liar: true,
+            multivariate: true,
         }
     }
 }
@@ -87,6 +100,11 @@ impl TpeSettings {
     /// A pure random search (the start-up phase never ends): the baseline TPE must beat.
     pub fn random(seed: u64) -> Self {
         Self { seed, n_startup_trials: usize::MAX, ..Self::default() }
+    }
+
+    /// Optuna's old default: one estimator per parameter, no constant liar.
+    pub fn univariate(seed: u64) -> Self {
+        Self { seed, multivariate: false, constant_liar: false, ..Self::default() }
     }
 
     fn validate(&self) -> Result<(), TpeError> {
@@ -180,8 +198,9 @@ impl TpeSampler {
             })
             .collect();
         considered.sort_by_key(|t| t.number);
+        let n_finished = considered.iter().filter(|t| t.state != TrialState::Running).count();
 
-        if considered.len() < self.settings.n_startup_trials {
+        if n_finished < self.settings.n_startup_trials {
             return Ok(space
                 .iter()
                 .map(|(name, d)| (name.to_owned(), sample_random(d, &mut self.rng(name, number))))
@@ -195,7 +214,7 @@ impl TpeSampler {
                 .cmp_best_first(a.value.unwrap_or(f64::NAN), b.value.unwrap_or(f64::NAN))
                 .then(a.number.cmp(&b.number))
         });
-        let n_below = gamma(considered.len()).min(complete.len());
+        let n_below = gamma(n_finished).min(complete.len());
         let mut below: Vec<&Trial> = complete[..n_below].to_vec();
         below.sort_by_key(|t| t.number);
         let above: Vec<&Trial> =
@@ -206,6 +225,9 @@ impl TpeSampler {
             consider_magic_clip: self.settings.consider_magic_clip,
             consider_endpoints: self.settings.consider_endpoints,
         };
+        if self.settings.multivariate {
+            return Ok(self.sample_joint(space, &below, &above, number, ps));
+        }
         let mut out = Params::new();
         for (name, d) in space.iter() {
             let mut rng = self.rng(name, number);
@@ -215,7 +237,76 @@ impl TpeSampler {
         }
         Ok(out)
     }
+
+    /// The multivariate proposal: l and g as joint estimators over every parameter with more
+    /// than one value, candidates drawn from l as whole points, the best joint l/g kept.
+    fn sample_joint(
+        &self,
+        space: &SearchSpace,
+        below: &[&Trial],
+        above: &[&Trial],
+        number: u64,
+        ps: ParzenSettings,
+    ) -> Params {
+        let free: Vec<(&str, &Distribution)> = space.iter().filter(|(_, d)| single_value(d).is_none()).collect();
+        let axes: Vec<Option<Axis>> = free.iter().map(|(_, d)| Axis::of(d)).collect();
+        let build = |set: &[&Trial]| -> JointParzen {
+            let dims = free
+                .iter()
+                .zip(&axes)
+                .map(|((name, d), axis)| match (d, axis) {
+                    (Distribution::Categorical { choices }, _) => {
+                        let idx: Vec<usize> = set
+                            .iter()
+                            .map(|t| choices.iter().position(|c| c == &t.params[*name]).unwrap_or(0))
+                            .collect();
+                        DimKernels::categorical(&idx, choices.len(), ps)
+                    }
+                    (_, Some(a)) => {
+                        let obs: Vec<f64> = set.iter().map(|t| a.axis_of(&t.params[*name])).collect();
+                        DimKernels::numeric(&obs, a.low, a.high, a.discrete, ps)
+                    }
+                    (_, None) => unreachable!("numeric distributions have an axis"),
+                })
+                .collect();
+            JointParzen::new(&observation_weights(set.len()), dims, ps)
+        };
+        let (l, g) = (build(below), build(above));
+        let mut rng = self.rng(JOINT_STREAM, number);
+        let best = best_of(self.settings.n_ei_candidates, &mut rng, |r| {
+            let raw = l.sample(r);
+            let mut values = Vec::with_capacity(free.len());
+            let mut y = Vec::with_capacity(free.len());
+            for (((_, d), axis), &x) in free.iter().zip(&axes).zip(&raw) {
+                match (d, axis) {
+                    (Distribution::Categorical { choices }, _) => {
+                        values.push(choices[x as usize].clone());
+                        y.push(x);
+                    }
+                    (_, Some(a)) => {
+                        // Judge the value actually proposed (ints rounded), as the univariate path.
+                        let v = a.value_at(x, d);
+                        y.push(a.axis_of(&v));
+                        values.push(v);
+                    }
+                    (_, None) => unreachable!("numeric distributions have an axis"),
+                }
+            }
+            let score = l.log_pdf(&y) - g.log_pdf(&y);
+            (values, score)
+        });
+        let mut out: Params =
+            space.iter().filter_map(|(name, d)| single_value(d).map(|v| (name.to_owned(), v))).collect();
+        for ((name, _), v) in free.iter().zip(best) {
+            out.insert((*name).to_owned(), v);
+        }
+        out
+    }
 }
+
+/// Key of the joint draw's random stream (a parameter would need a name starting with a NUL
+/// character to share it, and then only its random stream would be shared).
+const JOINT_STREAM: &str = "\u{0}tpe-joint";
 
 /// How a numeric distribution maps onto the estimator's axis.
 struct Axis {
@@ -543,6 +634,194 @@ pub(crate) mod tests {
         }
     }
 
+    // ---- the comparison with Optuna (tools/sampler_compare.py runs Optuna on the same
+    // functions, spaces and budget) ---------------------------------------------------------
+
+    /// Branin, minimised: optimum 0.397887.
+    fn branin(p: &Params) -> f64 {
+        -neg_branin(p)
+    }
+
+    const HARTMANN_A: [[f64; 6]; 4] = [
+        [10.0, 3.0, 17.0, 3.5, 1.7, 8.0],
+        [0.05, 10.0, 17.0, 0.1, 8.0, 14.0],
+        [3.0, 3.5, 1.7, 10.0, 17.0, 8.0],
+        [17.0, 8.0, 0.05, 10.0, 0.1, 14.0],
+    ];
+    const HARTMANN_P: [[f64; 6]; 4] = [
+        [1312.0, 1696.0, 5569.0, 124.0, 8283.0, 5886.0],
+        [2329.0, 4135.0, 8307.0, 3736.0, 1004.0, 9991.0],
+        [2348.0, 1451.0, 3522.0, 2883.0, 3047.0, 6650.0],
+        [4047.0, 8828.0, 8732.0, 5743.0, 1091.0, 381.0],
+    ];
+    const HARTMANN_ALPHA: [f64; 4] = [1.0, 1.2, 3.0, 3.2];
+
+    /// Hartmann-6 on [0, 1]^6, minimised: optimum -3.32237.
+    fn hartmann6(p: &Params) -> f64 {
+        let x: Vec<f64> = (0..6).map(|i| p.get_f64(&format!("x{i}")).unwrap()).collect();
+        -(0..4)
+            .map(|i| {
+                let e: f64 = (0..6).map(|j| HARTMANN_A[i][j] * (x[j] - 1e-4 * HARTMANN_P[i][j]).powi(2)).sum();
+                HARTMANN_ALPHA[i] * (-e).exp()
+            })
+            .sum::<f64>()
+    }
+
+    fn hartmann_space() -> SearchSpace {
+        (0..6).fold(SearchSpace::new(), |s, i| s.float(&format!("x{i}"), 0.0, 1.0, false).unwrap())
+    }
+
+    /// checkup's tuning space ([`SearchSpace::paper`]) with a smooth objective whose narrow
+    /// valley couples the KL weight and the learning rate (100 times steeper across than
+    /// along); optimum 0 at window 50, hidden 384, kl 0.4, lr 1e-4.
+    fn paper_objective(p: &Params) -> f64 {
+        let window = match p.get_i64("window").unwrap() {
+            20 => 4e-3,
+            50 => 0.0,
+            _ => 2e-3,
+        };
+        let hidden = match p.get_i64("hidden").unwrap() {
+            128 => 6e-3,
+            256 => 2e-3,
+            384 => 0.0,
+            _ => 1e-3,
+        };
+        let u = p.get_f64("lr").unwrap().log10() + 4.0;
+        let v = p.get_f64("kl_weight").unwrap() - 0.4;
+        window + hidden + 5e-2 * (u - 1.5 * v).powi(2) + 5e-4 * (u + v).powi(2)
+    }
+
+    /// Mean best value (minimised) over `seeds` seeds of `trials` trials.
+    fn mean_best(
+        space: &SearchSpace,
+        f: fn(&Params) -> f64,
+        make: fn(u64) -> TpeSettings,
+        seeds: u64,
+        trials: u64,
+    ) -> f64 {
+        (0..seeds)
+            .map(|seed| best(&run(space, make(seed), Direction::Minimize, trials, f), Direction::Minimize))
+            .sum::<f64>()
+            / seeds as f64
+    }
+
+    /// Optuna 5.1's mean best over 100 seeds x 50 trials on the three objectives
+    /// (`python3 tools/sampler_compare.py --seeds 100`): default (multivariate, constant liar)
+    /// and univariate. (Over 20 seeds the spread between seed sets is as large as the gaps
+    /// between samplers: Optuna's first 20 seeds give 0.536 on Branin, its 100 give 0.632.)
+    const OPTUNA_DEFAULT: [f64; 3] = [0.63197, -2.81824, 0.000664588];
+    const OPTUNA_UNIVARIATE: [f64; 3] = [0.800592, -2.45831, 0.000596481];
+
+    type Objective = fn(&Params) -> f64;
+
+    fn comparison_cases() -> [(&'static str, SearchSpace, Objective); 3] {
+        [
+            ("branin", branin_space(), branin),
+            ("hartmann6", hartmann_space(), hartmann6),
+            ("paper_space", SearchSpace::paper(), paper_objective),
+        ]
+    }
+
+    /// checkup's default sampler against Optuna's on the same objectives and budget: at least
+    /// as good on every one (mean best over 100 seeds, seeded, so the figures are exact and a
+    /// change to the sampler that costs quality fails here). The univariate variant and random
+    /// search are printed beside it (`cargo test --lib sampler_matches -- --nocapture`).
+    #[test]
+    fn sampler_matches_or_beats_optuna_default_on_three_objectives() {
+        let mut failures = Vec::new();
+        for (i, (name, space, f)) in comparison_cases().into_iter().enumerate() {
+            let ours = mean_best(&space, f, TpeSettings::with_seed, 100, 50);
+            let uni = mean_best(&space, f, TpeSettings::univariate, 100, 50);
+            let rnd = mean_best(&space, f, TpeSettings::random, 100, 50);
+            println!(
+                "{name:12} checkup default {ours:.6} | checkup univariate {uni:.6} | random {rnd:.6} | \
+                 Optuna 5.1 default {:.6} | Optuna 5.1 univariate {:.6}",
+                OPTUNA_DEFAULT[i], OPTUNA_UNIVARIATE[i]
+            );
+            if ours > OPTUNA_DEFAULT[i] || ours >= rnd {
+                failures
+                    .push(format!("{name}: checkup {ours} vs Optuna default {} and random {rnd}", OPTUNA_DEFAULT[i]));
+            }
+        }
+        assert!(failures.is_empty(), "{failures:?}");
+    }
+
+    /// Settings scan behind the default (run with `--ignored --nocapture`).
+    #[test]
+    #[ignore = "statistics over many seeds; run by hand"]
+    fn sampler_settings_scan() {
+        for seeds in [20u64, 100] {
+            for (name, space, f) in comparison_cases() {
+                let mut line = format!("{name:12} {seeds:3} seeds:");
+                for cand in [24usize, 48, 96, 192] {
+                    let mk = |s: u64| TpeSettings { n_ei_candidates: cand, ..TpeSettings::with_seed(s) };
+                    let v = (0..seeds)
+                        .map(|seed| best(&run(&space, mk(seed), Direction::Minimize, 50, f), Direction::Minimize))
+                        .sum::<f64>()
+                        / seeds as f64;
+                    line += &format!(" cand {cand} {v:.6} |");
+                }
+                let uni = mean_best(&space, f, TpeSettings::univariate, seeds, 50);
+                let rnd = mean_best(&space, f, TpeSettings::random, seeds, 50);
+                println!("{line} univariate {uni:.6} | random {rnd:.6}");
+            }
+        }
+    }
+
+    #[test]
+    fn joint_estimator_keeps_which_values_were_seen_together() {
+        // Observations on the diagonal of [0, 1]^2: the joint density is high on the diagonal
+        // and low off it, while per-parameter densities cannot tell (0.2, 0.2) from (0.2, 0.8).
+        let space = square_unit_space();
+        let obs: Vec<f64> = (0..10).map(|i| 0.05 + 0.1 * i as f64).collect();
+        let s = ParzenSettings { prior_weight: 1.0, consider_magic_clip: true, consider_endpoints: false };
+        let dims = vec![DimKernels::numeric(&obs, 0.0, 1.0, false, s), DimKernels::numeric(&obs, 0.0, 1.0, false, s)];
+        let j = JointParzen::new(&[1.0; 10], dims, s);
+        assert!(j.log_pdf(&[0.25, 0.25]) > j.log_pdf(&[0.25, 0.85]) + 1.0);
+        // It is a density: it integrates to one over the square (midpoint rule).
+        let n = 200;
+        let integral: f64 = (0..n * n)
+            .map(|k| {
+                let (a, b) = ((k / n) as f64 + 0.5, (k % n) as f64 + 0.5);
+                j.log_pdf(&[a / n as f64, b / n as f64]).exp()
+            })
+            .sum::<f64>()
+            / (n * n) as f64;
+        assert!((integral - 1.0).abs() < 1e-3, "{integral}");
+        // Its samples stay inside and follow the diagonal.
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let pts: Vec<Vec<f64>> = (0..2000).map(|_| j.sample(&mut rng)).collect();
+        assert!(pts.iter().all(|p| p.iter().all(|x| (0.0..=1.0).contains(x))));
+        let near = pts.iter().filter(|p| (p[0] - p[1]).abs() < 0.25).count();
+        assert!(near > 1400, "{near}/2000 near the diagonal");
+        let _ = space;
+    }
+
+    fn square_unit_space() -> SearchSpace {
+        SearchSpace::new().float("x1", 0.0, 1.0, false).unwrap().float("x2", 0.0, 1.0, false).unwrap()
+    }
+
+    #[test]
+    fn constant_liar_steers_away_from_a_point_another_worker_is_trying() {
+        let space = branin_space();
+        for settings in [TpeSettings::with_seed(2), TpeSettings { multivariate: false, ..TpeSettings::with_seed(2) }] {
+            let h = run(&space, settings.clone(), Direction::Minimize, 20, branin);
+            let s = TpeSampler::new(settings.clone()).unwrap();
+            let p = s.sample(&space, &h, 21, Direction::Minimize).unwrap();
+            // Another worker is evaluating exactly that point (trial 20, still RUNNING).
+            let mut busy = h.clone();
+            busy.push(finished(20, p.clone(), TrialState::Running, None));
+            let q = s.sample(&space, &busy, 21, Direction::Minimize).unwrap();
+            assert_ne!(p, q, "the liar changed nothing ({settings:?})");
+            // Without the liar the running trial is ignored.
+            let honest = TpeSampler::new(TpeSettings { constant_liar: false, ..settings.clone() }).unwrap();
+            assert_eq!(
+                honest.sample(&space, &busy, 21, Direction::Minimize).unwrap(),
+                honest.sample(&space, &h, 21, Direction::Minimize).unwrap()
+            );
+        }
+    }
+
     #[test]
     fn same_seed_same_sequence_other_seed_differs() {
         let space = SearchSpace::paper();
@@ -568,12 +847,13 @@ pub(crate) mod tests {
     fn sample_depends_on_history_not_on_its_order_or_failed_trials() {
         let space = branin_space();
         let h = run(&space, TpeSettings::with_seed(1), Direction::Maximize, 15, neg_branin);
-        let s = TpeSampler::new(TpeSettings::with_seed(1)).unwrap();
+        let s = TpeSampler::new(TpeSettings { constant_liar: false, ..TpeSettings::with_seed(1) }).unwrap();
         let p = s.sample(&space, &h, 15, Direction::Maximize).unwrap();
         let mut shuffled = h.clone();
         shuffled.reverse();
         assert_eq!(s.sample(&space, &shuffled, 15, Direction::Maximize).unwrap(), p);
-        // A failed trial (even with a value) and a running one change nothing.
+        // A failed trial (even with a value) and, without the constant liar, a running one
+        // change nothing.
         let mut with_failed = h.clone();
         with_failed.push(finished(16, h[0].params.clone(), TrialState::Failed, Some(99.0)));
         with_failed.push(finished(17, h[1].params.clone(), TrialState::Running, None));
