@@ -2,7 +2,7 @@
 //! backward) and reductions. Everything the model computes goes through these few functions, so
 //! another backend (CUDA, say) only has to provide them.
 //!
-//! * GEMMs come from the `gemm` crate (AVX-512 kernels enabled through its `x86-v4` feature, with
+//! * GEMMs come from the `gemm-f32` crate (the f32 kernels of `gemm`; AVX-512 kernels enabled through its `x86-v4` feature, with
 //!   runtime CPU dispatch, so one binary runs on any x86-64 and on aarch64).
 //! * The gate kernels are written once as plain loops over rows and compiled three times, for
 //!   AVX-512, AVX2+FMA and baseline, with the best chosen at run time (`is_x86_feature_detected`).
@@ -22,10 +22,10 @@ pub enum Par {
 }
 
 impl Par {
-    fn to_gemm(self) -> gemm::Parallelism {
+    fn to_gemm(self) -> gemm_common::Parallelism {
         match self {
-            Par::Seq | Par::Threads(0) | Par::Threads(1) => gemm::Parallelism::None,
-            Par::Threads(n) => gemm::Parallelism::Rayon(n),
+            Par::Seq | Par::Threads(0) | Par::Threads(1) => gemm_common::Parallelism::None,
+            Par::Threads(n) => gemm_common::Parallelism::Rayon(n),
         }
     }
 }
@@ -88,30 +88,58 @@ pub fn gemm(dst: &mut [f32], ld: usize, a: Mat, b: Mat, accumulate: bool, par: P
         }
         return;
     }
+    // gemm-f32's kernels prefer a column-major destination, so a row-major product
+    // C = A·B (row stride ld > 1) is computed as Cᵀ = Bᵀ·Aᵀ: swap the operands and each view's
+    // strides, as the `gemm` facade crate does before it dispatches to these kernels.
+    let gemm_f32 = gemm_f32::gemm::f32::get_gemm_fn();
     // SAFETY: all three views were bounds-checked above; dst does not alias a or b (it is a
-    // distinct &mut borrow).
+    // distinct &mut borrow); every stride is non-negative.
     unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            dst.as_mut_ptr(),
-            1,
-            ld as isize,
-            accumulate,
-            a.data.as_ptr(),
-            a.cs as isize,
-            a.rs as isize,
-            b.data.as_ptr(),
-            b.cs as isize,
-            b.rs as isize,
-            1.0,
-            1.0,
-            false,
-            false,
-            false,
-            par.to_gemm(),
-        );
+        if ld > 1 {
+            gemm_f32(
+                n,
+                m,
+                k,
+                dst.as_mut_ptr(),
+                ld as isize,
+                1,
+                accumulate,
+                b.data.as_ptr(),
+                b.rs as isize,
+                b.cs as isize,
+                a.data.as_ptr(),
+                a.rs as isize,
+                a.cs as isize,
+                1.0,
+                1.0,
+                false,
+                false,
+                false,
+                par.to_gemm(),
+            );
+        } else {
+            gemm_f32(
+                m,
+                n,
+                k,
+                dst.as_mut_ptr(),
+                1,
+                ld as isize,
+                accumulate,
+                a.data.as_ptr(),
+                a.cs as isize,
+                a.rs as isize,
+                b.data.as_ptr(),
+                b.cs as isize,
+                b.rs as isize,
+                1.0,
+                1.0,
+                false,
+                false,
+                false,
+                par.to_gemm(),
+            );
+        }
     }
 }
 
