@@ -449,7 +449,61 @@ def variants():
     V["comb union none+nov10 ref=knn+ho"] = lambda c: top_mean(
         np.concatenate([calib_seq(c, "none", "knn+ho"), calib_stats(c), calib_seq(c, "nov10", "knn+ho")], axis=1), 3
     )
+    # The sequence model's score and the whole-run statistics as two calibrated pieces of
+    # evidence: the stats-kNN distance (leave-one-out for the reference runs, so that their own
+    # distance is not zero) and the default's score, each as a robust z against the knn +
+    # hold-out runs, summed or maxed; and one kNN over the joint run features (the baseline's
+    # statistics and each channel's log-ratio to its reference median, in units of its MAD).
+    def hybrid_parts(c):
+        key = "hybrid"
+        if key not in c._cache:
+            allm = c.is_knn | c.is_train
+            ho = c.refmask("knn+ho")
+            ref_vals = np.concatenate([c.runs[i].values for i in np.nonzero(allm)[0]])
+            mean, sd = ref_vals.mean(0), ref_vals.std(0)
+            sd = np.where(sd > 1e-9, sd, 1.0)
+            bf = np.array(
+                [np.concatenate([z.mean(0), z.std(0), z.min(0), z.max(0)]) for z in ((r.values - mean) / sd for r in c.runs)]
+            )
+            lsf = np.log(np.maximum(c.sf("none"), 1e-12))
+            sz = lsf - np.median(lsf[ho], 0)
+            c._cache[key] = (allm, ho, bf, sz, knn_loo(bf, allm), top_mean(np.abs(sz), 3))
+        return c._cache[key]
+
+    def rz(x, m):
+        med = np.median(x[m])
+        return (x - med) / (1.4826 * np.median(np.abs(x[m] - med)) + 1e-12)
+
+    def hybrid(c, how):
+        allm, ho, bf, sz, base, seq = hybrid_parts(c)
+        zb, zs = rz(np.log(np.maximum(base, 1e-12)), ho), rz(np.log(np.maximum(seq, 1e-12)), ho)
+        return zb + zs if how == "sum" else np.maximum(zb, zs)
+
+    def jointknn(c, w, ref):
+        allm, ho, bf, sz, _, _ = hybrid_parts(c)
+        mad = 1.4826 * np.median(np.abs(sz[ho]), 0)
+        mad = np.maximum(mad, 0.05 * np.median(mad) + 1e-12)
+        return knn_loo(np.concatenate([bf, w * sz / mad], 1), allm if ref == "all" else ho)
+
+    V["hybrid sum z (logratio2 + statsknn)"] = lambda c: hybrid(c, "sum")
+    V["hybrid max z (logratio2 + statsknn)"] = lambda c: hybrid(c, "max")
+    for w in [0.5, 1.0, 2.0]:
+        for ref in ["all", "knn+ho"]:
+            V[f"jointknn w{w:g} ref={ref}"] = lambda c, w=w, ref=ref: jointknn(c, w, ref)
     return V
+
+
+def knn_loo(x, refm, k=5):
+    """Mean distance to the k nearest reference rows, a reference row's own excluded."""
+    r = x[refm]
+    ridx = np.nonzero(refm)[0]
+    out = np.zeros(len(x))
+    for i in range(len(x)):
+        d = np.sqrt(((r - x[i]) ** 2).sum(1))
+        d = np.sort(d[ridx != i])
+        out[i] = d[: min(k, len(d))].mean()
+    return out
+
 
 
 FAMILIES = [
