@@ -179,10 +179,65 @@ fn unsupported_extension_and_missing_file() {
     assert_fails(&p, &ReadOptions::default(), &[], &["cannot read"]);
 }
 
+/// A one-row-group Parquet file with `time` (required DOUBLE, 0, 0.01, 0.02) and a column `a`
+/// of the given kind, written with the `parquet` crate's column API.
+enum ColumnA {
+    NullableF64(Vec<Option<f64>>),
+    Text(Vec<&'static str>),
+    F64(Vec<f64>),
+}
+
+fn write_pq(dir: &std::path::Path, name: &str, a: ColumnA) -> std::path::PathBuf {
+    use parquet::basic::{LogicalType, Repetition, Type as Physical};
+    use parquet::data_type::{ByteArray, ByteArrayType, DoubleType};
+    use parquet::file::properties::WriterProperties;
+    use parquet::file::writer::SerializedFileWriter;
+    use parquet::schema::types::Type;
+    use std::sync::Arc;
+    let time = Type::primitive_type_builder("time", Physical::DOUBLE).with_repetition(Repetition::REQUIRED);
+    let col_a = match &a {
+        ColumnA::NullableF64(_) => {
+            Type::primitive_type_builder("a", Physical::DOUBLE).with_repetition(Repetition::OPTIONAL)
+        }
+        ColumnA::Text(_) => Type::primitive_type_builder("a", Physical::BYTE_ARRAY)
+            .with_repetition(Repetition::REQUIRED)
+            .with_logical_type(Some(LogicalType::String)),
+        ColumnA::F64(_) => Type::primitive_type_builder("a", Physical::DOUBLE).with_repetition(Repetition::REQUIRED),
+    };
+    let schema = Type::group_type_builder("run")
+        .with_fields(vec![Arc::new(time.build().unwrap()), Arc::new(col_a.build().unwrap())])
+        .build()
+        .unwrap();
+    let p = dir.join(name);
+    let f = std::fs::File::create(&p).unwrap();
+    let mut w = SerializedFileWriter::new(f, Arc::new(schema), Arc::new(WriterProperties::builder().build())).unwrap();
+    let mut rg = w.next_row_group().unwrap();
+    let mut col = rg.next_column().unwrap().unwrap();
+    col.typed::<DoubleType>().write_batch(&[0.0, 0.01, 0.02], None, None).unwrap();
+    col.close().unwrap();
+    let mut col = rg.next_column().unwrap().unwrap();
+    match a {
+        ColumnA::NullableF64(v) => {
+            let defs: Vec<i16> = v.iter().map(|x| i16::from(x.is_some())).collect();
+            let vals: Vec<f64> = v.into_iter().flatten().collect();
+            col.typed::<DoubleType>().write_batch(&vals, Some(&defs), None).unwrap();
+        }
+        ColumnA::Text(v) => {
+            let vals: Vec<ByteArray> = v.into_iter().map(ByteArray::from).collect();
+            col.typed::<ByteArrayType>().write_batch(&vals, None, None).unwrap();
+        }
+        ColumnA::F64(v) => {
+            col.typed::<DoubleType>().write_batch(&v, None, None).unwrap();
+        }
+    }
+    col.close().unwrap();
+    rg.close().unwrap();
+    w.close().unwrap();
+    p
+}
+
 #[test]
 fn parquet_truncated_null_and_wrong_type() {
-    use arrow_array::{ArrayRef, Float64Array, RecordBatch, StringArray};
-    use std::sync::Arc;
     let d = tempfile::tempdir().unwrap();
     let good = read_run(&write(d.path(), "g.csv", &csv(50, 100.0)), &ReadOptions::default()).unwrap();
     let pq = d.path().join("g.parquet");
@@ -195,26 +250,15 @@ fn parquet_truncated_null_and_wrong_type() {
     std::fs::write(&empty, b"").unwrap();
     assert_fails(&empty, &ReadOptions::default(), &[], &["the file is empty"]);
 
-    let write_batch = |name: &str, cols: Vec<(&str, ArrayRef)>| {
-        let batch = RecordBatch::try_from_iter(cols).unwrap();
-        let p = d.path().join(name);
-        let f = std::fs::File::create(&p).unwrap();
-        let mut w = parquet::arrow::ArrowWriter::try_new(f, batch.schema(), None).unwrap();
-        w.write(&batch).unwrap();
-        w.close().unwrap();
-        p
-    };
-    let t: ArrayRef = Arc::new(Float64Array::from(vec![0.0, 0.01, 0.02]));
-    let null = write_batch(
-        "null.parquet",
-        vec![("time", t.clone()), ("a", Arc::new(Float64Array::from(vec![Some(1.0), None, Some(2.0)])))],
-    );
+    let null = write_pq(d.path(), "null.parquet", ColumnA::NullableF64(vec![Some(1.0), None, Some(2.0)]));
     assert_fails(&null, &ReadOptions::default(), &[], &["row 1", "column `a`", "null"]);
-    let text =
-        write_batch("text.parquet", vec![("time", t.clone()), ("a", Arc::new(StringArray::from(vec!["x", "y", "z"])))]);
-    assert_fails(&text, &ReadOptions::default(), &[], &["column `a`", "Utf8"]);
-    let nan =
-        write_batch("nan.parquet", vec![("time", t), ("a", Arc::new(Float64Array::from(vec![1.0, f64::NAN, 2.0])))]);
+    // A nullable column without nulls (what pandas writes) reads.
+    let nullable = write_pq(d.path(), "nullable.parquet", ColumnA::NullableF64(vec![Some(1.0), Some(1.5), Some(2.0)]));
+    let r = read_run(&nullable, &ReadOptions::default()).unwrap();
+    assert_eq!(r.column(0), vec![1.0, 1.5, 2.0]);
+    let text = write_pq(d.path(), "text.parquet", ColumnA::Text(vec!["x", "y", "z"]));
+    assert_fails(&text, &ReadOptions::default(), &[], &["column `a`", "BYTE_ARRAY (String)"]);
+    let nan = write_pq(d.path(), "nan.parquet", ColumnA::F64(vec![1.0, f64::NAN, 2.0]));
     assert_fails(&nan, &ReadOptions::default(), &[], &["row 1", "column `a`", "not finite"]);
 }
 
@@ -312,4 +356,22 @@ fn manifest_errors_name_line_and_column() {
     let d = tempfile::tempdir().unwrap();
     let msg = Dataset::load(d.path(), &LoadOptions::default()).unwrap_err().to_string();
     assert!(msg.contains("not a dataset folder"), "{msg}");
+}
+
+/// Files written by an independent writer (pyarrow, `tools/parquet_fixtures.py`): snappy with
+/// dictionary encoding, nullable columns and row groups of 7 rows; zstd with data page v2. Both
+/// read to exactly the values of their CSV twin, for float32, int64, uint16, int8 and uint32
+/// (above 2^31) columns.
+#[test]
+fn parquet_written_by_pyarrow_reads_as_its_csv_twin() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures");
+    let want = read_run(&dir.join("pyarrow_run.csv"), &ReadOptions::default()).unwrap();
+    assert_eq!(want.channels, ["a", "b", "c", "d", "e"]);
+    assert_eq!(want.len(), 20);
+    for name in ["pyarrow_run.parquet", "pyarrow_run_zstd_v2.parquet"] {
+        let got = read_run(&dir.join(name), &ReadOptions::default()).unwrap();
+        assert_eq!(got.channels, want.channels, "{name}");
+        assert_eq!(got.time, want.time, "{name}");
+        assert_eq!(got.values, want.values, "{name}");
+    }
 }

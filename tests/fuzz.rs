@@ -438,15 +438,32 @@ fn check_bundle(bytes: &[u8]) {
 
 /// Found by the Parquet target (seed 1): one byte of the footer made a column chunk's offset
 /// negative, and the `parquet` crate asserted on it while reading. Now an error naming the file.
+/// Which byte does it depends on the writer's layout, so every footer byte is tried with a few
+/// values that set a varint's high bits: at least one edit must hit a chunk offset, and every
+/// edit must give a result, never a panic.
 #[test]
 fn a_negative_column_chunk_offset_is_an_error() {
-    let mut bytes = parquet_bytes().to_vec();
-    apply(&mut bytes, &ByteEdit::Set(4655191561413394484, 155));
+    let bytes = parquet_bytes().to_vec();
+    let n = bytes.len();
+    let footer_len = u32::from_le_bytes(bytes[n - 8..n - 4].try_into().unwrap()) as usize;
     let d = tempfile::tempdir().unwrap();
     let p = d.path().join("r.parquet");
-    std::fs::write(&p, &bytes).unwrap();
-    let e = read_run(&p, &ReadOptions::default()).unwrap_err().to_string();
-    assert!(e.contains("r.parquet: not a readable Parquet file") && e.contains("outside the file"), "{e}");
+    let mut outside = 0;
+    for pos in n - 8 - footer_len..n - 8 {
+        for v in [0x9b_u8, 0xff, 0x81] {
+            let mut b = bytes.clone();
+            b[pos] = v;
+            std::fs::write(&p, &b).unwrap();
+            if let Err(e) = read_run(&p, &ReadOptions::default()) {
+                let e = e.to_string();
+                if e.contains("outside the file") {
+                    assert!(e.contains("r.parquet: not a readable Parquet file"), "{e}");
+                    outside += 1;
+                }
+            }
+        }
+    }
+    assert!(outside > 0, "no footer edit made a column chunk's range leave the file");
 }
 
 proptest! {
