@@ -136,6 +136,7 @@ fn run_reports(out: &std::path::Path, rng: &mut ChaCha8Rng) -> Result<(), Box<dy
         top,
         traces,
         scoring: ScoreSettings { expected_error: ExpectedErrorSource::Knn, ..ScoreSettings::default() },
+        trajectory: None,
     };
     println!("{}", write_run_report(&out.join("run_anomalous"), &r)?.display());
 
@@ -170,6 +171,7 @@ fn run_reports(out: &std::path::Path, rng: &mut ChaCha8Rng) -> Result<(), Box<dy
         top,
         traces: vec![constant, single, no_ratio],
         scoring: ScoreSettings::default(),
+        trajectory: None,
     };
     println!("{}", write_run_report(&out.join("run_normal"), &r)?.display());
     Ok(())

@@ -27,6 +27,10 @@ pub struct ScoredRun {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub severity: Option<f64>,
     pub score: f64,
+    /// The run's manifest columns other than `path`, `split` and `label` (e.g. `instance`,
+    /// `weather`, `group`), so that an evaluation can be broken down by any of them.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub columns: BTreeMap<String, String>,
 }
 
 impl ScoredRun {
@@ -39,8 +43,32 @@ impl ScoredRun {
             group: e.meta("defect").or_else(|| e.meta("group")).map(str::to_string),
             severity: e.meta("severity").and_then(|v| v.parse::<f64>().ok()).filter(|v| v.is_finite()),
             score,
+            columns: e.meta.clone(),
         }
     }
+
+    /// The run's value in manifest column `column`: `split` and `label` from the run itself
+    /// (`anomalous`, `normal`, `unknown`), any other from [`ScoredRun::columns`]; `None` when the
+    /// column is absent or the cell empty.
+    pub fn column(&self, column: &str) -> Option<&str> {
+        match column {
+            "split" => Some(self.split.as_str()),
+            "label" => Some(match self.anomalous {
+                Some(true) => "anomalous",
+                Some(false) => "normal",
+                None => "unknown",
+            }),
+            _ => self.columns.get(column).map(String::as_str).filter(|v| !v.is_empty()),
+        }
+    }
+}
+
+/// The group name of runs without a value in the column an evaluation is broken down by.
+pub const NO_VALUE: &str = "(none)";
+
+/// Whether `column` names something [`ScoredRun::column`] can read for runs of manifest `m`.
+pub fn has_column(m: &crate::dataset::Manifest, column: &str) -> bool {
+    matches!(column, "split" | "label") || m.extra_columns.iter().any(|c| c == column)
 }
 
 /// The labelled runs' scores and labels (`true` = anomalous).
@@ -77,11 +105,26 @@ pub struct GroupStats {
 
 /// Per-group counts (group = the manifest's `defect` column, else `group`) at `threshold`.
 pub fn group_stats(runs: &[ScoredRun], threshold: f64) -> BTreeMap<String, GroupStats> {
+    stats_by_key(runs, |r| r.group.as_deref(), threshold)
+}
+
+/// Per-value counts of manifest column `column` (see [`ScoredRun::column`]) at `threshold`;
+/// labelled runs without a value are counted under [`NO_VALUE`].
+pub fn group_stats_by(runs: &[ScoredRun], column: &str, threshold: f64) -> BTreeMap<String, GroupStats> {
+    stats_by_key(runs, |r| Some(r.column(column).unwrap_or(NO_VALUE)), threshold)
+}
+
+/// Counts of the labelled runs per key (runs whose key is `None` are left out).
+fn stats_by_key<'a>(
+    runs: &'a [ScoredRun],
+    key: impl Fn(&'a ScoredRun) -> Option<&'a str>,
+    threshold: f64,
+) -> BTreeMap<String, GroupStats> {
     let mut m = BTreeMap::new();
     for r in runs {
-        let Some(g) = &r.group else { continue };
+        let Some(g) = key(r) else { continue };
         let Some(a) = r.anomalous else { continue };
-        let e = m.entry(g.clone()).or_insert(GroupStats {
+        let e = m.entry(g.to_string()).or_insert(GroupStats {
             n: 0,
             anomalous: 0,
             detected: 0,
@@ -128,6 +171,33 @@ pub fn split_metrics(runs: &[ScoredRun], split: Split, threshold: f64) -> Option
     (!s.is_empty()).then(|| BinaryMetrics::compute(&s, &l, threshold))
 }
 
+/// The metrics of the labelled runs per value of manifest column `column` (runs without a
+/// value under [`NO_VALUE`]): e.g. per robot instance, to see where a model does not generalise.
+pub fn metrics_by(runs: &[ScoredRun], column: &str, threshold: f64) -> BTreeMap<String, BinaryMetrics> {
+    let mut by: BTreeMap<&str, (Vec<f64>, Vec<bool>)> = BTreeMap::new();
+    for r in runs {
+        if let Some(a) = r.anomalous {
+            let e = by.entry(r.column(column).unwrap_or(NO_VALUE)).or_default();
+            e.0.push(r.score);
+            e.1.push(a);
+        }
+    }
+    by.into_iter().map(|(k, (s, l))| (k.to_string(), BinaryMetrics::compute(&s, &l, threshold))).collect()
+}
+
+/// The manifest column of the robot instance a run was recorded on: with it, an evaluation
+/// carries per-instance metrics ([`Evaluation::instances`]).
+pub const INSTANCE_COLUMN: &str = "instance";
+
+/// An evaluation broken down by one manifest column (`checkup evaluate --group-by COLUMN`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Breakdown {
+    /// The manifest column, e.g. `group`, `weather`, `instance`.
+    pub column: String,
+    /// Per split, per value of the column: detection and false-alarm counts.
+    pub groups: BTreeMap<String, BTreeMap<String, GroupStats>>,
+}
+
 /// What `checkup evaluate` reports; splits absent from the data set are absent here.
 #[derive(Debug, Clone, Serialize)]
 pub struct Evaluation {
@@ -137,6 +207,14 @@ pub struct Evaluation {
     pub test: Option<BinaryMetrics>,
     /// Per split, per group (the manifest's `defect` column, else `group`).
     pub groups: BTreeMap<String, BTreeMap<String, GroupStats>>,
+    /// The breakdown by a chosen manifest column ([`Evaluation::with_breakdown`]); absent
+    /// unless asked for.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub breakdown: Option<Breakdown>,
+    /// Per split, per robot instance (the manifest's [`INSTANCE_COLUMN`]): the metrics of that
+    /// instance's labelled runs at the same threshold. Empty when no run has the column.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub instances: BTreeMap<String, BTreeMap<String, BinaryMetrics>>,
     /// The threshold used (`None`: the model has none; metrics then count every run as normal).
     pub threshold: Option<f64>,
     /// Every scored val/test run, in dataset order, so a user can see which runs were flagged.
@@ -146,20 +224,45 @@ pub struct Evaluation {
 /// Metrics of scored val/test runs at `threshold`.
 pub fn evaluate_scores(runs: Vec<ScoredRun>, threshold: Option<f64>) -> Evaluation {
     let thr = threshold.unwrap_or(f64::INFINITY);
-    let mut groups = BTreeMap::new();
-    for split in [Split::Val, Split::Test] {
-        let sub: Vec<ScoredRun> = runs.iter().filter(|r| r.split == split).cloned().collect();
-        let g = group_stats(&sub, thr);
-        if !g.is_empty() {
-            groups.insert(split.to_string(), g);
-        }
-    }
+    let groups = per_split(&runs, |sub| group_stats(sub, thr));
+    let with_instance = runs.iter().any(|r| r.columns.contains_key(INSTANCE_COLUMN));
+    let instances =
+        if with_instance { per_split(&runs, |sub| metrics_by(sub, INSTANCE_COLUMN, thr)) } else { BTreeMap::new() };
     Evaluation {
         val: split_metrics(&runs, Split::Val, thr),
         test: split_metrics(&runs, Split::Test, thr),
         groups,
+        breakdown: None,
+        instances,
         threshold,
         runs,
+    }
+}
+
+/// `f` of the val and of the test runs, by split name; splits where `f` gives nothing are left out.
+fn per_split<V>(
+    runs: &[ScoredRun],
+    f: impl Fn(&[ScoredRun]) -> BTreeMap<String, V>,
+) -> BTreeMap<String, BTreeMap<String, V>> {
+    let mut out = BTreeMap::new();
+    for split in [Split::Val, Split::Test] {
+        let sub: Vec<ScoredRun> = runs.iter().filter(|r| r.split == split).cloned().collect();
+        let m = f(&sub);
+        if !m.is_empty() {
+            out.insert(split.to_string(), m);
+        }
+    }
+    out
+}
+
+impl Evaluation {
+    /// This evaluation with its runs also counted per value of manifest column `column`
+    /// ([`Evaluation::breakdown`]), at the same threshold.
+    pub fn with_breakdown(mut self, column: &str) -> Self {
+        let thr = self.threshold.unwrap_or(f64::INFINITY);
+        let groups = per_split(&self.runs, |sub| group_stats_by(sub, column, thr));
+        self.breakdown = Some(Breakdown { column: column.to_string(), groups });
+        self
     }
 }
 
@@ -215,22 +318,47 @@ pub fn format_table(e: &Evaluation) -> String {
         }
     }
     for (split, groups) in &e.groups {
-        let with_severity = groups.values().any(|g| g.max_severity.is_some());
-        let _ = write!(s, "\n{split} by group: detected/anomalous, false positives/normal");
-        let _ = writeln!(s, "{}", if with_severity { ", detected at the highest severity" } else { "" });
-        for (g, st) in groups {
-            let normal = st.n - st.anomalous;
-            let det = if st.anomalous > 0 { format!("{}/{}", st.detected, st.anomalous) } else { "-".into() };
-            let fp = if normal > 0 { format!("{}/{}", st.false_positives, normal) } else { "-".into() };
-            let worst = match (st.max_severity, st.at_max_severity, st.detected_at_max_severity) {
-                (Some(sev), Some(n), Some(d)) => format!("{d}/{n} at {sev}"),
-                _ if with_severity => "-".into(),
-                _ => String::new(),
-            };
-            let _ = writeln!(s, "  {g:<28}{det:>8}{fp:>10}{worst:>16}");
+        group_table(&mut s, &format!("{split} by group"), groups);
+    }
+    if let Some(b) = &e.breakdown {
+        for (split, groups) in &b.groups {
+            group_table(&mut s, &format!("{split} by {}", b.column), groups);
+        }
+    }
+    for (split, by) in &e.instances {
+        let _ = writeln!(s, "\n{split} by {INSTANCE_COLUMN}: metrics of each robot's runs at the same threshold");
+        let _ = writeln!(
+            s,
+            "  {:<28}{:>8}{:>8}{:>8}{:>8}{:>6}{:>12}",
+            "instance", "AUROC", "F1", "TPR", "FPR", "n", "TP/FP/TN/FN"
+        );
+        for (inst, m) in by {
+            let au = m.auroc.map(|a| format!("{a:.3}")).unwrap_or_else(|| "-".into());
+            let c = &m.confusion;
+            let counts = format!("{}/{}/{}/{}", c.tp, c.fp, c.tn, c.fn_);
+            let _ = writeln!(s, "  {inst:<28}{au:>8}{:>8.3}{:>8.3}{:>8.3}{:>6}{counts:>12}", m.f1, m.tpr, m.fpr, m.n);
         }
     }
     s
+}
+
+/// One per-group table of [`format_table`]: detected/anomalous and false positives/normal per group.
+fn group_table(s: &mut String, title: &str, groups: &BTreeMap<String, GroupStats>) {
+    use std::fmt::Write;
+    let with_severity = groups.values().any(|g| g.max_severity.is_some());
+    let _ = write!(s, "\n{title}: detected/anomalous, false positives/normal");
+    let _ = writeln!(s, "{}", if with_severity { ", detected at the highest severity" } else { "" });
+    for (g, st) in groups {
+        let normal = st.n - st.anomalous;
+        let det = if st.anomalous > 0 { format!("{}/{}", st.detected, st.anomalous) } else { "-".into() };
+        let fp = if normal > 0 { format!("{}/{}", st.false_positives, normal) } else { "-".into() };
+        let worst = match (st.max_severity, st.at_max_severity, st.detected_at_max_severity) {
+            (Some(sev), Some(n), Some(d)) => format!("{d}/{n} at {sev}"),
+            _ if with_severity => "-".into(),
+            _ => String::new(),
+        };
+        let _ = writeln!(s, "  {g:<28}{det:>8}{fp:>10}{worst:>16}");
+    }
 }
 
 #[cfg(test)]
@@ -238,7 +366,15 @@ mod tests {
     use super::*;
 
     fn r(split: Split, a: Option<bool>, g: &str, s: f64) -> ScoredRun {
-        ScoredRun { name: format!("{g}{s}"), split, anomalous: a, group: Some(g.into()), severity: None, score: s }
+        ScoredRun {
+            name: format!("{g}{s}"),
+            split,
+            anomalous: a,
+            group: Some(g.into()),
+            severity: None,
+            score: s,
+            columns: BTreeMap::new(),
+        }
     }
 
     #[test]
@@ -308,5 +444,57 @@ mod tests {
         // Without severities the table keeps its old columns.
         let plain = format_table(&evaluate_scores(vec![r(Split::Test, Some(true), "x", 3.0)], Some(2.0)));
         assert!(!plain.contains("highest severity"), "{plain}");
+    }
+
+    /// A test run with manifest columns `instance`, `weather` and `group`.
+    fn rc(a: bool, instance: &str, weather: &str, score: f64) -> ScoredRun {
+        let columns: BTreeMap<String, String> = [("instance", instance), ("weather", weather), ("group", "g")]
+            .into_iter()
+            .map(|(k, v)| (k.to_string(), v.to_string()))
+            .collect();
+        ScoredRun { columns, ..r(Split::Test, Some(a), if a { "tire" } else { "none" }, score) }
+    }
+
+    #[test]
+    fn breakdown_by_any_column_and_per_instance_metrics() {
+        // Threshold 2: instance 1 has 2 normal (one false alarm) and 2 anomalous (one missed);
+        // instance 2 has 1 normal (quiet) and 1 anomalous (caught); one run has no weather.
+        let mut runs = vec![
+            rc(false, "1", "rain", 2.5),
+            rc(false, "1", "dry", 1.0),
+            rc(true, "1", "dry", 3.0),
+            rc(true, "1", "rain", 1.5),
+            rc(false, "2", "dry", 0.5),
+            rc(true, "2", "", 4.0),
+        ];
+        runs.push(ScoredRun { anomalous: None, ..rc(false, "2", "dry", 9.0) });
+        let e = evaluate_scores(runs, Some(2.0)).with_breakdown("weather");
+        let b = e.breakdown.as_ref().unwrap();
+        assert_eq!(b.column, "weather");
+        let w = &b.groups["test"];
+        assert_eq!(w.keys().collect::<Vec<_>>(), ["(none)", "dry", "rain"]);
+        let counts = |g: &GroupStats| (g.n, g.anomalous, g.detected, g.false_positives);
+        assert_eq!(counts(&w["dry"]), (3, 1, 1, 0), "the unlabelled dry run is not counted");
+        assert_eq!(counts(&w["rain"]), (2, 1, 0, 1));
+        assert_eq!(counts(&w[NO_VALUE]), (1, 1, 1, 0));
+        let i = &e.instances["test"];
+        let c1 = &i["1"].confusion;
+        assert_eq!((c1.tp, c1.fp, c1.tn, c1.fn_), (1, 1, 1, 1));
+        assert_eq!((i["1"].n, i["2"].n), (4, 2));
+        assert_eq!((i["2"].tpr, i["2"].fpr, i["2"].auroc), (1.0, 0.0, Some(1.0)));
+        // `label` and `split` are columns too.
+        let by_label = group_stats_by(&e.runs, "label", 2.0);
+        assert_eq!(by_label.keys().collect::<Vec<_>>(), ["anomalous", "normal"]);
+        assert_eq!((by_label["normal"].n, by_label["normal"].false_positives), (3, 1));
+        let json = serde_json::to_value(&e).unwrap();
+        assert_eq!(json["breakdown"]["groups"]["test"]["rain"]["false_positives"], 1);
+        assert_eq!(json["instances"]["test"]["1"]["fn"], 1);
+        assert_eq!(json["runs"][0]["columns"]["weather"], "rain");
+        let table = format_table(&e);
+        assert!(table.contains("test by weather") && table.contains("test by instance"), "{table}");
+        // Without an instance column there is no per-instance table, and no key in the JSON.
+        let plain = evaluate_scores(vec![r(Split::Test, Some(true), "x", 3.0)], Some(2.0));
+        assert!(plain.instances.is_empty() && serde_json::to_value(&plain).unwrap().get("instances").is_none());
+        assert!(!format_table(&plain).contains("by instance"));
     }
 }

@@ -47,6 +47,7 @@ fn run_report(anomalous: bool) -> RunReport {
         top: vec![0, 1, 3],
         traces: vec![trace("steering_angle", 500, 2.5), trace(HOSTILE, 500, 1.9), trace("brake_pressure", 500, 1.2)],
         scoring: scoring(ExpectedErrorSource::Knn),
+        trajectory: None,
     }
 }
 
@@ -299,6 +300,7 @@ fn degenerate_run_inputs_still_give_valid_reports() {
             top: vec![],
             traces: vec![],
             scoring: ScoreSettings::default(),
+            trajectory: None,
         },
         RunReport {
             s_sample: f64::INFINITY,

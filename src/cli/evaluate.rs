@@ -1,12 +1,12 @@
-//! `checkup evaluate --model MODEL --data DIR [--json] [--report DIR] [--knn | --no-knn] [--set score.key=value]...`
-//! `checkup evaluate --baseline stats-knn --data DIR [--json]`
+//! `checkup evaluate --model MODEL --data DIR [--json] [--report DIR] [--group-by COLUMN] [--knn | --no-knn] [--set score.key=value]...`
+//! `checkup evaluate --baseline stats-knn --data DIR [--json] [--group-by COLUMN]`
 
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::{Result, bail};
 use checkup::config::ExpectedError;
-use checkup::dataset::{Dataset, LoadOptions, Split};
+use checkup::dataset::{Dataset, LoadOptions, Manifest, Split};
 use checkup::detector::Detector;
 use checkup::evaluate::{self, Evaluation};
 use checkup::report;
@@ -31,7 +31,9 @@ pub struct Args {
     /// Dataset folder with val and/or test splits.
     #[arg(long)]
     pub data: PathBuf,
-    /// Print JSON: {"val": {...}, "test": {...}, "groups": {...}, "threshold": x, "runs": [{name, split, anomalous, group, severity, score}, ...]}.
+    /// Print JSON: {"val": {...}, "test": {...}, "groups": {...}, "breakdown": {"column": c, "groups": {...}},
+    /// "instances": {split: {instance: {...}}}, "threshold": x, "runs": [{name, split, anomalous, group, severity,
+    /// score, columns}, ...]}.
     #[arg(long)]
     pub json: bool,
     /// Score without the KNN (e_exp = 1): checkup's own variant. Same as --set score.expected_error=none.
@@ -48,9 +50,28 @@ pub struct Args {
     /// Write the score-distribution and ROC report (HTML) into this folder.
     #[arg(long)]
     pub report: Option<PathBuf>,
+    /// Break the evaluation down by this manifest column (e.g. group, weather, instance, defect,
+    /// label): detections and false alarms per value, in the report, the JSON ("breakdown") and
+    /// the table. Default: the manifest's `group` column where it has one (JSON and report only).
+    #[arg(long, value_name = "COLUMN")]
+    pub group_by: Option<String>,
 }
 
+/// The column `evaluate` breaks its results down by without `--group-by`.
+const DEFAULT_GROUP_BY: &str = "group";
+
 pub fn run(a: Args) -> Result<ExitCode> {
+    // The column is checked before any run is scored.
+    let manifest = Manifest::read(&a.data)?;
+    let column = match &a.group_by {
+        Some(c) if !evaluate::has_column(&manifest, c) => bail!(
+            "--group-by {c}: {} has no column `{c}` (its columns: split, label{})",
+            a.data.join(checkup::dataset::MANIFEST).display(),
+            manifest.extra_columns.iter().map(|c| format!(", {c}")).collect::<String>()
+        ),
+        Some(c) => Some(c.as_str()),
+        None => evaluate::has_column(&manifest, DEFAULT_GROUP_BY).then_some(DEFAULT_GROUP_BY),
+    };
     let (eval, label) = match (&a.model, a.baseline) {
         (_, Some(Baseline::StatsKnn)) => {
             if a.no_knn || a.knn || !a.set.is_empty() {
@@ -66,24 +87,26 @@ pub fn run(a: Args) -> Result<ExitCode> {
         (Some(model), None) => (evaluate_model(model, &a)?, model.display().to_string()),
         (None, None) => bail!("give --model MODEL or --baseline stats-knn"),
     };
+    let eval = match column {
+        Some(c) => eval.with_breakdown(c),
+        None => eval,
+    };
     if let Some(dir) = &a.report {
         common::report_dir(dir)?;
         let split = if eval.test.is_some() { Split::Test } else { Split::Val };
-        let runs: Vec<_> = eval.runs.iter().filter(|r| r.split == split).cloned().collect();
-        let rep = report::EvalReport::from_runs(
-            format!("{label} on {}", a.data.display()),
-            split.to_string(),
-            report::build::scored_runs(&runs),
-            eval.threshold.unwrap_or(f64::NAN),
-        );
+        let t0 = std::time::Instant::now();
+        let rep = report::build::eval_report(format!("{label} on {}", a.data.display()), &eval, split);
         let p = report::write_eval_report(dir, &rep)?;
-        eprintln!("evaluation report: {}", p.display());
+        eprintln!("evaluation report: {} ({:.2} s)", p.display(), t0.elapsed().as_secs_f64());
     }
     if a.json {
         println!("{}", serde_json::to_string_pretty(&eval)?);
     } else {
         println!("{label} on {}\n", a.data.display());
-        print!("{}", evaluate::format_table(&eval));
+        // The default breakdown (one line per group of runs, a hundred on a paper-size test set)
+        // is for the report and the JSON; the table shows one the user asked for.
+        let shown = if a.group_by.is_some() { eval } else { Evaluation { breakdown: None, ..eval } };
+        print!("{}", evaluate::format_table(&shown));
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -1,4 +1,6 @@
 //! `checkup experiment --data DIR --out DIR [--trials N] [--max-epochs N] [--max-windows N]`
+//!
+//! After the results table it writes the figure pages ([`checkup::figures`]).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -16,7 +18,8 @@ use super::tune::SpaceArgs;
 pub struct Args {
     #[arg(long)]
     pub data: PathBuf,
-    /// Output folder: study.sqlite, models/, results.md, results.csv. Rerun to resume.
+    /// Output folder: study.sqlite, models/, results.md, results.csv, figures/ (the paper's Fig. 3
+    /// and 4 from the models). Rerun to resume.
     #[arg(long)]
     pub out: PathBuf,
     /// Trials per tuned configuration (paper: 50).
@@ -93,6 +96,14 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let t0 = Instant::now();
     let rows = experiment::run_protocol(&ds, &base, &a.out, &opts, &Progress::new(a.quiet))?;
     println!("{}", experiment::results_markdown(&rows, &a.data.display().to_string()));
+    let t1 = Instant::now();
+    let pages = checkup::figures::write_experiment_figures(&ds, &a.out, &rows)?;
+    for p in &pages {
+        println!("figure: {} ({})", p.path.display(), p.what);
+    }
+    if !pages.is_empty() {
+        eprintln!("figures written in {:.1} s", t1.elapsed().as_secs_f64());
+    }
     println!(
         "written: {} and {} ({})",
         a.out.join("results.md").display(),

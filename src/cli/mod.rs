@@ -7,12 +7,14 @@ use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
 
 mod bench;
 mod common;
+mod compare;
 mod demo;
 mod evaluate;
 mod experiment;
 mod history;
 mod history_args;
 mod inspect;
+mod motion_args;
 mod score;
 mod simulate;
 mod train;
@@ -53,6 +55,8 @@ enum Command {
     History(history::Args),
     /// Metrics of a model on a dataset's val and test splits.
     Evaluate(evaluate::Args),
+    /// One channel of one run reconstructed by several models, each model's s_f and verdict.
+    Compare(compare::Args),
     /// Hyper-parameter search (TPE) on validation AUROC, persisted in a study file.
     Tune(tune::Args),
     /// The paper's protocol: tune, train and compare the eight configurations.
@@ -120,6 +124,7 @@ pub fn main() -> ExitCode {
         Command::Watch(a) => watch::run(a),
         Command::History(a) => history::run(a),
         Command::Evaluate(a) => evaluate::run(a),
+        Command::Compare(a) => compare::run(a),
         Command::Demo(a) => demo::run(a),
         Command::Tune(a) => tune::run(a),
         Command::Experiment(a) => experiment::run(a),

@@ -35,6 +35,8 @@ pub struct Args {
     pub report: Option<PathBuf>,
     #[command(flatten)]
     pub history: super::history_args::HistoryArgs,
+    #[command(flatten)]
+    pub motion: super::motion_args::MotionArgs,
 }
 
 /// One top channel in `score --json` and `watch --json` lines.
@@ -131,7 +133,8 @@ fn score_one(
         Some(dir) => {
             let d = if a.runs.len() > 1 { dir.join(format!("{:02}_{}", i, run_stem(path))) } else { dir.clone() };
             common::report_dir(&d)?;
-            let rr = report::build::run_report(det, &a.model.display().to_string(), &run, &an);
+            let mut rr = report::build::run_report(det, &a.model.display().to_string(), &run, &an);
+            rr.trajectory = a.motion.plot(&run, det.is_anomalous(an.score.s_sample), &|p| Ok(det.read_run(p)?))?;
             Some(report::write_run_report(&d, &rr)?.display().to_string())
         }
         None => None,

@@ -2,11 +2,13 @@
 //! know their own plain types).
 
 use super::types::{
-    ChannelScore, ChannelTrace, EpochRecord, ExpectedErrorSource, RunReport, ScoreSettings, ScoredRun, TrainingCurve,
+    ChannelScore, ChannelTrace, EpochRecord, EvalReport, ExpectedErrorSource, InstanceRow, RunReport, ScoreSettings,
+    ScoredRun, TrainingCurve,
 };
 use crate::bundle::TrainingPhase;
 use crate::config::ExpectedError;
 use crate::data::Run;
+use crate::dataset::Split;
 use crate::detector::{Detector, RunAnalysis};
 
 /// Subsystem (`-` when unknown) and unit of a channel of `det`'s model, from the channel
@@ -75,6 +77,7 @@ pub fn run_report(det: &Detector, model_name: &str, run: &Run, a: &RunAnalysis) 
         top: a.score.top_channels.clone(),
         scoring: score_settings(det),
         traces,
+        trajectory: None,
     }
 }
 
@@ -83,6 +86,37 @@ pub fn scored_runs(runs: &[crate::evaluate::ScoredRun]) -> Vec<ScoredRun> {
     runs.iter()
         .map(|r| ScoredRun { name: r.name.clone(), group: r.group.clone(), anomalous: r.anomalous, score: r.score })
         .collect()
+}
+
+/// The evaluation report of one split of `eval`: its runs grouped by the breakdown's column
+/// when [`Evaluation::with_breakdown`] set one (else by their `defect`/`group` as scored), and
+/// the split's per-instance metrics.
+///
+/// [`Evaluation::with_breakdown`]: crate::evaluate::Evaluation::with_breakdown
+pub fn eval_report(title: impl Into<String>, eval: &crate::evaluate::Evaluation, split: Split) -> EvalReport {
+    let column = eval.breakdown.as_ref().map(|b| b.column.as_str());
+    let runs: Vec<ScoredRun> = eval
+        .runs
+        .iter()
+        .filter(|r| r.split == split)
+        .map(|r| ScoredRun {
+            name: r.name.clone(),
+            group: match column {
+                Some(c) => r.column(c).map(str::to_string),
+                None => r.group.clone(),
+            },
+            anomalous: r.anomalous,
+            score: r.score,
+        })
+        .collect();
+    let mut rep = EvalReport::from_runs(title, split.to_string(), runs, eval.threshold.unwrap_or(f64::NAN));
+    rep.group_by = column.map(str::to_string);
+    rep.instance_table = eval
+        .instances
+        .get(split.as_str())
+        .map(|m| m.iter().map(|(i, m)| InstanceRow { instance: i.clone(), metrics: m.clone() }).collect())
+        .unwrap_or_default();
+    rep
 }
 
 /// The training phases as one curve (epochs numbered on across phases); the best epoch is the

@@ -11,6 +11,7 @@
 
 mod axis;
 pub mod build;
+mod compare;
 mod history;
 mod html;
 mod losses;
@@ -23,14 +24,15 @@ use std::path::{Path, PathBuf};
 
 use crate::fsutil::write_bytes_atomic;
 
+pub use compare::{COMPARE_REPORT_FILE, CompareReport, ModelTrace, render_compare_report, write_compare_report};
 pub use history::{
     Driver, HISTORY_REPORT_FILE, HistoryPoint, HistoryReport, RobotHistory, render_history_report, write_history_report,
 };
 use html::{Cell, escape, figure, page, table};
 pub use losses::{LOSSES_HEADER, read_losses_csv, write_losses_csv};
 pub use types::{
-    ChannelScore, ChannelTrace, EpochRecord, EvalReport, ExpectedErrorSource, MetricRow, RunReport, ScoreSettings,
-    ScoredRun, TrainingCurve,
+    ChannelScore, ChannelTrace, EpochRecord, EvalReport, ExpectedErrorSource, GroupRow, InstanceRow, MetricRow, Motion,
+    NO_GROUP, RunReport, ScoreSettings, ScoredRun, TrainingCurve, TrajectoryPlot,
 };
 
 /// File name of the run report inside its folder.
@@ -149,7 +151,27 @@ pub fn render_run_report(r: &RunReport) -> Result<String, ReportError> {
             ),
         ));
     }
+    if let Some(t) = &r.trajectory {
+        b.push_str("<h2>Trajectory</h2>\n");
+        b.push_str(&trajectory_figure(t)?);
+    }
     Ok(page(&format!("checkup: run {} ({word})", r.run), &b))
+}
+
+/// The trajectory chart with its caption.
+fn trajectory_figure(t: &TrajectoryPlot) -> Result<String, ReportError> {
+    let refs = if t.references.is_empty() {
+        String::new()
+    } else {
+        format!(" {} normal reference run(s) in grey behind it.", t.references.len())
+    };
+    Ok(figure(
+        &plots::trajectory::trajectory_svg(t)?,
+        &format!(
+            "Position along the path ({}) and speed ({}) of the run over time.{refs}",
+            t.position_source, t.speed_source
+        ),
+    ))
 }
 
 /// The paragraph that says how the run's scores were computed, from the settings used.
@@ -223,14 +245,23 @@ pub fn render_eval_report(r: &EvalReport) -> Result<String, ReportError> {
         &format!("ROC of the labelled runs, AUROC = {auroc}; the dot is the operating point of the threshold."),
     ));
     b.push_str("</div>\n</div>\n<h2>Score distribution</h2>\n");
-    let mut cap = String::from(
-        "Anomaly score of every run, one row per group of runs recorded under similar conditions; \
-         a run is flagged anomalous when its score is above the dashed threshold.",
-    );
+    let mut cap = match r.group_by.as_deref() {
+        Some(c) => format!(
+            "Anomaly score of every run, one row per value of the manifest column `{}`; a run is \
+             flagged anomalous when its score is above the dashed threshold.",
+            escape(c)
+        ),
+        None => String::from(
+            "Anomaly score of every run, one row per group of runs recorded under similar conditions; \
+             a run is flagged anomalous when its score is above the dashed threshold.",
+        ),
+    };
     if non_finite > 0 {
         let _ = write!(cap, " {non_finite} run(s) with a non-finite score are not drawn.");
     }
     b.push_str(&figure(&plots::score_distribution_svg(r)?, &cap));
+    b.push_str(&group_section(r));
+    b.push_str(&instance_section(r));
     b.push_str("<h2>Runs</h2>\n<p class=\"note\">Highest score first; misclassified runs highlighted.</p>\n");
     let mut order: Vec<usize> = (0..r.runs.len()).collect();
     let key = |i: usize| {
@@ -263,6 +294,76 @@ pub fn render_eval_report(r: &EvalReport) -> Result<String, ReportError> {
         .collect();
     b.push_str(&table(&["run", "group", "label", "score", "predicted"], &rows));
     Ok(page(&r.title, &b))
+}
+
+/// The evaluation report's table of detections and false alarms per group (empty without
+/// labelled runs).
+fn group_section(r: &EvalReport) -> String {
+    let groups = r.group_rows();
+    if groups.is_empty() {
+        return String::new();
+    }
+    let by = r.group_by.as_deref().map(|c| format!(" by {}", escape(c))).unwrap_or_default();
+    let mut b = format!(
+        "<h2>Detections and false alarms{by}</h2>\n<p class=\"note\">Labelled runs of each group at \
+         τ = {}; groups with a missed defect or a false alarm highlighted.</p>\n",
+        num(r.threshold)
+    );
+    let frac = |k: usize, n: usize| if n == 0 { "-".to_string() } else { format!("{k} / {n}") };
+    let rows: Vec<(bool, Vec<Cell>)> = groups
+        .iter()
+        .map(|g| {
+            let normal = g.runs - g.anomalous;
+            (
+                g.detected < g.anomalous || g.false_alarms > 0,
+                vec![
+                    Cell::Text(g.name.clone()),
+                    Cell::Num(g.runs.to_string()),
+                    Cell::Num(frac(g.detected, g.anomalous)),
+                    Cell::Num(frac(g.false_alarms, normal)),
+                ],
+            )
+        })
+        .collect();
+    let head = r.group_by.as_deref().unwrap_or("group");
+    b.push_str(&table(&[head, "runs", "detected / anomalous", "false alarms / normal"], &rows));
+    b
+}
+
+/// The evaluation report's per-instance metrics table (empty without instances).
+fn instance_section(r: &EvalReport) -> String {
+    if r.instance_table.is_empty() {
+        return String::new();
+    }
+    let mut b = format!(
+        "<h2>Per robot instance</h2>\n<p class=\"note\">The metrics of each instance's labelled runs at \
+         the same threshold τ = {}: an instance whose false-positive rate stands out is one the model \
+         does not generalise to.</p>\n",
+        num(r.threshold)
+    );
+    let rate = |v: f64| format!("{v:.3}");
+    let rows: Vec<(bool, Vec<Cell>)> = r
+        .instance_table
+        .iter()
+        .map(|i| {
+            let m = &i.metrics;
+            let c = &m.confusion;
+            (
+                c.fp + c.fn_ > 0,
+                vec![
+                    Cell::Text(i.instance.clone()),
+                    Cell::Num(m.n.to_string()),
+                    Cell::Num(m.auroc.map_or_else(|| "n/a".into(), rate)),
+                    Cell::Num(rate(m.f1)),
+                    Cell::Num(rate(m.tpr)),
+                    Cell::Num(rate(m.fpr)),
+                    Cell::Num(format!("{} / {} / {} / {}", c.tp, c.fp, c.tn, c.fn_)),
+                ],
+            )
+        })
+        .collect();
+    b.push_str(&table(&["instance", "runs", "AUROC", "F1", "TPR", "FPR", "TP / FP / TN / FN"], &rows));
+    b
 }
 
 /// Writes the evaluation report to `dir/eval_report.html` and returns its path.

@@ -5,7 +5,9 @@
 //! area, so the legend never hides data. Text sizes are given in plotters units, which the SVG
 //! backend divides by 1.24: 15 here is about 12 px in the browser.
 
+pub(crate) mod compare;
 pub(crate) mod history;
+pub(crate) mod trajectory;
 
 use std::borrow::Cow;
 use std::error::Error;
@@ -18,7 +20,7 @@ use plotters::style::text_anchor::{HPos, Pos, VPos};
 use super::ReportError;
 use super::axis::{Axis, LOG_SPAN, fmt_tick};
 use super::html::xml_safe;
-use super::types::{ChannelTrace, EvalReport, RunReport, TrainingCurve};
+use super::types::{ChannelTrace, EvalReport, NO_GROUP, RunReport, TrainingCurve};
 
 type Area<'a> = DrawingArea<SVGBackend<'a>, Shift>;
 type DrawResult = Result<(), Box<dyn Error>>;
@@ -529,7 +531,7 @@ fn jitter(k: usize) -> f64 {
     ((k as f64 * 0.618_033_988_75).fract() - 0.5) * 0.56
 }
 
-/// Groups in order of first appearance, `None` last as "(no group)", with the runs of each.
+/// Groups in order of first appearance, `None` last as [`NO_GROUP`], with the runs of each.
 pub(crate) fn groups(r: &EvalReport) -> Vec<(String, Vec<usize>)> {
     let mut out: Vec<(Option<&str>, Vec<usize>)> = Vec::new();
     for (i, run) in r.runs.iter().enumerate() {
@@ -540,7 +542,7 @@ pub(crate) fn groups(r: &EvalReport) -> Vec<(String, Vec<usize>)> {
         }
     }
     out.sort_by_key(|(g, _)| g.is_none());
-    out.into_iter().map(|(g, v)| (g.unwrap_or("(no group)").to_string(), v)).collect()
+    out.into_iter().map(|(g, v)| (g.unwrap_or(NO_GROUP).to_string(), v)).collect()
 }
 
 /// The paper's Fig. 4: one row per manifest group, each run a point at its score, coloured
@@ -573,8 +575,10 @@ pub(crate) fn score_distribution_svg(r: &EvalReport) -> Result<String, ReportErr
     let y = Axis::categories(n);
     let x_desc = if x.is_log() { "anomaly score s_sample (log scale)" } else { "anomaly score s_sample" };
     let ylab = category_labels(&labels);
-    let title = format!("Anomaly scores of the {} split by group", r.split);
-    render("score distribution", WIDE, 70 + 30 * n.max(3) as u32, &title, &legend, |body| {
+    let title = format!("Anomaly scores of the {} split by {}", r.split, r.group_by.as_deref().unwrap_or("group"));
+    // Rows get narrower when there are many groups (a paper-size test set has about a hundred).
+    let row_h = if n > 30 { 18 } else { 30 };
+    render("score distribution", WIDE, 70 + row_h * n.max(3) as u32, &title, &legend, |body| {
         let mesh =
             Mesh { y_fmt: &ylab, x_desc: Some(x_desc), y_grid: false, ..Mesh::ticks((52, label_w), 10, n.max(1)) };
         let mut chart = chart(body, &x, &y, &mesh)?;

@@ -62,6 +62,9 @@ pub struct RunReport {
     /// The settings the scores were computed with; the page explains the score with them.
     #[serde(default)]
     pub scoring: ScoreSettings,
+    /// The run's motion (Fig. 2), when its data has the channels for it.
+    #[serde(default)]
+    pub trajectory: Option<TrajectoryPlot>,
 }
 
 /// Where the expected error `e_exp`, the denominator of the error ratio, came from.
@@ -145,6 +148,9 @@ pub struct ScoredRun {
     pub score: f64,
 }
 
+/// The row of runs without a group in the evaluation report's plot and table.
+pub const NO_GROUP: &str = "(no group)";
+
 /// One row of a report's metrics table, already formatted so that counts and rates each read
 /// naturally.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -178,6 +184,27 @@ impl MetricRow {
     }
 }
 
+/// Detection and false alarms of one group of runs, a row of the evaluation report's group table.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GroupRow {
+    /// The group: a value of the column the report groups by.
+    pub name: String,
+    /// Labelled runs of the group.
+    pub runs: usize,
+    pub anomalous: usize,
+    /// Anomalous runs scored above the threshold.
+    pub detected: usize,
+    /// Normal runs scored above the threshold.
+    pub false_alarms: usize,
+}
+
+/// The metrics of one robot instance's runs, a row of the evaluation report's instance table.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct InstanceRow {
+    pub instance: String,
+    pub metrics: BinaryMetrics,
+}
+
 /// Everything `checkup evaluate` / `experiment` shows about one split.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EvalReport {
@@ -191,6 +218,13 @@ pub struct EvalReport {
     pub roc: Vec<RocPoint>,
     pub auroc: Option<f64>,
     pub metrics: Vec<MetricRow>,
+    /// The manifest column the runs' groups are values of (e.g. `group`, `weather`), for the
+    /// page's headings; `None`: the groups come from elsewhere and are just "groups".
+    #[serde(default)]
+    pub group_by: Option<String>,
+    /// Metrics per robot instance; empty: not shown (the data has no instance column).
+    #[serde(default)]
+    pub instance_table: Vec<InstanceRow>,
 }
 
 impl EvalReport {
@@ -209,7 +243,38 @@ impl EvalReport {
             metrics: MetricRow::from_binary_metrics(&m),
             runs,
             threshold,
+            group_by: None,
+            instance_table: Vec::new(),
         }
+    }
+
+    /// The group table of the report's runs at its threshold: one row per group, in the order
+    /// of the plot's rows, counting the labelled runs with finite scores.
+    pub fn group_rows(&self) -> Vec<GroupRow> {
+        let mut rows: Vec<GroupRow> = Vec::new();
+        for r in self.runs.iter().filter(|r| r.score.is_finite()) {
+            let Some(a) = r.anomalous else { continue };
+            let name = r.group.as_deref().unwrap_or(NO_GROUP);
+            let i = match rows.iter().position(|g| g.name == name) {
+                Some(i) => i,
+                None => {
+                    rows.push(GroupRow { name: name.to_string(), runs: 0, anomalous: 0, detected: 0, false_alarms: 0 });
+                    rows.len() - 1
+                }
+            };
+            let g = &mut rows[i];
+            let flagged = r.score > self.threshold;
+            g.runs += 1;
+            if a {
+                g.anomalous += 1;
+                g.detected += usize::from(flagged);
+            } else {
+                g.false_alarms += usize::from(flagged);
+            }
+        }
+        // As in the plot: runs without a group last.
+        rows.sort_by_key(|g| g.name == NO_GROUP);
+        rows
     }
 
     /// The operating point (FPR, TPR) of `threshold` on the labelled runs with finite scores;
@@ -314,4 +379,76 @@ pub struct HistoryReport {
     /// How "rising" is decided, in words.
     pub method: String,
     pub robots: Vec<RobotHistory>,
+}
+
+// --- several models on one run (`checkup compare`, the paper's Fig. 3) ---
+
+/// One model's view of the compared channel.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ModelTrace {
+    /// Model name (file stem of its bundle, e.g. `stl_ps_ft`).
+    pub model: String,
+    /// `[T]` the model's reconstruction of the channel in physical units; NaN where it has none
+    /// (e.g. the first `W-1` steps of a stateless model).
+    pub recon: Vec<f32>,
+    /// `[T]` per-step error ratio of the channel; NaN where a step has no score.
+    pub ratio: Vec<f32>,
+    /// The channel's feature score `s_f` under this model.
+    pub s_f: f64,
+    /// 1-based rank of the channel among the model's channels by `s_f` (1 = highest).
+    pub rank: usize,
+    /// The model's sample score of the run, its threshold (NaN: none) and verdict.
+    pub s_sample: f64,
+    pub threshold: f64,
+    pub anomalous: Option<bool>,
+}
+
+/// Several models' reconstructions of one channel of one run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CompareReport {
+    /// Run name (its file).
+    pub run: String,
+    /// What the run is, when known (e.g. `normal test run`, `steering defect, severity 1.6`).
+    pub about: Option<String>,
+    pub channel: String,
+    pub unit: Option<String>,
+    /// Why this channel is shown (chosen by the user, or the one whose `s_f` differs most).
+    pub why_channel: String,
+    /// `[T]` time of each step in seconds.
+    pub time_s: Vec<f64>,
+    /// `[T]` the measured signal in physical units.
+    pub signal: Vec<f32>,
+    /// One entry per model, in the order given; each trace `[T]` like `time_s`.
+    pub models: Vec<ModelTrace>,
+    /// The run's motion (Fig. 2), when its data has the channels for it.
+    #[serde(default)]
+    pub trajectory: Option<TrajectoryPlot>,
+}
+
+// --- the run's motion (the paper's Fig. 2) ---
+
+/// Position and speed of one run over time.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Motion {
+    pub run: String,
+    /// `[T]` seconds from the start of the run.
+    pub time_s: Vec<f64>,
+    /// `[T]` position along the path in metres.
+    pub position_m: Vec<f64>,
+    /// `[T]` speed in m/s.
+    pub speed_mps: Vec<f64>,
+}
+
+/// The trajectory figure: the run's position and speed over time, normal reference runs in
+/// grey behind it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrajectoryPlot {
+    pub run: Motion,
+    /// Whether the run is drawn as anomalous (red) or normal (blue); `None`: not known.
+    pub anomalous: Option<bool>,
+    pub references: Vec<Motion>,
+    /// Where the position comes from, in words (a channel, or the speed integrated over time).
+    pub position_source: String,
+    /// The speed channel.
+    pub speed_source: String,
 }
