@@ -93,13 +93,15 @@ pub fn compare(models: &[Named<'_>], runs: &[Run], channel: Option<&str>) -> Res
                 let (lo, hi) = v.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
                 if ok { (hi / lo).ln() } else { f64::NEG_INFINITY }
             };
+            // The first of equal spreads wins; NaN counts as lowest.
+            let key = |c: &str| {
+                let v = spread(c);
+                if v.is_nan() { f64::NEG_INFINITY } else { v }
+            };
             let best = common
                 .iter()
-                .map(|c| (c.as_str(), spread(c)))
-                .fold(None::<(&str, f64)>, |acc, (c, s)| match acc {
-                    Some((_, b)) if !(s > b) => acc,
-                    _ => Some((c, s)),
-                })
+                .map(|c| (c.as_str(), key(c)))
+                .reduce(|best, cur| if cur.1 > best.1 { cur } else { best })
                 .ok_or(CompareError::NoCommonChannel)?;
             let why = if models.len() == 1 {
                 "the model's highest s_f".to_string()

@@ -104,7 +104,7 @@ mod tests {
     #[test]
     fn integrated_position_of_a_constant_and_a_ramp() {
         let t: Vec<f64> = (0..11).map(|i| i as f64 * 0.1).collect();
-        let p = integrate(&t, &vec![2.0; 11]);
+        let p = integrate(&t, &[2.0; 11]);
         assert!((p[10] - 2.0).abs() < 1e-12 && p[0] == 0.0);
         // v = t: distance t²/2, exact for the trapezoid rule on a linear speed.
         let p = integrate(&t, &t);

@@ -174,6 +174,17 @@ fn experiment_rows(pretrain: bool) -> Vec<String> {
         assert!(md.contains(name.as_str()), "{name} missing from results.md");
         assert!(out.join("models").join(format!("{name}.checkup")).exists(), "model of {name} missing");
     }
+    // The figure pages beside the table: the paper's Fig. 3 trio with a pretrain split.
+    let compared: &[&str] =
+        if pretrain { &["stl_ts_std", "stl_ps_pt", "stl_ps_ft"] } else { &["stl_ts_std", "stl_ps_std"] };
+    let figs = out.join("figures");
+    for name in compared {
+        assert!(figs.join(format!("eval_{name}")).join("eval_report.html").exists(), "no eval page of {name}");
+    }
+    for pick in ["normal", "clearest-defect", "faintest-defect"] {
+        let page = std::fs::read_to_string(figs.join(format!("compare_{pick}")).join("compare.html")).unwrap();
+        assert!(compared.iter().all(|m| page.contains(&format!("{m} (s_f = "))), "{pick}: not every model drawn");
+    }
     rows
 }
 

@@ -418,10 +418,22 @@ fn eval_report_distribution_roc_and_table() {
     let (title, classed) = page(&html);
     assert_eq!(title, "model <x> on test");
     assert!(!html.contains("<cold>") && !html.contains("<x>"));
-    // The misclassified runs' rows are highlighted, and only they (highest score first).
+    // Highlighted: the groups with a false alarm or a miss (group table, plot order), then the
+    // misclassified runs' rows, and only they (highest score first).
     let hl: Vec<&String> = classed.iter().filter(|(c, _)| c == "hl").map(|(_, t)| t).collect();
-    assert_eq!(hl.len(), 2);
-    assert!(hl[0].starts_with("g0r0") && hl[1].starts_with("g2r0"), "{hl:?}");
+    assert_eq!(hl.len(), 4, "{hl:?}");
+    // group 0: 5 finite labelled runs (the NaN one is not counted), no defect, 1 false alarm;
+    // group 2: 4 of 5 defects detected.
+    assert_eq!(hl[0].as_str(), "group 05-1 / 5");
+    assert_eq!(hl[1].as_str(), "group 254 / 5-", "no normal run: no false-alarm fraction");
+    assert!(hl[2].starts_with("g0r0") && hl[3].starts_with("g2r0"), "{hl:?}");
+    let groups = r.group_rows();
+    assert_eq!(
+        groups.iter().map(|g| g.name.as_str()).collect::<Vec<_>>(),
+        ["group 0", "group 1", "group 2", "<cold> & wet"]
+    );
+    assert_eq!((groups[3].runs, groups[3].anomalous, groups[3].detected, groups[3].false_alarms), (5, 5, 5, 0));
+    assert!(html.contains("<h2>Detections and false alarms</h2>") && !html.contains("Per robot instance"));
     assert!(html.contains("1 run(s) with a non-finite score are not drawn"));
 
     let s = svgs(&html);
