@@ -10,8 +10,12 @@
 //! battery_voltage_v,V,battery,
 //! ```
 //!
-//! `name` is required and must be a column of the data set's runs; `unit`, `subsystem` and
-//! `description` may be empty or left out of the header (the columns may come in any order).
+//! `name` is required and must be a column of the data set's runs; `unit`, `subsystem`,
+//! `description` and `interpolation` may be empty or left out of the header (the columns may
+//! come in any order). `interpolation` (`linear` or `hold`) says how the channel is brought onto
+//! the model's time grid when a run is resampled ([`crate::data::resample`]): `hold` for steps
+//! and set-points, `linear` for continuous signals; empty: the reader's default (linear, and
+//! for MDF4 channels what the file says, [`crate::data::mdf4::Channel::default_interpolation`]).
 //! Channels the file does not list have no metadata. The dataset loader reads the file
 //! ([`load_for`]), the model bundle stores the table of the model's channels, and the simulator
 //! writes the file from its channel table.
@@ -20,12 +24,13 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use crate::data::DataError;
+use crate::data::{DataError, Interpolation};
 
 /// File name of the channel metadata inside a dataset folder.
 pub const CHANNELS_FILE: &str = "channels.csv";
-/// The columns of [`CHANNELS_FILE`], in the order checkup writes them.
-pub const COLUMNS: [&str; 4] = ["name", "unit", "subsystem", "description"];
+/// The columns of [`CHANNELS_FILE`], in the order checkup writes them (`interpolation` only
+/// when an entry has one).
+pub const COLUMNS: [&str; 5] = ["name", "unit", "subsystem", "description", "interpolation"];
 
 /// What checkup knows about one channel. Empty cells are `None`.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -41,13 +46,28 @@ pub struct ChannelInfo {
     /// What the channel is and how the robot obtains it.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub description: Option<String>,
+    /// How the channel is resampled, when not the reader's default.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub interpolation: Option<Interpolation>,
 }
 
 impl ChannelInfo {
     /// A channel with the given cells; empty strings become `None`.
     pub fn new(name: impl Into<String>, unit: &str, subsystem: &str, description: &str) -> Self {
         let opt = |s: &str| (!s.is_empty()).then(|| s.to_string());
-        ChannelInfo { name: name.into(), unit: opt(unit), subsystem: opt(subsystem), description: opt(description) }
+        ChannelInfo {
+            name: name.into(),
+            unit: opt(unit),
+            subsystem: opt(subsystem),
+            description: opt(description),
+            interpolation: None,
+        }
+    }
+
+    /// The same channel, resampled with `interpolation`.
+    pub fn with_interpolation(mut self, interpolation: Option<Interpolation>) -> Self {
+        self.interpolation = interpolation;
+        self
     }
 }
 
@@ -95,6 +115,11 @@ impl ChannelTable {
         self.get(name).and_then(|e| e.subsystem.as_deref())
     }
 
+    /// The channels with an interpolation of their own, for [`crate::data::ReadOptions`].
+    pub fn interpolations(&self) -> Vec<(String, Interpolation)> {
+        self.entries.iter().filter_map(|e| Some((e.name.clone(), e.interpolation?))).collect()
+    }
+
     /// The unit of channel `name`, if known.
     pub fn unit(&self, name: &str) -> Option<&str> {
         self.get(name).and_then(|e| e.unit.as_deref())
@@ -122,7 +147,7 @@ impl ChannelTable {
         let mut rdr = csv::ReaderBuilder::new().trim(csv::Trim::All).from_reader(text);
         let header: Vec<String> =
             rdr.headers().map_err(csv_err)?.iter().map(|h| h.trim_start_matches('\u{feff}').to_string()).collect();
-        let mut at = [None; 4];
+        let mut at = [None; 5];
         for (i, h) in header.iter().enumerate() {
             let Some(k) = COLUMNS.iter().position(|c| c == h) else {
                 return Err(bad(1, format!("unknown column `{h}` (the columns are {})", COLUMNS.join(", "))));
@@ -151,7 +176,16 @@ impl ChannelTable {
             if let Some(k) = entries.iter().position(|e| e.name == name) {
                 return Err(bad(line, format!("channel `{name}` is listed twice (also on line {})", lines[k])));
             }
-            entries.push(ChannelInfo::new(name, cell(1), cell(2), cell(3)));
+            let interpolation = match cell(4) {
+                "" => None,
+                v => match Interpolation::parse(v) {
+                    Some(i) => Some(i),
+                    None => {
+                        return Err(bad(line, format!("interpolation `{v}` of `{name}` is not `linear` or `hold`")));
+                    }
+                },
+            };
+            entries.push(ChannelInfo::new(name, cell(1), cell(2), cell(3)).with_interpolation(interpolation));
             lines.push(line);
         }
         Ok(ChannelTable { entries })
@@ -173,13 +207,15 @@ impl ChannelTable {
     /// quoted where they need it.
     pub fn to_csv(&self) -> String {
         let mut w = csv::WriterBuilder::new().terminator(csv::Terminator::Any(b'\n')).from_writer(Vec::new());
+        let n = if self.entries.iter().any(|e| e.interpolation.is_some()) { 5 } else { 4 };
         let cells = |e: &ChannelInfo| {
             let o = |v: &Option<String>| v.clone().unwrap_or_default();
-            [e.name.clone(), o(&e.unit), o(&e.subsystem), o(&e.description)]
+            let i = e.interpolation.map(|i| i.as_str().to_string()).unwrap_or_default();
+            [e.name.clone(), o(&e.unit), o(&e.subsystem), o(&e.description), i]
         };
         let rows = std::iter::once(COLUMNS.map(str::to_string)).chain(self.entries.iter().map(cells));
         for row in rows {
-            w.write_record(&row).expect("writing to memory");
+            w.write_record(&row[..n]).expect("writing to memory");
         }
         String::from_utf8(w.into_inner().expect("writing to memory")).expect("the cells are UTF-8")
     }

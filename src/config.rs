@@ -185,6 +185,18 @@ impl Setting for Option<f64> {
     }
 }
 
+impl Setting for bool {
+    fn from_toml(v: &Value) -> Result<Self, Problem> {
+        v.as_bool().ok_or_else(|| Problem::Type("true or false".into()))
+    }
+    fn to_toml(&self) -> Option<Value> {
+        Some(Value::Boolean(*self))
+    }
+    fn shown(&self) -> String {
+        self.to_string()
+    }
+}
+
 impl Setting for Vec<String> {
     fn from_toml(v: &Value) -> Result<Self, Problem> {
         let err = || Problem::Type("an array of strings".into());
@@ -410,6 +422,13 @@ settings! {
         channels: Vec<String> = Vec::new(); check channel_names,
         /// Sample rate in Hz, > 0; leave unset to take it from the training data's time column.
         sample_rate_hz: Option<f64> = None; check rate; example "100.0",
+        /// Resample CSV and Parquet runs onto a grid of sample_rate_hz too, bridging dropped rows
+        /// and empty cells (linear, or as channels.csv's `interpolation` says); MDF4 runs, whose
+        /// channel groups have rates of their own, are always resampled.
+        resample: bool = false,
+        /// Longest stretch in seconds (> 0) a channel may go without a valid sample when a run is
+        /// resampled; a longer one is an error naming the channel and the time.
+        max_gap_s: f64 = crate::data::DEFAULT_MAX_GAP_S; check positive(),
     }
 
     /// `[model]`: the GRU-VAE's shape (paper section 2.1).
@@ -552,6 +571,9 @@ impl Checked {
             channels: (!self.data.channels.is_empty()).then(|| self.data.channels.clone()),
             sample_rate_hz: self.data.sample_rate_hz,
             min_len: (self.model.mode == Mode::Stateless).then_some(self.model.window),
+            resample: self.data.resample,
+            max_gap_s: Some(self.data.max_gap_s),
+            interpolation: Vec::new(),
         }
     }
 

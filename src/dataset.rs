@@ -310,6 +310,11 @@ impl Dataset {
         })?;
         base.channels = Some(channels.clone());
         base.sample_rate_hz = Some(rate);
+        for (c, i) in channel_info.interpolations() {
+            if !base.interpolation.iter().any(|(k, _)| *k == c) {
+                base.interpolation.push((c, i));
+            }
+        }
         let results = load_parallel(&manifest, &entries, &base);
         let mut runs = Vec::with_capacity(entries.len());
         let mut errors = Vec::new();

@@ -239,6 +239,9 @@ impl Detector {
             channels: Some(self.channels().to_vec()),
             sample_rate_hz: Some(self.bundle.header.sample_rate_hz),
             min_len: Some(self.min_len()),
+            resample: self.config().data.resample,
+            max_gap_s: Some(self.config().data.max_gap_s),
+            interpolation: self.bundle.header.channel_info.interpolations(),
         }
     }
 

@@ -10,7 +10,12 @@ fn check(bytes: &[u8]) {
     std::fs::write(&p, bytes).unwrap();
     for opts in [
         ReadOptions::default(),
-        ReadOptions { channels: Some(vec!["a".into()]), sample_rate_hz: Some(100.0), min_len: Some(2) },
+        ReadOptions {
+            channels: Some(vec!["a".into()]),
+            sample_rate_hz: Some(100.0),
+            min_len: Some(2),
+            ..Default::default()
+        },
     ] {
         if let Ok(run) = read_run(&p, &opts) {
             assert_eq!(run.values.len(), run.len() * run.n_channels());

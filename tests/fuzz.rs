@@ -60,7 +60,12 @@ fn parquet_bytes() -> &'static [u8] {
 fn check_run_file(path: &Path) {
     for opts in [
         ReadOptions::default(),
-        ReadOptions { channels: Some(vec!["b".into(), "a".into()]), sample_rate_hz: Some(10.0), min_len: Some(5) },
+        ReadOptions {
+            channels: Some(vec!["b".into(), "a".into()]),
+            sample_rate_hz: Some(10.0),
+            min_len: Some(5),
+            ..Default::default()
+        },
     ] {
         if let Ok(run) = read_run(path, &opts) {
             assert_eq!(run.values.len(), run.len() * run.n_channels());

@@ -27,14 +27,26 @@ pub fn run(a: Args) -> Result<ExitCode> {
         let ds = Dataset::load(
             &a.path,
             &LoadOptions {
-                read: ReadOptions { channels: a.channels, sample_rate_hz: a.sample_rate, min_len: a.window },
+                read: ReadOptions {
+                    channels: a.channels,
+                    sample_rate_hz: a.sample_rate,
+                    min_len: a.window,
+                    ..Default::default()
+                },
                 splits: None,
             },
         )?;
         print!("{}", describe_dataset(&ds));
     } else {
-        let run =
-            read_run(&a.path, &ReadOptions { channels: a.channels, sample_rate_hz: a.sample_rate, min_len: a.window })?;
+        let run = read_run(
+            &a.path,
+            &ReadOptions {
+                channels: a.channels,
+                sample_rate_hz: a.sample_rate,
+                min_len: a.window,
+                ..Default::default()
+            },
+        )?;
         print!("{}", describe_run(&run));
     }
     Ok(ExitCode::SUCCESS)

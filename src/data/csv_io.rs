@@ -179,12 +179,19 @@ pub(crate) fn read_header(path: &Path) -> Result<Vec<String>, DataError> {
     open(path, MAX_LINE_BYTES).map(|(_, header)| header)
 }
 
-pub(crate) fn read_csv(path: &Path, wanted: Option<&[String]>) -> Result<RawTable, DataError> {
-    read_csv_limited(path, wanted, MAX_LINE_BYTES)
+/// Reads the `wanted` columns. With `missing_ok`, an empty channel cell is a missing value
+/// (NaN, for the resampler to bridge) instead of an error.
+pub(crate) fn read_csv(path: &Path, wanted: Option<&[String]>, missing_ok: bool) -> Result<RawTable, DataError> {
+    read_csv_limited(path, wanted, MAX_LINE_BYTES, missing_ok)
 }
 
 /// [`read_csv`] with a line limit of `limit` bytes.
-fn read_csv_limited(path: &Path, wanted: Option<&[String]>, limit: usize) -> Result<RawTable, DataError> {
+fn read_csv_limited(
+    path: &Path,
+    wanted: Option<&[String]>,
+    limit: usize,
+    missing_ok: bool,
+) -> Result<RawTable, DataError> {
     let (mut rdr, header) = open(path, limit)?;
     let malformed = malformed(path);
     let (time_col, selected) = select_columns(path, &header, wanted)?;
@@ -209,6 +216,10 @@ fn read_csv_limited(path: &Path, wanted: Option<&[String]>, limit: usize) -> Res
         }
         time.push(parse_cell(path, line, TIME_COLUMN, &rec[time_col])?);
         for &c in &selected {
+            if missing_ok && rec[c].trim_ascii().is_empty() {
+                values.push(f32::NAN);
+                continue;
+            }
             let v = parse_cell(path, line, &header[c], &rec[c])?;
             let v32 = v as f32;
             if !v32.is_finite() {
@@ -273,7 +284,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("r.csv");
         std::fs::write(&p, text).unwrap();
-        read_csv_limited(&p, None, limit)
+        read_csv_limited(&p, None, limit, false)
     }
 
     #[test]

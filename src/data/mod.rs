@@ -7,18 +7,25 @@
 //! strictly increasing or not sampled at the expected rate, and a run shorter than the window.
 //! Every error names the file and, where there is one, the line (CSV) or row (Parquet) and column.
 //!
+//! MDF 4 files (`.mf4`: [`mdf4`]) hold channels at different rates; they are always brought
+//! onto one time grid ([`resample`]), and CSV and Parquet runs are too when
+//! [`ReadOptions::resample`] is set (dropped rows, empty CSV cells).
+//!
 //! Only regular files are read (a FIFO or device is an error, not a hang:
 //! [`crate::fsutil::open_regular`]), and CSV is streamed with lines of at most [`MAX_LINE_BYTES`].
 
 mod check;
 mod csv_io;
+pub mod mdf4;
 mod parquet_io;
+pub mod resample;
 mod stream;
 
 use std::path::{Path, PathBuf};
 
 pub use check::{RATE_TOLERANCE, estimate_sample_rate};
 pub use csv_io::MAX_LINE_BYTES;
+pub use resample::Interpolation;
 pub use stream::{CsvRows, Fed};
 
 /// Name of the time column every run file must have (seconds).
@@ -82,6 +89,24 @@ pub struct ReadOptions {
     pub sample_rate_hz: Option<f64>,
     /// Minimum number of time steps (the model's window).
     pub min_len: Option<usize>,
+    /// Resample CSV and Parquet runs too (MDF 4 runs always are) onto a grid of
+    /// `sample_rate_hz` (unset: the run's median rate; for MDF 4 the fastest selected group's).
+    pub resample: bool,
+    /// Longest stretch without a valid sample a channel may have when resampled;
+    /// `None`: [`DEFAULT_MAX_GAP_S`].
+    pub max_gap_s: Option<f64>,
+    /// Interpolation of channels that do not take the reader's default (from the channel
+    /// metadata, [`crate::channel_info`]).
+    pub interpolation: Vec<(String, Interpolation)>,
+}
+
+/// Default of [`ReadOptions::max_gap_s`] (2 s: a 1 Hz channel may miss one sample).
+pub const DEFAULT_MAX_GAP_S: f64 = 2.0;
+
+impl ReadOptions {
+    fn interpolation_of(&self, channel: &str, default: Interpolation) -> Interpolation {
+        self.interpolation.iter().find(|(c, _)| c == channel).map(|&(_, i)| i).unwrap_or(default)
+    }
 }
 
 /// Where in a file a problem is.
@@ -107,7 +132,7 @@ impl std::fmt::Display for Location {
 pub enum DataError {
     #[error("{path}: cannot read: {source}")]
     Io { path: PathBuf, source: std::io::Error },
-    #[error("{path}: unsupported file type (expected .csv, .tsv, .txt or .parquet)")]
+    #[error("{path}: unsupported file type (expected .csv, .tsv, .txt, .parquet or .mf4)")]
     UnsupportedFormat { path: PathBuf },
     #[error("{path}: the file is empty")]
     Empty { path: PathBuf },
@@ -151,6 +176,12 @@ pub enum DataError {
     Parquet { path: PathBuf, message: String },
     #[error("{path}: column `{column}` has type {dtype}, expected a numeric column")]
     ColumnType { path: PathBuf, column: String, dtype: String },
+    #[error("{path}: MDF4 {block} block at offset {offset}: {message}")]
+    Mdf4 { path: PathBuf, block: String, offset: u64, message: String },
+    #[error("{path}: channel `{channel}` cannot be read as numbers: {reason}")]
+    NotNumericChannel { path: PathBuf, channel: String, reason: String },
+    #[error("{path}: cannot resample: {source}")]
+    Resample { path: PathBuf, source: resample::ResampleError },
 }
 
 impl DataError {
@@ -178,7 +209,10 @@ impl DataError {
             | Malformed { path, .. }
             | LineTooLong { path, .. }
             | Parquet { path, .. }
-            | ColumnType { path, .. } => path,
+            | ColumnType { path, .. }
+            | Mdf4 { path, .. }
+            | NotNumericChannel { path, .. }
+            | Resample { path, .. } => path,
         }
     }
 }
@@ -188,6 +222,8 @@ impl DataError {
 pub enum Format {
     Csv,
     Parquet,
+    /// ASAM MDF 4 (`.mf4`, `.mdf`).
+    Mdf4,
 }
 
 impl Format {
@@ -197,6 +233,7 @@ impl Format {
         match ext.as_str() {
             "csv" | "tsv" | "txt" => Some(Format::Csv),
             "parquet" | "pq" => Some(Format::Parquet),
+            "mf4" | "mdf" => Some(Format::Mdf4),
             _ => None,
         }
     }
@@ -276,24 +313,104 @@ pub(crate) fn select_columns(
     Ok((time_col, selected))
 }
 
-/// Reads one run file (CSV or Parquet, by extension) and validates it against `opts`.
+/// Reads one run file (CSV, Parquet or MDF 4, by extension) and validates it against `opts`.
 pub fn read_run(path: &Path, opts: &ReadOptions) -> Result<Run, DataError> {
     let wanted = opts.channels.as_deref();
     let raw = match Format::from_path(path) {
-        Some(Format::Csv) => csv_io::read_csv(path, wanted)?,
+        Some(Format::Csv) => csv_io::read_csv(path, wanted, opts.resample)?,
         Some(Format::Parquet) => parquet_io::read_parquet(path, wanted)?,
+        Some(Format::Mdf4) => return finish(path, opts, read_mdf4(path, opts)?),
         None => {
             return Err(DataError::UnsupportedFormat { path: path.to_path_buf() });
         }
     };
-    check::check_time_axis(path, &raw.time, &|i| raw.locate(i), opts.sample_rate_hz)?;
-    if let Some(min) = opts.min_len
-        && raw.time.len() < min
-    {
-        return Err(DataError::TooShort { path: path.to_path_buf(), len: raw.time.len(), needed: min });
+    if opts.resample {
+        return finish(path, opts, resample_table(path, opts, raw)?);
     }
+    check::check_time_axis(path, &raw.time, &|i| raw.locate(i), opts.sample_rate_hz)?;
     let channels = raw.selected.iter().map(|&i| raw.header[i].clone()).collect();
-    Ok(Run { source: path.to_path_buf(), channels, time: raw.time, values: raw.values })
+    finish(path, opts, Run { source: path.to_path_buf(), channels, time: raw.time, values: raw.values })
+}
+
+/// The length check every run passes last.
+fn finish(path: &Path, opts: &ReadOptions, run: Run) -> Result<Run, DataError> {
+    if let Some(min) = opts.min_len
+        && run.time.len() < min
+    {
+        return Err(DataError::TooShort { path: path.to_path_buf(), len: run.time.len(), needed: min });
+    }
+    Ok(run)
+}
+
+fn resample_err(path: &Path) -> impl Fn(resample::ResampleError) -> DataError + '_ {
+    move |source| DataError::Resample { path: path.to_path_buf(), source }
+}
+
+/// An MDF 4 run: its selected channels on one grid.
+fn read_mdf4(path: &Path, opts: &ReadOptions) -> Result<Run, DataError> {
+    let signals = mdf4::read_signals(path, opts.channels.as_deref())?;
+    let rate = match opts.sample_rate_hz {
+        Some(r) => r,
+        None => signals.iter().filter_map(|(_, s, _)| estimate_sample_rate(&finite_times(s))).fold(0.0, f64::max),
+    };
+    if !(rate > 0.0) {
+        return Err(DataError::NoRows { path: path.to_path_buf() });
+    }
+    let series: Vec<resample::Series<'_>> = signals
+        .iter()
+        .map(|(name, s, default)| resample::Series {
+            name,
+            time: &s.time,
+            values: &s.values,
+            interpolation: opts.interpolation_of(name, *default),
+        })
+        .collect();
+    let grid =
+        resample::resample(&series, rate, opts.max_gap_s.unwrap_or(DEFAULT_MAX_GAP_S)).map_err(resample_err(path))?;
+    let channels = signals.into_iter().map(|(n, _, _)| n).collect();
+    Ok(Run { source: path.to_path_buf(), channels, time: grid.time, values: grid.values })
+}
+
+/// Time stamps of valid samples, for the rate estimate.
+fn finite_times(s: &mdf4::Samples) -> Vec<f64> {
+    s.time.iter().zip(&s.values).filter(|(t, v)| !t.is_nan() && !v.is_nan()).map(|(&t, _)| t).collect()
+}
+
+/// A CSV or Parquet table onto a grid of `sample_rate_hz` (or its median rate), linear by
+/// default.
+fn resample_table(path: &Path, opts: &ReadOptions, raw: RawTable) -> Result<Run, DataError> {
+    for (i, w) in raw.time.windows(2).enumerate() {
+        if w[1] <= w[0] {
+            return Err(DataError::TimeNotIncreasing {
+                path: path.to_path_buf(),
+                at: raw.locate(i + 1),
+                time: w[1],
+                previous: w[0],
+            });
+        }
+    }
+    let rate = opts.sample_rate_hz.or_else(|| estimate_sample_rate(&raw.time)).ok_or_else(|| DataError::TooShort {
+        path: path.to_path_buf(),
+        len: raw.time.len(),
+        needed: 2,
+    })?;
+    let f = raw.selected.len();
+    let names: Vec<String> = raw.selected.iter().map(|&i| raw.header[i].clone()).collect();
+    let columns: Vec<Vec<f64>> =
+        (0..f).map(|c| raw.values.iter().skip(c).step_by(f).map(|&v| v as f64).collect()).collect();
+    let series: Vec<resample::Series<'_>> = names
+        .iter()
+        .zip(&columns)
+        .map(|(name, values)| resample::Series {
+            name,
+            time: &raw.time,
+            values,
+            interpolation: opts.interpolation_of(name, Interpolation::Linear),
+        })
+        .collect();
+    let grid =
+        resample::resample(&series, rate, opts.max_gap_s.unwrap_or(DEFAULT_MAX_GAP_S)).map_err(resample_err(path))?;
+    Ok(Run { source: path.to_path_buf(), channels: names, time: grid.time, values: grid.values })
 }
 
 /// Every column name of a run file (`time` included) in file order, from its header alone: the
@@ -302,16 +419,32 @@ pub fn read_columns(path: &Path) -> Result<Vec<String>, DataError> {
     match Format::from_path(path) {
         Some(Format::Csv) => csv_io::read_header(path),
         Some(Format::Parquet) => parquet_io::read_header(path),
+        Some(Format::Mdf4) => mdf4::read_header(path),
         None => Err(DataError::UnsupportedFormat { path: path.to_path_buf() }),
     }
 }
 
-/// Writes a run as CSV (`.csv`, comma) or Parquet (`.parquet`), atomically.
-/// Values are written in the shortest form that reads back to the same `f32`.
+/// Writes a run as CSV (`.csv`, comma), Parquet (`.parquet`) or MDF 4 (`.mf4`: one group,
+/// float32 channels, a transposed-deflate DZ block), atomically. CSV values are written in the
+/// shortest form that reads back to the same `f32`.
 pub fn write_run(path: &Path, run: &Run) -> Result<(), DataError> {
     match Format::from_path(path) {
         Some(Format::Csv) => csv_io::write_csv(path, run),
         Some(Format::Parquet) => parquet_io::write_parquet(path, run),
+        Some(Format::Mdf4) => {
+            let group = mdf4::write::GroupData {
+                name: "run",
+                time: run.time.clone(),
+                channels: run
+                    .channels
+                    .iter()
+                    .enumerate()
+                    .map(|(c, name)| mdf4::write::ChannelData { name, unit: "", comment: "", values: run.column(c) })
+                    .collect(),
+            };
+            mdf4::write::write_file(path, &[group], mdf4::write::Compression::TransposedDeflate)
+                .map_err(|source| DataError::Io { path: path.to_path_buf(), source })
+        }
         None => Err(DataError::UnsupportedFormat { path: path.to_path_buf() }),
     }
 }
