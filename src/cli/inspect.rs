@@ -9,7 +9,8 @@ use checkup::dataset::{Dataset, Label, LoadOptions, Split};
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// A dataset folder (with manifest.csv) or a single run file (.csv or .parquet).
+    /// A dataset folder (with manifest.csv) or a single run file (.csv, .parquet or .mf4; an
+    /// MDF4 file's groups and channels are listed before the resampled run).
     pub path: PathBuf,
     /// Expected sample rate in Hz (default: taken from the first training run).
     #[arg(long)]
@@ -38,6 +39,9 @@ pub fn run(a: Args) -> Result<ExitCode> {
         )?;
         print!("{}", describe_dataset(&ds));
     } else {
+        if checkup::data::Format::from_path(&a.path) == Some(checkup::data::Format::Mdf4) {
+            print!("{}", describe_mdf4(&a.path)?);
+        }
         let run = read_run(
             &a.path,
             &ReadOptions {
@@ -101,6 +105,61 @@ fn describe_dataset(ds: &Dataset) -> String {
     }
     let _ = writeln!(s, "\nchannels ({}): {}", ds.channels.len(), ds.channels.join(", "));
     s
+}
+
+/// The groups of an MDF4 file (name, records, rate, span) and their channels (the name checkup
+/// reads them under, unit, data type, conversion, interpolation), and the channels not read.
+fn describe_mdf4(path: &std::path::Path) -> Result<String> {
+    use checkup::data::mdf4::{Mdf4, read_bytes};
+    use std::fmt::Write;
+    let bytes = read_bytes(path)?;
+    let at = |e| checkup::data::mdf4::located(path, e);
+    let m = Mdf4::parse(&bytes).map_err(at)?;
+    let times = m.group_times(&bytes).map_err(at)?;
+    let signals = m.signals();
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "MDF {}.{:02} file {}: {} channel groups\n",
+        m.version / 100,
+        m.version % 100,
+        path.display(),
+        m.groups.len()
+    );
+    for (gi, g) in m.groups.iter().enumerate() {
+        let (rate, span) = match &times[gi] {
+            Some(t) if !t.is_empty() => {
+                let valid: Vec<f64> = t.iter().copied().filter(|x| !x.is_nan()).collect();
+                let rate = checkup::data::estimate_sample_rate(&valid).map(fmt_num).unwrap_or_else(|| "-".into());
+                (rate, format!("{} to {} s", fmt_num(valid[0]), fmt_num(valid[valid.len() - 1])))
+            }
+            _ => ("-".into(), "-".into()),
+        };
+        let _ = writeln!(s, "group {gi} `{}`: {} records, {rate} Hz, {span}", g.label, g.cycles);
+        if let Some(why) = &g.master_problem {
+            let _ = writeln!(s, "  not read: {why}");
+        }
+        let w = g.channels.iter().map(|c| c.name.len()).max().unwrap_or(7).max(7) + 2;
+        for (ci, c) in g.channels.iter().enumerate() {
+            let read_as = signals.iter().find(|x| x.group == gi && x.channel == ci);
+            let what = match (read_as, &c.unsupported) {
+                (Some(x), _) => format!("as `{}`, {}", x.name, c.default_interpolation().as_str()),
+                (None, Some(why)) => format!("not read: {why}"),
+                (None, None) => "not read".into(),
+            };
+            let unit = if c.unit.is_empty() { "-" } else { &c.unit };
+            let _ = writeln!(
+                s,
+                "  {:<w$}{:<8}  {:<16}  {:<40}  {what}",
+                c.name,
+                unit,
+                c.data_type,
+                c.conversion.describe()
+            );
+        }
+    }
+    s.push('\n');
+    Ok(s)
 }
 
 fn describe_run(run: &checkup::data::Run) -> String {

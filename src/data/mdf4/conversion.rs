@@ -154,6 +154,7 @@ impl Conversion {
     pub fn describe(&self) -> String {
         match self {
             Conversion::Identity => "identity".into(),
+            Conversion::Linear { offset, factor } if *offset < 0.0 => format!("linear {factor}·x - {}", -offset),
             Conversion::Linear { offset, factor } => format!("linear {factor}·x + {offset}"),
             Conversion::Rational(p) => {
                 format!("rational ({}x²+{}x+{})/({}x²+{}x+{})", p[0], p[1], p[2], p[3], p[4], p[5])

@@ -485,14 +485,18 @@ fn channel_values(g: &Group, c: &Channel, recs: &[u8]) -> Vec<f64> {
 }
 
 /// Reads the file (regular files only, at most [`MAX_FILE_BYTES`]).
-pub(crate) fn read_bytes(path: &Path) -> std::result::Result<Vec<u8>, DataError> {
+pub fn read_bytes(path: &Path) -> std::result::Result<Vec<u8>, DataError> {
     crate::fsutil::read_regular(path, MAX_FILE_BYTES)
         .map_err(|source| DataError::Io { path: path.to_path_buf(), source })
 }
 
 /// An MDF error as the data error naming `path`.
-pub(crate) fn at(path: &Path) -> impl Fn(Mdf4Error) -> DataError + '_ {
-    move |e| DataError::Mdf4 { path: path.to_path_buf(), block: e.block, offset: e.offset, message: e.message }
+pub fn located(path: &Path, e: Mdf4Error) -> DataError {
+    DataError::Mdf4 { path: path.to_path_buf(), block: e.block, offset: e.offset, message: e.message }
+}
+
+fn at(path: &Path) -> impl Fn(Mdf4Error) -> DataError + '_ {
+    move |e| located(path, e)
 }
 
 /// Column names as a run file would have them: `time`, then every signal's name.
