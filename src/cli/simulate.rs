@@ -28,15 +28,35 @@ pub struct Args {
     /// Output folder (created; an existing checkup dataset there is replaced).
     #[arg(long)]
     pub out: PathBuf,
+    /// Run file format: csv (100 Hz rows) or mf4 (MDF 4, channel groups at their sensors'
+    /// rates: 100, 50, 10 and 1 Hz; not for the fleet preset).
+    #[arg(long, value_enum, default_value_t = FormatArg::Csv)]
+    pub format: FormatArg,
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FormatArg {
+    Csv,
+    Mf4,
 }
 
 pub fn simulate(preset: Preset, seed: u64, out: &std::path::Path, quiet: bool) -> Result<sim::Summary> {
+    simulate_as(preset, seed, out, sim::RunFormat::Csv, quiet)
+}
+
+fn simulate_as(
+    preset: Preset,
+    seed: u64,
+    out: &std::path::Path,
+    format: sim::RunFormat,
+    quiet: bool,
+) -> Result<sim::Summary> {
     let pb = if quiet {
         indicatif::ProgressBar::hidden()
     } else {
         common::bar(0, "simulating [{bar:30}] {pos}/{len} runs ({elapsed}, eta {eta})")
     };
-    let s = sim::write_dataset(preset, seed, out, &|d, t| {
+    let s = sim::write_dataset_as(preset, seed, out, format, &|d, t| {
         pb.set_length(t as u64);
         pb.set_position(d as u64);
     })?;
@@ -45,9 +65,17 @@ pub fn simulate(preset: Preset, seed: u64, out: &std::path::Path, quiet: bool) -
 }
 
 pub fn run(a: Args) -> Result<ExitCode> {
+    let format = match a.format {
+        FormatArg::Csv => sim::RunFormat::Csv,
+        FormatArg::Mf4 => sim::RunFormat::Mf4,
+    };
     let s = match a.preset {
-        PresetArg::Paper => simulate(Preset::Paper, a.seed, &a.out, false)?,
-        PresetArg::Small => simulate(Preset::Small, a.seed, &a.out, false)?,
+        PresetArg::Paper => simulate_as(Preset::Paper, a.seed, &a.out, format, false)?,
+        PresetArg::Small => simulate_as(Preset::Small, a.seed, &a.out, format, false)?,
+        PresetArg::Fleet if format != sim::RunFormat::Csv => {
+            eprintln!("error: --format mf4 is not available for the fleet preset (its runs are CSV)");
+            return Ok(ExitCode::from(2));
+        }
         PresetArg::Fleet => {
             let pb = common::bar(0, "simulating [{bar:30}] {pos}/{len} runs ({elapsed}, eta {eta})");
             let s = sim::fleet::write_fleet(&sim::fleet::FleetOptions::default(), a.seed, &a.out, &|d, t| {

@@ -82,6 +82,7 @@ pub mod defects;
 mod engine;
 pub mod fleet;
 pub mod instance;
+pub mod mf4;
 mod noise;
 pub mod powertrain;
 pub mod preset;
@@ -103,7 +104,7 @@ pub use spec::{
     CHECKUP_DURATION_S, Corner, Defect, DefectKind, Label, N_INSTANCES, N_TRACKS, RunSpec, SAMPLE_DT, Season, Split,
     Trajectory, Weather,
 };
-pub use write::{Summary, write_dataset, write_runs};
+pub use write::{RunFormat, Summary, write_dataset, write_dataset_as, write_runs, write_runs_as};
 
 use std::path::PathBuf;
 

@@ -7,7 +7,7 @@
 //! reports progress, so output does not depend on scheduling. The manifest is written last: a
 //! folder with a manifest is a complete dataset.
 //!
-//! Run files: header `time,<34 channel names>`, then one row per 10 ms. Values are written in
+//! Run files (CSV; MDF 4 with [`RunFormat::Mf4`], [`super::mf4`]): header `time,<34 channel names>`, then one row per 10 ms. Values are written in
 //! fixed point at each channel's resolution (`Channel::decimals`) with trailing zeros dropped
 //! (`13.5`, `0`, `-0.0123`), exactly the values of [`SimRun::values`](super::SimRun).
 
@@ -41,20 +41,60 @@ pub struct Summary {
 pub const MANIFEST_HEADER: &str =
     "path,split,label,instance,defect,severity,trajectory,weather,season,target,group,corner";
 
-/// Simulates `preset` with `seed` and writes it to `out`. `progress(done, total)` is called
-/// from the calling thread after every run file.
+/// The file format of the run files.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum RunFormat {
+    /// CSV at 100 Hz (module docs).
+    #[default]
+    Csv,
+    /// MDF 4 with channel groups at their sensors' rates ([`super::mf4`]).
+    Mf4,
+}
+
+impl RunFormat {
+    fn extension(self) -> &'static str {
+        match self {
+            RunFormat::Csv => "csv",
+            RunFormat::Mf4 => "mf4",
+        }
+    }
+}
+
+/// Simulates `preset` with `seed` and writes it to `out` as CSV. `progress(done, total)` is
+/// called from the calling thread after every run file.
 pub fn write_dataset(
     preset: Preset,
     seed: u64,
     out: &Path,
     progress: &dyn Fn(usize, usize),
 ) -> Result<Summary, SimError> {
-    write_runs(&preset_specs(preset, seed), out, progress)
+    write_dataset_as(preset, seed, out, RunFormat::Csv, progress)
 }
 
-/// Writes an arbitrary spec list as a dataset (file names `runs/<split>_<nnn>.csv`, numbered
-/// per split in list order).
+/// [`write_dataset`] in `format`: the same runs (same seed, same values) in either format.
+pub fn write_dataset_as(
+    preset: Preset,
+    seed: u64,
+    out: &Path,
+    format: RunFormat,
+    progress: &dyn Fn(usize, usize),
+) -> Result<Summary, SimError> {
+    write_runs_as(&preset_specs(preset, seed), out, format, progress)
+}
+
+/// Writes an arbitrary spec list as a CSV dataset (file names `runs/<split>_<nnn>.csv`,
+/// numbered per split in list order).
 pub fn write_runs(specs: &[RunSpec], out: &Path, progress: &dyn Fn(usize, usize)) -> Result<Summary, SimError> {
+    write_runs_as(specs, out, RunFormat::Csv, progress)
+}
+
+/// [`write_runs`] in `format` (file names end in `.csv` or `.mf4`).
+pub fn write_runs_as(
+    specs: &[RunSpec],
+    out: &Path,
+    format: RunFormat,
+    progress: &dyn Fn(usize, usize),
+) -> Result<Summary, SimError> {
     for s in specs {
         s.validate()?;
     }
@@ -68,7 +108,7 @@ pub fn write_runs(specs: &[RunSpec], out: &Path, progress: &dyn Fn(usize, usize)
             let i = Split::ALL.iter().position(|x| *x == s.split).unwrap_or(0);
             let n = counters[i];
             counters[i] += 1;
-            format!("runs/{}_{n:03}.csv", s.split)
+            format!("runs/{}_{n:03}.{}", s.split, format.extension())
         })
         .collect();
     let total = specs.len();
@@ -92,7 +132,13 @@ pub fn write_runs(specs: &[RunSpec], out: &Path, progress: &dyn Fn(usize, usize)
                     if i >= total {
                         break;
                     }
-                    let r = simulate(&specs[i]).map(|run| (format_run(&run), run.n_steps()));
+                    let r = simulate(&specs[i]).map(|run| {
+                        let bytes = match format {
+                            RunFormat::Csv => format_run(&run),
+                            RunFormat::Mf4 => super::mf4::format_run(&run),
+                        };
+                        (bytes, run.n_steps())
+                    });
                     if tx.send((i, r)).is_err() {
                         break;
                     }
@@ -132,7 +178,10 @@ pub fn write_runs(specs: &[RunSpec], out: &Path, progress: &dyn Fn(usize, usize)
         return Err(e);
     }
     let channels = out.join(CHANNELS_FILE);
-    let table = channels_text();
+    let table = match format {
+        RunFormat::Csv => channels_text(),
+        RunFormat::Mf4 => super::mf4::channels_text(),
+    };
     write_atomic(&channels, |w| w.write_all(table.as_bytes())).map_err(|e| io_err(&channels, e))?;
     bytes += table.len() as u64;
     let manifest = out.join("manifest.csv");
@@ -173,11 +222,11 @@ fn remove_stale(runs_dir: &Path, names: &[String]) -> Result<(), SimError> {
     for e in std::fs::read_dir(runs_dir).map_err(|e| io_err(runs_dir, e))? {
         let e = e.map_err(|e| io_err(runs_dir, e))?;
         let name = e.file_name().to_string_lossy().into_owned();
-        let ours = name.ends_with(".csv")
+        let stem = name.strip_suffix(".csv").or_else(|| name.strip_suffix(".mf4"));
+        let ours = stem.is_some()
             && Split::ALL.iter().any(|s| {
-                name.strip_prefix(s.as_str())
+                stem.and_then(|n| n.strip_prefix(s.as_str()))
                     .and_then(|r| r.strip_prefix('_'))
-                    .and_then(|r| r.strip_suffix(".csv"))
                     .is_some_and(|d| !d.is_empty() && d.bytes().all(|b| b.is_ascii_digit()))
             });
         if ours && !keep.contains(name.as_str()) {
