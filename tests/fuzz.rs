@@ -1,5 +1,5 @@
 //! Fuzz targets on stable Rust (proptest) for every reader of outside bytes besides CSV (which is
-//! in `csv_fuzz.rs`): Parquet, the manifest, the configuration (file text and `--set`), and the
+//! in `csv_fuzz.rs`): Parquet, MDF4, the manifest, the configuration (file text and `--set`), and the
 //! model bundle. Each must end in `Ok` or an error, never a panic, and whatever it accepts must
 //! satisfy its invariants.
 //!
@@ -454,8 +454,50 @@ fn a_negative_column_chunk_offset_is_an_error() {
     assert!(e.contains("r.parquet: not a readable Parquet file") && e.contains("outside the file"), "{e}");
 }
 
+// ---------------------------------------------------------------------------------------------
+// MDF4
+
+/// The asammdf fixtures: uncompressed (mutations reach records, conversions and links) and
+/// transposed-deflate in DL lists (mutations reach the DZ and DL blocks).
+fn mdf4_bytes(which: usize) -> &'static [u8] {
+    static BYTES: OnceLock<[Vec<u8>; 2]> = OnceLock::new();
+    let files = BYTES.get_or_init(|| {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/mdf4");
+        ["multirate.mf4", "multirate_transposed.mf4"].map(|f| std::fs::read(dir.join(f)).unwrap())
+    });
+    &files[which % 2]
+}
+
+fn check_mdf4_file(path: &Path) {
+    check_run_file(path);
+    let opts = ReadOptions { channels: Some(vec!["mode".into(), "accel".into()]), max_gap_s: Some(0.5), ..Default::default() };
+    for opts in [opts, ReadOptions { sample_rate_hz: Some(20.0), ..Default::default() }] {
+        match read_run(path, &opts) {
+            Ok(run) => {
+                assert_eq!(run.values.len(), run.len() * run.n_channels());
+                assert!(run.values.iter().all(|v| v.is_finite()));
+                assert!(run.time.windows(2).all(|w| w[1] > w[0]));
+            }
+            Err(e) => assert!(e.to_string().contains("r.mf4"), "the error names the file: {e}"),
+        }
+    }
+    let _ = checkup::data::read_columns(path);
+}
+
 proptest! {
     #![proptest_config(config(256))]
+
+    #[test]
+    fn mdf4_mutations_never_panic(which in 0usize..2, edits in proptest::collection::vec(byte_edit(), 1..6)) {
+        let mut bytes = mdf4_bytes(which).to_vec();
+        for e in &edits {
+            apply(&mut bytes, e);
+        }
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("r.mf4");
+        std::fs::write(&p, &bytes).unwrap();
+        check_mdf4_file(&p);
+    }
 
     #[test]
     fn parquet_mutations_never_panic(edits in proptest::collection::vec(byte_edit(), 1..6)) {

@@ -2,7 +2,7 @@
 # Long fuzz runs of checkup's readers of outside bytes (the proptest targets in tests/csv_fuzz.rs
 # and tests/fuzz.rs, which `cargo test` runs briefly with a fixed seed).
 #
-#   tools/fuzz.sh [MINUTES] [TARGET...]     TARGET: csv parquet manifest config bundle (default: all)
+#   tools/fuzz.sh [MINUTES] [TARGET...]     TARGET: csv parquet mdf4 manifest config bundle (default: all)
 #
 # Each target runs for MINUTES (default 10; FUZZ_SECONDS overrides, for a short try) in rounds of FUZZ_CASES cases (default 20000), each
 # round with the next seed (from FUZZ_SEED, default 1). A failing round stops that target; its
@@ -14,7 +14,7 @@ cd "$(dirname "$0")/.."
 minutes=${1:-10}
 shift || true
 targets=("$@")
-[ ${#targets[@]} -eq 0 ] && targets=(csv parquet manifest config bundle)
+[ ${#targets[@]} -eq 0 ] && targets=(csv parquet mdf4 manifest config bundle)
 cases=${FUZZ_CASES:-20000}
 seed0=${FUZZ_SEED:-1}
 logs=${FUZZ_LOG_DIR:-/tmp/checkup-fuzz}
@@ -25,10 +25,11 @@ spec() {
     case $1 in
         csv) echo "csv_fuzz never_panic" ;;
         parquet) echo "fuzz parquet_mutations_never_panic" ;;
+        mdf4) echo "fuzz mdf4_mutations_never_panic" ;;
         manifest) echo "fuzz manifests_never_panic_and_accepted_paths_stay_inside" ;;
         config) echo "fuzz config_text_and_overrides_never_panic" ;;
         bundle) echo "fuzz mutated_bundles_never_panic" ;;
-        *) echo "unknown target $1 (csv parquet manifest config bundle)" >&2; exit 2 ;;
+        *) echo "unknown target $1 (csv parquet mdf4 manifest config bundle)" >&2; exit 2 ;;
     esac
 }
 

@@ -4,8 +4,8 @@
 //! intersection of the channels' spans, a channel's span running from its first to its last
 //! valid sample): `t_k = t_start + k / rate` for `k = 0 ..= floor((t_end - t_start) · rate)`
 //! (a tolerance of 1e-9 steps absorbs rounding at the end). Each channel is brought onto it
-//! by [`Interpolation`]; missing samples (NaN: an empty cell, an invalidated MDF sample) are
-//! skipped, and a stretch of more than `max_gap_s` seconds between two valid samples of a
+//! by [`Interpolation`]; missing samples (NaN or infinite: an empty cell, an invalidated MDF
+//! sample, a conversion without a finite result) are skipped, and a stretch of more than `max_gap_s` seconds between two valid samples of a
 //! channel inside the span is an error naming the channel and the stretch.
 
 use serde::{Deserialize, Serialize};
@@ -40,7 +40,7 @@ impl Interpolation {
 pub const MAX_GRID_STEPS: u64 = 100_000_000;
 
 /// One channel on its own time axis. `time` and `values` have equal lengths; `time` increases
-/// strictly where values are valid.
+/// strictly where values are valid. A non-finite value or time is a missing sample.
 #[derive(Debug, Clone, Copy)]
 pub struct Series<'a> {
     pub name: &'a str,
@@ -61,6 +61,8 @@ pub enum ResampleError {
         "channel `{channel}` has no valid sample from {from} s to {to} s, a gap of {gap:.6} s, longer than data.max_gap_s = {limit} s"
     )]
     Gap { channel: String, from: f64, to: f64, gap: f64, limit: f64 },
+    #[error("channel `{channel}` at {time} s: value {value} is outside the f32 range")]
+    OutOfRange { channel: String, time: f64, value: f64 },
     #[error("a grid of {steps} steps at {rate} Hz is longer than the limit of {MAX_GRID_STEPS}")]
     TooLong { steps: f64, rate: f64 },
 }
@@ -76,7 +78,7 @@ pub struct Grid {
 pub fn resample(series: &[Series<'_>], rate_hz: f64, max_gap_s: f64) -> Result<Grid, ResampleError> {
     let valid: Vec<Vec<(f64, f64)>> = series
         .iter()
-        .map(|s| s.time.iter().zip(s.values).filter(|(_, v)| !v.is_nan()).map(|(&t, &v)| (t, v)).collect())
+        .map(|s| s.time.iter().zip(s.values).filter(|(t, v)| v.is_finite() && t.is_finite()).map(|(&t, &v)| (t, v)).collect())
         .collect();
     let (mut start, mut end) = (f64::NEG_INFINITY, f64::INFINITY);
     let (mut late, mut early) = (0, 0);
@@ -136,7 +138,11 @@ pub fn resample(series: &[Series<'_>], rate_hz: f64, max_gap_s: f64) -> Result<G
                 (Interpolation::Linear, Some(&(t1, v1))) if t > t0 => v0 + (v1 - v0) * ((t - t0) / (t1 - t0)),
                 _ => v0,
             };
-            values[k * f + c] = x as f32;
+            let x32 = x as f32;
+            if !x32.is_finite() {
+                return Err(ResampleError::OutOfRange { channel: s.name.to_string(), time: t, value: x });
+            }
+            values[k * f + c] = x32;
         }
     }
     Ok(Grid { time, values })

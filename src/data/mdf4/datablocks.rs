@@ -97,7 +97,7 @@ fn inflate(b: &Block<'_>) -> Result<Vec<u8>> {
     if zip_type > 1 {
         return b.err(format!("compression type {zip_type} is not supported (0 deflate, 1 transposed deflate)"));
     }
-    let mut data = Vec::with_capacity(org_len as usize);
+    let mut data = Vec::with_capacity(org_len.min(64 << 20) as usize);
     let mut z = flate2::read::ZlibDecoder::new(stream).take(org_len + 1);
     if let Err(e) = z.read_to_end(&mut data) {
         return b.err(format!("the deflate stream is corrupted: {e}"));

@@ -9,7 +9,8 @@
 //! records are skipped), DT, DL, HL and DZ data blocks (deflate and transposed deflate),
 //! unsigned and signed integers of 1 to 64 bits at any bit offset and IEEE floats of 16, 32
 //! and 64 bits, little- or big-endian, the conversions of [`conversion`], and invalidation bits
-//! (an invalid sample is a missing one; the resampler bridges it). A group's time comes from
+//! (an invalid sample is a missing one; the resampler bridges it; so is a sample whose physical
+//! value is not finite, e.g. a float NaN a logger wrote for "no value"). A group's time comes from
 //! its time master channel (`cn_type` 2, or 3 virtual: the record index through its
 //! conversion, `cn_sync_type` 1). Strings, byte arrays, structures, arrays, channels with a
 //! text conversion and groups without a time master are listed by `checkup inspect` but not
@@ -381,6 +382,7 @@ fn read_group(
     let record_len = data_bytes as usize + inval_bytes as usize;
     let mut master = None;
     let mut master_problem = Some("the group has no master channel".to_string());
+    let empty = record_len == 0;
     let mut channels = Vec::new();
     for cn in file.chain(cg.link(1), &[b"CN"], 0, "channel list")? {
         let cn_type = cn.u8(0)?;
@@ -446,6 +448,11 @@ fn read_group(
         }
         channels.push(ch);
     }
+    if empty {
+        // Records of 0 bytes hold nothing to read, and their count cannot be checked against data.
+        master = None;
+        master_problem = Some("its records have 0 bytes".into());
+    }
     Ok(Group {
         name,
         label,
@@ -460,7 +467,7 @@ fn read_group(
     })
 }
 
-/// Physical values of `c` in the group's records, NaN where invalid.
+/// Physical values of `c` in the group's records, NaN where invalid or not finite.
 fn channel_values(g: &Group, c: &Channel, recs: &[u8]) -> Vec<f64> {
     let len = g.data_bytes as usize + g.inval_bytes as usize;
     let n = g.cycles as usize;
@@ -479,7 +486,8 @@ fn channel_values(g: &Group, c: &Channel, recs: &[u8]) -> Vec<f64> {
                 return f64::NAN;
             }
             let raw = c.layout.raw(r);
-            if identity { raw } else { c.conversion.apply(raw, float) }
+            let v = if identity { raw } else { c.conversion.apply(raw, float) };
+            if v.is_finite() { v } else { f64::NAN }
         })
         .collect()
 }

@@ -42,6 +42,9 @@ impl Layout {
     /// Why the layout cannot be decoded as a number inside records of `data_bytes` bytes.
     pub fn problem(&self, data_bytes: u32) -> Option<String> {
         let bits = self.bit_count;
+        if self.bit_offset > 7 {
+            return Some(format!("bit offset {} is not 0 to 7", self.bit_offset));
+        }
         match self.data_type {
             UINT_LE..=INT_BE if !(1..=64).contains(&bits) => return Some(format!("integer of {bits} bits")),
             FLOAT_LE | FLOAT_BE if !matches!(bits, 16 | 32 | 64) => return Some(format!("float of {bits} bits")),
