@@ -420,7 +420,8 @@ settings! {
     [data] DataSection {
         /// Channels (column names) to use, in this order; [] = every non-time column in file order.
         channels: Vec<String> = Vec::new(); check channel_names,
-        /// Sample rate in Hz, > 0; leave unset to take it from the training data's time column.
+        /// Sample rate in Hz, > 0, and the grid resampled runs are brought onto; leave unset to
+        /// take it from the training data (an MDF4 run: its fastest channel group).
         sample_rate_hz: Option<f64> = None; check rate; example "100.0",
         /// Resample CSV and Parquet runs onto a grid of sample_rate_hz too, bridging dropped rows
         /// and empty cells (linear, or as channels.csv's `interpolation` says); MDF4 runs, whose

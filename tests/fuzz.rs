@@ -470,7 +470,8 @@ fn mdf4_bytes(which: usize) -> &'static [u8] {
 
 fn check_mdf4_file(path: &Path) {
     check_run_file(path);
-    let opts = ReadOptions { channels: Some(vec!["mode".into(), "accel".into()]), max_gap_s: Some(0.5), ..Default::default() };
+    let opts =
+        ReadOptions { channels: Some(vec!["mode".into(), "accel".into()]), max_gap_s: Some(0.5), ..Default::default() };
     for opts in [opts, ReadOptions { sample_rate_hz: Some(20.0), ..Default::default() }] {
         match read_run(path, &opts) {
             Ok(run) => {

@@ -78,7 +78,9 @@ pub struct Grid {
 pub fn resample(series: &[Series<'_>], rate_hz: f64, max_gap_s: f64) -> Result<Grid, ResampleError> {
     let valid: Vec<Vec<(f64, f64)>> = series
         .iter()
-        .map(|s| s.time.iter().zip(s.values).filter(|(t, v)| v.is_finite() && t.is_finite()).map(|(&t, &v)| (t, v)).collect())
+        .map(|s| {
+            s.time.iter().zip(s.values).filter(|(t, v)| v.is_finite() && t.is_finite()).map(|(&t, &v)| (t, v)).collect()
+        })
         .collect();
     let (mut start, mut end) = (f64::NEG_INFINITY, f64::INFINITY);
     let (mut late, mut early) = (0, 0);
