@@ -158,3 +158,36 @@ fn checkups_own_writer_round_trips() {
         assert!((a - b).abs() < 1e-12);
     }
 }
+
+#[test]
+fn unsorted_records_equal_asammdfs() {
+    let exp = expected();
+    let path = dir().join("unsorted.mf4");
+    let bytes = std::fs::read(&path).unwrap();
+    let m = Mdf4::parse(&bytes).unwrap();
+    let signals = m.signals();
+    let refs: Vec<_> = signals.iter().collect();
+    let samples = m.decode(&bytes, &refs).unwrap();
+    assert_eq!(signals.iter().map(|s| s.name.as_str()).collect::<Vec<_>>(), ["pressure", "state"]);
+    for (s, got) in signals.iter().zip(&samples) {
+        let e = &exp["unsorted_expected"][&s.name];
+        let (t, v) = (floats(&e["time"]), floats(&e["values"]));
+        assert_eq!(got.time.len(), t.len());
+        for i in 0..t.len() {
+            assert!(close(got.time[i], t[i].unwrap(), 1e-12));
+            match v[i] {
+                None => assert!(got.values[i].is_nan(), "{} [{i}]", s.name),
+                Some(x) => assert!(close(got.values[i], x, 1e-12), "{} [{i}]", s.name),
+            }
+        }
+    }
+    // A record id no group has is an error of the data group.
+    let mut bad = bytes.clone();
+    let dt = bad.windows(4).position(|w| w == b"##DT").unwrap();
+    bad[dt + 24] = 9;
+    let tmp = tempfile::tempdir().unwrap();
+    let p = tmp.path().join("u.mf4");
+    std::fs::write(&p, &bad).unwrap();
+    let msg = read_run(&p, &ReadOptions::default()).unwrap_err().to_string();
+    assert!(msg.contains("DG block at offset") && msg.contains("record id 9 at byte 0"), "{msg}");
+}

@@ -15,6 +15,11 @@ invalidation bits), `gps` at 10 Hz (uint16 through an interpolated table, uint8 
 without interpolation, an uint8 without conversion, a float64 `speed` whose name the fast group
 also has), `battery` at 1 Hz (float64, a float32 through a range table).
 
+unsorted.mf4 is written by hand here (asammdf writes sorted files only): one data group with
+1-byte record ids holding two channel groups' records interleaved in time order, `fast` (100 Hz,
+int16 through a linear conversion) and `slow` (20 Hz, uint8 with an invalidation byte); its
+expected values are what asammdf reads from it (unsorted_expected in expected.json).
+
 expected.json holds, per channel under checkup's name, the time stamps and physical values as
 asammdf reads them back (null where the invalidation bit is set), and the grid checkup's
 resampler must produce at 100 Hz, computed here with numpy from asammdf's values:
@@ -128,6 +133,61 @@ def grid(values):
     return t, cols
 
 
+def block(kind, links, data):
+    import struct
+    body = struct.pack("<4s4xQQ", b"##" + kind, 24 + 8 * len(links) + len(data), len(links))
+    body += b"".join(struct.pack("<Q", link) for link in links) + data
+    return body + b"\0" * (-len(body) % 8)
+
+
+def write_unsorted(path):
+    """An unsorted MDF 4.10 file laid out block by block (offsets fixed up as blocks are placed)."""
+    import struct
+    out = bytearray(b"MDF     4.10    tools   " + b"\0" * 4 + struct.pack("<H", 410) + b"\0" * 34)
+    def place(b):
+        at = len(out)
+        out.extend(b)
+        return at
+    def text(s):
+        return place(block(b"TX", [], s.encode() + b"\0"))
+    hd = place(block(b"HD", [0] * 6, b"\0" * 32))
+    def cn(name, unit, cn_type, sync, dtype, byte, bits, flags=0, inval_pos=0, cc=0):
+        data = struct.pack("<BBBBIIIIBBH6d", cn_type, sync, dtype, 0, byte, bits, flags, inval_pos, 0, 0, 0, *[0.0] * 6)
+        return block(b"CN", [0, 0, text(name), 0, cc, 0, text(unit), 0], data)
+    cc = place(block(b"CC", [0, 0, 0, 0], struct.pack("<BBHHHdd", 1, 0, 0, 0, 2, 0.0, 0.0) + struct.pack("<2d", -1.0, 0.5)))
+    # fast: time f64 at 0, int16 at 8 (10 bytes); slow: time f64 at 0, uint8 at 8, 1 invalidation byte.
+    f_val = place(cn("pressure", "bar", 0, 0, 2, 8, 16, cc=cc))
+    f_time = place(cn("t", "s", 2, 1, 4, 0, 64))
+    s_val = place(cn("state", "", 0, 0, 0, 8, 8, flags=2, inval_pos=0))
+    s_time = place(cn("t", "s", 2, 1, 4, 0, 64))
+    for a, b in [(f_time, f_val), (s_time, s_val)]:
+        struct.pack_into("<Q", out, a + 24, b)
+    fast_t = [i * 0.01 for i in range(20)]
+    slow_t = [0.005 + i * 0.05 for i in range(4)]
+    recs = [(t, 1, struct.pack("<dh", t, i * 7 - 40)) for i, t in enumerate(fast_t)]
+    recs += [(t, 2, struct.pack("<dBB", t, 10 + i, 1 if i == 2 else 0)) for i, t in enumerate(slow_t)]
+    recs.sort()
+    dt = place(block(b"DT", [], b"".join(struct.pack("<B", rid) + r for _, rid, r in recs)))
+    cg_slow = place(block(b"CG", [0, s_time, text("slow"), 0, 0, 0], struct.pack("<QQHH4xII", 2, 4, 0, 0, 9, 1)))
+    cg_fast = place(block(b"CG", [cg_slow, f_time, text("fast"), 0, 0, 0], struct.pack("<QQHH4xII", 1, 20, 0, 0, 10, 0)))
+    dg = place(block(b"DG", [0, cg_fast, dt, 0], struct.pack("<B7x", 1)))
+    struct.pack_into("<Q", out, hd + 24, dg)
+    with open(path, "wb") as f:
+        f.write(out)
+
+
+def read_unsorted(path):
+    out = {}
+    with MDF(path) as mdf:
+        for name, group in [("pressure", 0), ("state", 1)]:
+            sig = mdf.get(name, group=group, ignore_invalidation_bits=True)
+            v = np.asarray(sig.samples, dtype=np.float64)
+            if sig.invalidation_bits is not None:
+                v = np.where(np.asarray(sig.invalidation_bits), np.nan, v)
+            out[name] = {"time": np.asarray(sig.timestamps, dtype=np.float64).tolist(), "values": nulls(v)}
+    return out
+
+
 def nulls(a):
     return [None if np.isnan(x) else float(x) for x in a]
 
@@ -143,6 +203,9 @@ def main():
         for ch, (t, v) in values.items():
             assert np.array_equal(t, other[ch][0]) and np.array_equal(v, other[ch][1], equal_nan=True), (name, ch)
     t, cols = grid(values)
+    write_unsorted(os.path.join(OUT, "unsorted.mf4"))
+    unsorted = read_unsorted(os.path.join(OUT, "unsorted.mf4"))
+    assert unsorted["state"]["values"][2] is None and len(unsorted["pressure"]["time"]) == 20, unsorted
     expected = {
         "asammdf": __import__("asammdf").__version__,
         "files": list(files),
@@ -150,12 +213,13 @@ def main():
             n: {"time": values[n][0].tolist(), "values": nulls(values[n][1]), "interpolation": CHANNELS[n][2]}
             for n in CHANNELS
         },
+        "unsorted_expected": unsorted,
         "grid": {"rate_hz": RATE, "time": t.tolist(), "values": {n: cols[n].tolist() for n in CHANNELS}},
     }
     with open(os.path.join(OUT, "expected.json"), "w") as f:
         json.dump(expected, f, indent=None, separators=(",", ":"))
         f.write("\n")
-    sizes = {n: os.path.getsize(os.path.join(OUT, n)) for n in list(files) + ["expected.json"]}
+    sizes = {n: os.path.getsize(os.path.join(OUT, n)) for n in list(files) + ["unsorted.mf4", "expected.json"]}
     print(json.dumps(sizes), file=sys.stderr)
 
 
