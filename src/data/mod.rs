@@ -353,7 +353,7 @@ fn read_mdf4(path: &Path, opts: &ReadOptions) -> Result<Run, DataError> {
         Some(r) => r,
         None => signals.iter().filter_map(|(_, s, _)| estimate_sample_rate(&finite_times(s))).fold(0.0, f64::max),
     };
-    if !(rate > 0.0) {
+    if rate.is_nan() || rate <= 0.0 {
         return Err(DataError::NoRows { path: path.to_path_buf() });
     }
     let series: Vec<resample::Series<'_>> = signals

@@ -121,7 +121,7 @@ pub fn resample(series: &[Series<'_>], rate_hz: f64, max_gap_s: f64) -> Result<G
         }
     }
     let steps = ((end - start) * rate_hz + 1e-9).floor();
-    if !(steps < MAX_GRID_STEPS as f64) {
+    if steps.is_nan() || steps >= MAX_GRID_STEPS as f64 {
         return Err(ResampleError::TooLong { steps, rate: rate_hz });
     }
     let n = steps as usize + 1;

@@ -102,7 +102,7 @@ impl Conversion {
                 }
                 let keys: Vec<f64> = vals.iter().step_by(2).copied().collect();
                 let values: Vec<f64> = vals.iter().skip(1).step_by(2).copied().collect();
-                if keys.windows(2).any(|w| !(w[1] > w[0])) {
+                if keys.iter().any(|k| k.is_nan()) || keys.windows(2).any(|w| w[1] <= w[0]) {
                     return b.err("the value table's keys do not strictly increase");
                 }
                 Conversion::Table { keys, values, interpolate: kind == 4 }

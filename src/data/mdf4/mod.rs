@@ -223,8 +223,8 @@ impl Mdf4 {
                 }
             }
             let recs = &records[&s.group];
-            if !times.contains_key(&s.group) {
-                times.insert(s.group, std::sync::Arc::new(self.time_of(s.group, recs)?));
+            if let std::collections::hash_map::Entry::Vacant(e) = times.entry(s.group) {
+                e.insert(std::sync::Arc::new(self.time_of(s.group, recs)?));
             }
             let values = channel_values(g, &g.channels[s.channel], recs);
             out.push(Samples { time: times[&s.group].clone(), values });
@@ -534,14 +534,14 @@ pub(crate) fn read_signals(
     };
     if let Some(w) = wanted {
         for name in w {
-            if !header.contains(name) {
-                if let Some(why) = m.unreadable(name) {
-                    return Err(DataError::NotNumericChannel {
-                        path: path.to_path_buf(),
-                        channel: name.clone(),
-                        reason: why,
-                    });
-                }
+            if !header.contains(name)
+                && let Some(why) = m.unreadable(name)
+            {
+                return Err(DataError::NotNumericChannel {
+                    path: path.to_path_buf(),
+                    channel: name.clone(),
+                    reason: why,
+                });
             }
         }
     }

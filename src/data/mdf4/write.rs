@@ -54,7 +54,7 @@ impl Out {
             self.buf.extend_from_slice(&l.to_le_bytes());
         }
         self.buf.extend_from_slice(data);
-        while self.buf.len() % 8 != 0 {
+        while !self.buf.len().is_multiple_of(8) {
             self.buf.push(0);
         }
         at
