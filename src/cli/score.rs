@@ -21,7 +21,7 @@ pub struct Args {
     /// Model bundle written by `checkup train`.
     #[arg(long)]
     pub model: PathBuf,
-    /// Run files (.csv or .parquet) with the model's channels.
+    /// Run files (.csv, .parquet or .mf4) with the model's channels.
     #[arg(required = true)]
     pub runs: Vec<PathBuf>,
     /// Print JSON instead of a table.
