@@ -180,6 +180,32 @@ mod tests {
     }
 
     #[test]
+    fn csv_runs_with_dropped_rows_and_empty_cells_resample_when_asked() {
+        use crate::data::{DataError, ReadOptions, read_run};
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("r.csv");
+        // 10 Hz, the row at 0.2 s dropped, an empty cell of `b` at 0.4 s.
+        std::fs::write(&p, "time,a,b\n0,0,1\n0.1,1,1\n0.3,3,2\n0.4,4,\n0.5,5,3\n").unwrap();
+        let strict = read_run(&p, &ReadOptions::default()).unwrap_err();
+        assert!(matches!(strict, DataError::NotNumeric { .. }), "{strict}");
+        let opts = ReadOptions {
+            resample: true,
+            sample_rate_hz: Some(10.0),
+            interpolation: vec![("b".into(), Interpolation::Hold)],
+            ..Default::default()
+        };
+        let run = read_run(&p, &opts).unwrap();
+        assert_eq!(run.len(), 6);
+        let a: Vec<f32> = run.column(0);
+        for (x, y) in a.iter().zip([0.0f32, 1.0, 2.0, 3.0, 4.0, 5.0]) {
+            assert!((x - y).abs() < 1e-5, "{a:?}");
+        }
+        assert_eq!(run.column(1), vec![1.0, 1.0, 1.0, 2.0, 2.0, 3.0]);
+        let err = read_run(&p, &ReadOptions { max_gap_s: Some(0.15), ..opts }).unwrap_err().to_string();
+        assert!(err.contains("r.csv: cannot resample: channel `a` has no valid sample from 0.1 s to 0.3 s"), "{err}");
+    }
+
+    #[test]
     fn long_gaps_and_disjoint_spans_are_errors() {
         let t = [0.0, 0.1, 0.9, 1.0];
         let v = [0.0, 0.0, 0.0, 0.0];
