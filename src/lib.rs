@@ -29,6 +29,7 @@ pub mod report;
 pub mod scaler;
 pub mod score;
 pub mod sim;
+pub mod store;
 pub mod threshold;
 pub mod train;
 pub mod tune;

@@ -30,6 +30,7 @@
 mod owner;
 mod parzen;
 pub mod pruner;
+mod schema;
 pub mod space;
 pub mod study;
 pub mod tpe;
@@ -37,6 +38,6 @@ pub mod trial;
 
 pub use pruner::MedianPruner;
 pub use space::{Distribution, ParamError, ParamValue, Params, ParamsExt, SearchSpace, SpaceError};
-pub use study::{OptimizeSummary, Outcome, StateCounts, Study, StudyError};
+pub use study::{OptimizeSummary, Outcome, StateCounts, Study, StudyError, StudyOptions};
 pub use tpe::{TpeError, TpeSampler, TpeSettings, gamma, observation_weights};
 pub use trial::{Direction, Owner, ParseNameError, Trial, TrialState, format_unix_utc};

@@ -1,157 +1,155 @@
-//! A persistent study: the trials of one hyper-parameter search in a SQLite file.
+//! A persistent study: the trials of one hyper-parameter search in a shared store, a SQLite
+//! file (the default) or a PostgreSQL database (for workers on several machines; see
+//! [`crate::store`]).
 //!
-//! Why SQLite: a study must survive a crash at any point (training one trial takes minutes to
-//! hours) and several `checkup tune` processes may share one study file. SQLite gives atomic,
-//! durable transactions and file locking, so each change is committed the moment it happens and
-//! concurrent writers are serialised. Every write is one `BEGIN IMMEDIATE` transaction (it takes
-//! the write lock up front, so two writers never deadlock on a lock upgrade) and waits up to the
-//! busy timeout for the lock. The database stays in rollback-journal mode (no `-wal` files to
-//! lose when the study file is copied). The atomic-rename rule for checkup's output files does
-//! not apply to the study database itself: SQLite's journal is the atomicity mechanism there;
-//! exports ([`Study::export_csv`]) do go through [`crate::fsutil::write_atomic`].
+//! Why a database: a study must survive a crash at any point (training one trial takes minutes
+//! to hours) and several `checkup tune` processes, on one machine or many, may share one
+//! study. Each change is one transaction, committed the moment it happens; writers of a study
+//! are serialised (SQLite: `BEGIN IMMEDIATE` on the file, with a busy timeout; PostgreSQL: an
+//! advisory lock per study), so claiming a trial number, checking the budget and recording the
+//! new trial happen as one step for all workers together. A SQLite study stays in
+//! rollback-journal mode (no `-wal` files to lose when the study file is copied); the atomic-
+//! rename rule for checkup's output files does not apply to the database itself, whose journal
+//! is the atomicity mechanism; exports ([`Study::export_csv`]) go through
+//! [`crate::fsutil::write_atomic`].
 //!
 //! Trial budget: [`Study::ask`]`(Some(n))` hands out a trial only while fewer than `n` trials
 //! are COMPLETE, PRUNED or RUNNING in total, across all processes. FAILED trials do not count,
 //! so a failed trial is re-run and a study driven to `n` ends with `n` finished (COMPLETE or
-//! PRUNED) trials, which is what `checkup tune --trials N` promises. (Optuna's `n_trials`
-//! instead counts the trials a process started, failures included.) Because a failure frees a
-//! slot, an objective that always fails would loop forever: [`Study::optimize`] takes a failure
-//! limit.
+//! PRUNED) trials, which is what `checkup tune --trials N` promises; numbers have no gaps, and
+//! every number beyond the `n` finished ones is a FAILED trial. (Optuna's `n_trials` instead
+//! counts the trials a process started, failures included.) Because a failure frees a slot, an
+//! objective that always fails would loop forever: [`Study::optimize`] takes a failure limit.
 //!
-//! Dead workers: on open and on every `ask`, RUNNING trials whose owner process is known to be
-//! dead (see [`super::owner`]) are marked FAILED with a message; RUNNING trials of live
-//! processes, or of processes on other hosts, are left alone.
+//! Dead workers, two ways (both on open and on every `ask`, under the study's write lock):
+//! * RUNNING trials whose owner process is known to be dead (same host; see [`super::owner`])
+//!   are marked FAILED at once;
+//! * with [`StudyOptions::heartbeat_timeout`], RUNNING trials of any host whose heartbeat is
+//!   older than the timeout are marked FAILED, as Optuna's RDB storage does with its heartbeat
+//!   grace period: the cure for a worker on another machine that was killed or lost its
+//!   network. [`Study::optimize`] then beats each trial's heartbeat from a thread (with its own
+//!   connection) every quarter of the timeout, so a long epoch does not look like a death. Hosts
+//!   must agree on the time (NTP) to well within the timeout.
+//!
+//! A lost connection (PostgreSQL) is retried with back-off for [`StudyOptions::retry`]; a
+//! transaction is rerun whole, and a rerun that finds its trial already in the state it was
+//! writing takes that as done (the first attempt committed, its reply was lost). After the
+//! retry time the call fails with [`StudyError::Db`] saying so; a finished trial is never lost,
+//! since a trial is only reported finished once its transaction committed.
 //!
 //! Layout: table `studies` (name, direction, search space as JSON), `trials` (one row per trial:
-//! state, value, attributes as JSON, times, owner, message), `trial_params` (one row per
-//! parameter, the value column untyped so integers, reals and text keep their type and floats
-//! their exact bits) and `trial_intermediate` (one row per reported step).
+//! state, value, attributes as JSON, times, heartbeat, owner, message), `trial_params` (one row
+//! per parameter) and `trial_intermediate` (one row per reported step); see
+//! [`super::schema`].
 
+use std::cell::RefCell;
 use std::collections::BTreeMap;
 use std::fmt::Display;
-use std::path::{Path, PathBuf};
-use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use std::path::Path;
+use std::sync::mpsc;
+use std::time::Duration;
 
-use rusqlite::types::ValueRef;
-use rusqlite::{Connection, OptionalExtension, Transaction, TransactionBehavior, params};
 use serde_json::Value;
 
 use super::owner::{self, Liveness, ProcessId};
 use super::pruner::MedianPruner;
+use super::schema::{STUDY_LOCK, STUDY_SCHEMA};
 use super::space::{ParamValue, Params, SearchSpace, SpaceError};
 use super::tpe::{TpeError, TpeSampler, TpeSettings};
 use super::trial::{Direction, Owner, Trial, TrialState, format_unix_utc};
+use crate::store::{self, DbError, Dialect, Location, Mode, RetryPolicy, Row, SchemaError, Store, Tx, Val, vals};
 
-/// Version of the table layout; a file with a newer one is refused rather than misread.
-const SCHEMA_VERSION: i64 = 1;
-
-const SCHEMA: &str = "
-CREATE TABLE IF NOT EXISTS checkup_meta (
-    key   TEXT PRIMARY KEY,
-    value TEXT NOT NULL
-);
-CREATE TABLE IF NOT EXISTS studies (
-    study_id     INTEGER PRIMARY KEY,
-    name         TEXT NOT NULL UNIQUE,
-    direction    TEXT NOT NULL,
-    space        TEXT NOT NULL,
-    created_unix REAL NOT NULL
-);
-CREATE TABLE IF NOT EXISTS trials (
-    study_id       INTEGER NOT NULL REFERENCES studies(study_id),
-    number         INTEGER NOT NULL,
-    state          TEXT NOT NULL CHECK (state IN ('RUNNING', 'COMPLETE', 'FAILED', 'PRUNED')),
-    value          REAL,
-    attrs          TEXT NOT NULL DEFAULT '{}',
-    started_unix   REAL NOT NULL,
-    finished_unix  REAL,
-    duration_s     REAL,
-    heartbeat_unix REAL NOT NULL,
-    owner_host     TEXT NOT NULL,
-    owner_pid      INTEGER NOT NULL,
-    owner_token    TEXT NOT NULL,
-    message        TEXT,
-    PRIMARY KEY (study_id, number)
-);
-CREATE INDEX IF NOT EXISTS trials_by_state ON trials(study_id, state);
-CREATE TABLE IF NOT EXISTS trial_params (
-    study_id INTEGER NOT NULL,
-    number   INTEGER NOT NULL,
-    name     TEXT NOT NULL,
-    value    NOT NULL,
-    PRIMARY KEY (study_id, number, name),
-    FOREIGN KEY (study_id, number) REFERENCES trials(study_id, number)
-);
-CREATE TABLE IF NOT EXISTS trial_intermediate (
-    study_id INTEGER NOT NULL,
-    number   INTEGER NOT NULL,
-    step     INTEGER NOT NULL,
-    value    REAL,
-    PRIMARY KEY (study_id, number, step),
-    FOREIGN KEY (study_id, number) REFERENCES trials(study_id, number)
-);
-";
-
-/// Errors of a study. Messages name the study file and, where there is one, the trial.
+/// Errors of a study. Messages name the study's location (file or URL) and, where there is
+/// one, the trial.
 #[derive(Debug, thiserror::Error)]
 pub enum StudyError {
-    #[error("study file {path}: {source}")]
-    Sqlite {
-        path: PathBuf,
+    #[error("study {at}: {source}")]
+    Db {
+        at: String,
         #[source]
-        source: rusqlite::Error,
+        source: DbError,
     },
     #[error(
-        "study '{name}' in {path} was created with a different search space ({diff}); \
+        "study '{name}' in {at} was created with a different search space ({diff}); \
          use a new study name or file to search another space"
     )]
-    SpaceMismatch { path: PathBuf, name: String, diff: String },
-    #[error("study '{name}' in {path} was created to {stored}, not to {given}")]
-    DirectionMismatch { path: PathBuf, name: String, stored: Direction, given: Direction },
-    #[error("study file {path} has schema version {found}; this checkup reads version {known}")]
-    SchemaVersion { path: PathBuf, found: String, known: i64 },
-    #[error("study '{name}' in {path} has no trial #{number}")]
-    UnknownTrial { path: PathBuf, name: String, number: u64 },
-    #[error("trial #{number} of study '{name}' in {path} is {state}, not RUNNING")]
-    NotRunning { path: PathBuf, name: String, number: u64, state: TrialState },
+    SpaceMismatch { at: String, name: String, diff: String },
+    #[error("study '{name}' in {at} was created to {stored}, not to {given}")]
+    DirectionMismatch { at: String, name: String, stored: Direction, given: Direction },
+    #[error("study {at} has schema version {found}; this checkup reads version {known}")]
+    SchemaVersion { at: String, found: String, known: usize },
+    #[error("study '{name}' in {at} has no trial #{number}")]
+    UnknownTrial { at: String, name: String, number: u64 },
+    #[error("trial #{number} of study '{name}' in {at} is {state}, not RUNNING")]
+    NotRunning { at: String, name: String, number: u64, state: TrialState },
     #[error("trial #{number}: attributes must be a JSON object or null, got {found}")]
     AttrsNotObject { number: u64, found: String },
-    #[error("study file {path}: trial #{number}: corrupt {what}: {detail}")]
-    Corrupt { path: PathBuf, number: i64, what: &'static str, detail: String },
+    #[error("study {at}: trial #{number}: corrupt {what}: {detail}")]
+    Corrupt { at: String, number: i64, what: &'static str, detail: String },
     #[error("{0}")]
     Space(#[from] SpaceError),
     #[error("{0}")]
     Tpe(#[from] TpeError),
-    #[error("writing {path}: {source}")]
+    #[error("writing {}: {source}", path.display())]
     Io {
-        path: PathBuf,
+        path: std::path::PathBuf,
         #[source]
         source: std::io::Error,
     },
     #[error("study '{name}': {failures} trials failed in this run (limit {limit}); last error: {last}")]
     TooManyFailures { name: String, failures: usize, limit: usize, last: String },
+    #[error("study {at}: {what}")]
+    Invalid { at: String, what: String },
 }
 
 type Result<T, E = StudyError> = std::result::Result<T, E>;
 
-/// Attaches the study file to SQLite errors.
-trait AtPath<T> {
-    fn at(self, path: &Path) -> Result<T>;
+/// A store error inside a transaction, before the location is attached.
+enum TxError {
+    Db(DbError),
+    Study(StudyError),
 }
 
-impl<T> AtPath<T> for rusqlite::Result<T> {
-    fn at(self, path: &Path) -> Result<T> {
-        self.map_err(|source| StudyError::Sqlite { path: path.to_owned(), source })
+impl From<DbError> for TxError {
+    fn from(e: DbError) -> Self {
+        TxError::Db(e)
+    }
+}
+impl From<StudyError> for TxError {
+    fn from(e: StudyError) -> Self {
+        TxError::Study(e)
+    }
+}
+impl From<TpeError> for TxError {
+    fn from(e: TpeError) -> Self {
+        TxError::Study(e.into())
     }
 }
 
-fn now_unix() -> f64 {
-    SystemTime::now().duration_since(UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64())
-}
+type TxResult<T> = std::result::Result<T, TxError>;
 
-/// Trial numbers are `u64` in the API and `INTEGER` (i64) in SQLite; no study gets near 2^63.
+/// Trial numbers are `u64` in the API and 64-bit signed integers in the store; no study gets
+/// near 2^63.
 fn sql_num(n: u64) -> i64 {
     i64::try_from(n).unwrap_or(i64::MAX)
+}
+
+/// How a study connects and watches its workers.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StudyOptions {
+    /// Mark FAILED a RUNNING trial (of any host) whose heartbeat is older than this; `None`:
+    /// only trials of dead processes on this host (and [`Study::fail_stale`] by hand).
+    pub heartbeat_timeout: Option<Duration>,
+    /// How long a lost database connection is retried before the call fails.
+    pub retry: RetryPolicy,
+    /// How long a SQLite writer waits for the file's lock.
+    pub busy_timeout: Duration,
+}
+
+impl Default for StudyOptions {
+    fn default() -> Self {
+        StudyOptions { heartbeat_timeout: None, retry: RetryPolicy::default(), busy_timeout: Duration::from_secs(60) }
+    }
 }
 
 /// How many trials are in each state.
@@ -193,36 +191,39 @@ pub struct OptimizeSummary {
     pub interrupted: bool,
 }
 
-/// An open study. One per thread: it holds its own SQLite connection; any number of `Study`
-/// values, in any number of threads or processes, may work on one file at once.
+/// An open study. One per thread: it holds its own connection; any number of `Study` values,
+/// in any number of threads, processes or machines, may work on one study at once.
 pub struct Study {
-    conn: Connection,
-    path: PathBuf,
+    store: RefCell<Box<dyn Store>>,
+    location: Location,
+    at: String,
     name: String,
     study_id: i64,
     space: SearchSpace,
     direction: Direction,
     sampler: TpeSampler,
     me: ProcessId,
+    options: StudyOptions,
 }
 
 impl std::fmt::Debug for Study {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Study")
-            .field("path", &self.path)
+            .field("location", &self.at)
             .field("name", &self.name)
             .field("direction", &self.direction)
             .finish_non_exhaustive()
     }
 }
 
+/// The study's advisory lock id: study ids are small serial numbers.
+fn lock_id(study_id: i64) -> i32 {
+    (study_id & 0x7fff_ffff) as i32
+}
+
 impl Study {
-    /// Opens (creating if needed) the study `name` in the SQLite file `path`.
-    ///
-    /// A new study stores `space` and `direction`; an existing one must have been created with
-    /// the same ones (else [`StudyError::SpaceMismatch`] / [`StudyError::DirectionMismatch`]).
-    /// The sampler settings are not stored: they may change between runs (e.g. another seed).
-    /// RUNNING trials of dead owner processes are marked FAILED.
+    /// Opens (creating if needed) the study `name` in the SQLite file `path`, with default
+    /// [`StudyOptions`]; see [`Study::open_at`].
     pub fn open(
         path: &Path,
         name: &str,
@@ -230,73 +231,104 @@ impl Study {
         direction: Direction,
         sampler: TpeSettings,
     ) -> Result<Study> {
+        Study::open_at(&Location::from(path), name, space, direction, sampler, StudyOptions::default())
+    }
+
+    /// Opens (creating if needed) the study `name` at `location`: a SQLite file or a
+    /// PostgreSQL database, whose tables are created or migrated first.
+    ///
+    /// A new study stores `space` and `direction`; an existing one must have been created with
+    /// the same ones (else [`StudyError::SpaceMismatch`] / [`StudyError::DirectionMismatch`]).
+    /// The sampler settings are not stored: they may change between runs (e.g. another seed).
+    /// RUNNING trials of dead owner processes (and, with a heartbeat timeout, of silent ones)
+    /// are marked FAILED. A PostgreSQL server that cannot be reached is an error at once.
+    pub fn open_at(
+        location: &Location,
+        name: &str,
+        space: &SearchSpace,
+        direction: Direction,
+        sampler: TpeSettings,
+        options: StudyOptions,
+    ) -> Result<Study> {
         space.validate()?;
         let sampler = TpeSampler::new(sampler)?;
-        // SQLite would block opening a FIFO, or write into a device: only a regular file or a
-        // new name is a study file.
-        crate::fsutil::check_writable_target(path)
-            .map_err(|source| StudyError::Io { path: path.to_owned(), source })?;
-        let conn = Connection::open(path).at(path)?;
-        conn.busy_timeout(Duration::from_secs(60)).at(path)?;
-        conn.pragma_update(None, "foreign_keys", true).at(path)?;
+        let at = location.to_string();
+        if name.is_empty() {
+            return Err(StudyError::Invalid { at, what: "a study name must not be empty".into() });
+        }
+        if let Location::Sqlite(path) = location {
+            // SQLite would block opening a FIFO, or write into a device: only a regular file
+            // or a new name is a study file.
+            crate::fsutil::check_writable_target(path)
+                .map_err(|source| StudyError::Io { path: path.to_owned(), source })?;
+        }
+        let store = store::open(location, options.busy_timeout, options.retry)
+            .map_err(|source| StudyError::Db { at: at.clone(), source })?;
         let space_json = serde_json::to_string(space).unwrap_or_default();
         let mut study = Study {
-            conn,
-            path: path.to_owned(),
+            store: RefCell::new(store),
+            location: location.clone(),
+            at,
             name: name.to_owned(),
             study_id: 0,
             space: space.clone(),
             direction,
             sampler,
             me: owner::current(),
+            options,
         };
-        study.study_id = study.write(|s, tx| {
-            tx.execute_batch(SCHEMA).at(&s.path)?;
-            tx.execute(
-                "INSERT OR IGNORE INTO checkup_meta (key, value) VALUES ('schema_version', ?1)",
-                [SCHEMA_VERSION.to_string()],
-            )
-            .at(&s.path)?;
-            let version: String = tx
-                .query_row("SELECT value FROM checkup_meta WHERE key = 'schema_version'", [], |r| r.get(0))
-                .at(&s.path)?;
-            if version != SCHEMA_VERSION.to_string() {
-                return Err(StudyError::SchemaVersion { path: s.path.clone(), found: version, known: SCHEMA_VERSION });
-            }
-            let existing: Option<(i64, String, String)> = tx
-                .query_row("SELECT study_id, direction, space FROM studies WHERE name = ?1", [name], |r| {
-                    Ok((r.get(0)?, r.get(1)?, r.get(2)?))
-                })
-                .optional()
-                .at(&s.path)?;
-            let id = match existing {
-                Some((id, dir, stored_space)) => {
-                    s.check_same(&dir, &stored_space, &space_json)?;
-                    id
+        study.study_id = study.transaction(Mode::Write, |s, tx| {
+            STUDY_SCHEMA.migrate(tx).map_err(|e| match e {
+                SchemaError::Db(e) => TxError::Db(e),
+                SchemaError::Newer { found, known } => {
+                    TxError::Study(StudyError::SchemaVersion { at: s.at.clone(), found, known })
                 }
-                None => {
-                    tx.execute(
-                        "INSERT INTO studies (name, direction, space, created_unix)
-                         VALUES (?1, ?2, ?3, ?4)",
-                        params![name, direction.as_str(), space_json, now_unix()],
-                    )
-                    .at(&s.path)?;
-                    tx.last_insert_rowid()
-                }
-            };
-            Ok(id)
+            })?;
+            tx.exec(
+                "INSERT INTO studies (name, direction, space, created_unix) VALUES (?1, ?2, ?3, ?4)
+                 ON CONFLICT (name) DO NOTHING",
+                &vals![name, direction.as_str(), &space_json, store::now_unix()],
+            )?;
+            let row = tx.query_one("SELECT study_id, direction, space FROM studies WHERE name = ?1", &vals![name])?;
+            s.check_same(&row.text(1)?, &row.text(2)?, &space_json)?;
+            Ok(row.i64(0)?)
         })?;
-        study.write(|s, tx| s.reap_dead(tx))?;
+        study.write(|s, tx| s.reap(tx))?;
         Ok(study)
+    }
+
+    /// Runs `f` as one transaction (rerun on a lost connection; see [`crate::store`]).
+    fn transaction<T>(&self, mode: Mode, mut f: impl FnMut(&Study, &mut dyn Tx) -> TxResult<T>) -> Result<T> {
+        let mut store = self.store.borrow_mut();
+        store::transaction(&mut **store, mode, |tx| f(self, tx)).map_err(|e| match e {
+            TxError::Db(source) => StudyError::Db { at: self.at.clone(), source },
+            TxError::Study(e) => e,
+        })
+    }
+
+    /// A write transaction holding the study's lock.
+    fn write<T>(&self, mut f: impl FnMut(&Study, &mut dyn Tx) -> TxResult<T>) -> Result<T> {
+        self.transaction(Mode::Write, |s, tx| {
+            tx.lock(STUDY_LOCK, lock_id(s.study_id))?;
+            f(s, tx)
+        })
+    }
+
+    /// A read transaction: one consistent state of the study.
+    fn read<T>(&self, f: impl FnMut(&Study, &mut dyn Tx) -> TxResult<T>) -> Result<T> {
+        self.transaction(Mode::Read, f)
+    }
+
+    fn corrupt(&self, number: i64, what: &'static str, detail: String) -> StudyError {
+        StudyError::Corrupt { at: self.at.clone(), number, what, detail }
     }
 
     /// Compares the stored direction and space with the ones given to `open`.
     fn check_same(&self, stored_dir: &str, stored_space: &str, given_space: &str) -> Result<()> {
-        let corrupt = |what, detail: String| StudyError::Corrupt { path: self.path.clone(), number: -1, what, detail };
-        let stored: Direction = stored_dir.parse().map_err(|e| corrupt("study direction", format!("{e}")))?;
+        let stored: Direction = stored_dir.parse().map_err(|e| self.corrupt(-1, "study direction", format!("{e}")))?;
         if stored != self.direction {
             return Err(StudyError::DirectionMismatch {
-                path: self.path.clone(),
+                at: self.at.clone(),
                 name: self.name.clone(),
                 stored,
                 given: self.direction,
@@ -307,119 +339,119 @@ impl Study {
         }
         // Not byte-identical: parse, in case only the formatting differs.
         let parsed: SearchSpace =
-            serde_json::from_str(stored_space).map_err(|e| corrupt("search space", e.to_string()))?;
+            serde_json::from_str(stored_space).map_err(|e| self.corrupt(-1, "search space", e.to_string()))?;
         if parsed == self.space {
             return Ok(());
         }
-        Err(StudyError::SpaceMismatch {
-            path: self.path.clone(),
-            name: self.name.clone(),
-            diff: parsed.diff(&self.space),
-        })
+        Err(StudyError::SpaceMismatch { at: self.at.clone(), name: self.name.clone(), diff: parsed.diff(&self.space) })
     }
 
-    /// Runs `f` in one `BEGIN IMMEDIATE` transaction, committed if `f` succeeds.
-    fn write<T>(&self, f: impl FnOnce(&Study, &Transaction<'_>) -> Result<T>) -> Result<T> {
-        let tx = Transaction::new_unchecked(&self.conn, TransactionBehavior::Immediate).at(&self.path)?;
-        let out = f(self, &tx)?;
-        tx.commit().at(&self.path)?;
-        Ok(out)
-    }
-
-    /// Runs `f` in one read transaction, so it sees one consistent state of the file.
-    fn read<T>(&self, f: impl FnOnce(&Study, &Transaction<'_>) -> Result<T>) -> Result<T> {
-        let tx = Transaction::new_unchecked(&self.conn, TransactionBehavior::Deferred).at(&self.path)?;
-        let out = f(self, &tx)?;
-        tx.commit().at(&self.path)?;
-        Ok(out)
-    }
-
-    /// Marks FAILED the RUNNING trials whose owner process is dead; returns their numbers.
-    fn reap_dead(&self, tx: &Transaction<'_>) -> Result<Vec<u64>> {
-        let running: Vec<(i64, String, i64, String, f64)> = {
-            let mut st = tx
-                .prepare_cached(
-                    "SELECT number, owner_host, owner_pid, owner_token, started_unix FROM trials
-                     WHERE study_id = ?1 AND state = 'RUNNING' ORDER BY number",
-                )
-                .at(&self.path)?;
-            st.query_map([self.study_id], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?, r.get(4)?)))
-                .at(&self.path)?
-                .collect::<rusqlite::Result<_>>()
-                .at(&self.path)?
-        };
+    /// Marks FAILED the RUNNING trials whose owner process is dead or, with a heartbeat
+    /// timeout, whose heartbeat is older than it; returns their numbers.
+    fn reap(&self, tx: &mut dyn Tx) -> TxResult<Vec<u64>> {
+        let running = tx.query(
+            "SELECT number, owner_host, owner_pid, owner_token, started_unix, heartbeat_unix FROM trials
+             WHERE study_id = ?1 AND state = 'RUNNING' ORDER BY number",
+            &vals![self.study_id],
+        )?;
         let mut reaped = Vec::new();
-        let now = now_unix();
-        for (number, host, pid, token, started) in running {
+        let now = store::now_unix();
+        for r in running {
+            let (number, host, pid, token) = (r.i64(0)?, r.text(1)?, r.i64(2)?, r.text(3)?);
+            let (started, beat) = (r.f64(4)?, r.f64(5)?);
             let pid_u32 = u32::try_from(pid).unwrap_or(u32::MAX);
-            if owner::liveness(&self.me, &host, pid_u32, &token) != Liveness::Dead {
+            let msg = if owner::liveness(&self.me, &host, pid_u32, &token) == Liveness::Dead {
+                format!(
+                    "owner process {pid} on {host} is gone; marked FAILED by process {} at {}",
+                    self.me.pid,
+                    format_unix_utc(now)
+                )
+            } else if let Some(limit) = self.options.heartbeat_timeout
+                && now - beat > limit.as_secs_f64()
+            {
+                format!(
+                    "no heartbeat from process {pid} on {host} for {:.0} s (timeout {:.0} s); \
+                     marked FAILED by process {} on {} at {}",
+                    now - beat,
+                    limit.as_secs_f64(),
+                    self.me.pid,
+                    self.me.host,
+                    format_unix_utc(now)
+                )
+            } else {
                 continue;
-            }
-            let msg = format!(
-                "owner process {pid} on {host} is gone; marked FAILED by process {} at {}",
-                self.me.pid,
-                format_unix_utc(now)
-            );
+            };
             tracing::warn!(study = %self.name, trial = number, "{msg}");
-            tx.execute(
+            tx.exec(
                 "UPDATE trials SET state = 'FAILED', finished_unix = ?3, duration_s = ?4,
                  message = ?5 WHERE study_id = ?1 AND number = ?2 AND state = 'RUNNING'",
-                params![self.study_id, number, now, now - started, msg],
-            )
-            .at(&self.path)?;
+                &vals![self.study_id, number, now, now - started, msg],
+            )?;
             reaped.push(number as u64);
         }
         Ok(reaped)
     }
 
-    /// Starts a new trial: atomically checks the budget (fewer than `max_trials` trials
-    /// COMPLETE, PRUNED or RUNNING; `None` = no limit), samples its parameters from the
-    /// finished trials and records it as RUNNING, owned by this process. `Ok(None)` when the
-    /// budget is used up.
+    /// Starts a new trial: atomically (one transaction under the study's lock, for all workers
+    /// together) fails dead workers' trials, checks the budget (fewer than `max_trials` trials
+    /// COMPLETE, PRUNED or RUNNING; `None` = no limit), takes the next number, samples its
+    /// parameters from all trials (finished ones, and RUNNING ones for a constant liar) and
+    /// records it as RUNNING, owned by this process. `Ok(None)` when the budget is used up.
     pub fn ask(&self, max_trials: Option<usize>) -> Result<Option<Trial>> {
         self.write(|s, tx| {
-            s.reap_dead(tx)?;
+            s.reap(tx)?;
             if let Some(max) = max_trials {
-                let used: i64 = tx
-                    .query_row(
+                let used = tx
+                    .query_one(
                         "SELECT COUNT(*) FROM trials WHERE study_id = ?1
                          AND state IN ('RUNNING', 'COMPLETE', 'PRUNED')",
-                        [s.study_id],
-                        |r| r.get(0),
-                    )
-                    .at(&s.path)?;
+                        &vals![s.study_id],
+                    )?
+                    .i64(0)?;
                 if used as u64 >= max as u64 {
                     return Ok(None);
                 }
             }
-            let next: i64 = tx
-                .query_row("SELECT COALESCE(MAX(number) + 1, 0) FROM trials WHERE study_id = ?1", [s.study_id], |r| {
-                    r.get(0)
-                })
-                .at(&s.path)?;
+            let next = tx
+                .query_one("SELECT COALESCE(MAX(number) + 1, 0) FROM trials WHERE study_id = ?1", &vals![s.study_id])?
+                .i64(0)?;
             let number = next as u64;
             let history = s.load(tx, None, false)?;
             let params = s.sampler.sample(&s.space, &history, number, s.direction)?;
-            let now = now_unix();
-            tx.execute(
+            let now = store::now_unix();
+            tx.exec(
                 "INSERT INTO trials (study_id, number, state, started_unix, heartbeat_unix,
                                      owner_host, owner_pid, owner_token)
                  VALUES (?1, ?2, 'RUNNING', ?3, ?3, ?4, ?5, ?6)",
-                params![s.study_id, next, now, s.me.host, i64::from(s.me.pid), s.me.token],
-            )
-            .at(&s.path)?;
+                &vals![s.study_id, next, now, &s.me.host, i64::from(s.me.pid), &s.me.token],
+            )?;
             for (name, v) in &params {
-                let value: rusqlite::types::Value = match v {
-                    ParamValue::Int(i) => (*i).into(),
-                    ParamValue::Float(f) => (*f).into(),
-                    ParamValue::Str(t) => t.clone().into(),
+                let v = match v {
+                    ParamValue::Int(i) => Val::Int(*i),
+                    ParamValue::Float(f) => Val::Real(*f),
+                    ParamValue::Str(t) => Val::Text(t.clone()),
                 };
-                tx.execute(
-                    "INSERT INTO trial_params (study_id, number, name, value)
-                     VALUES (?1, ?2, ?3, ?4)",
-                    params![s.study_id, next, name, value],
-                )
-                .at(&s.path)?;
+                match tx.dialect() {
+                    Dialect::Sqlite => tx.exec(
+                        "INSERT INTO trial_params (study_id, number, name, value) VALUES (?1, ?2, ?3, ?4)",
+                        &[Val::Int(s.study_id), Val::Int(next), name.into(), v],
+                    )?,
+                    Dialect::Postgres => {
+                        let mut typed = [Val::Null, Val::Null, Val::Null];
+                        let k = match v {
+                            Val::Int(_) => 0,
+                            Val::Real(_) => 1,
+                            _ => 2,
+                        };
+                        typed[k] = v;
+                        let [i, f, t] = typed;
+                        tx.exec(
+                            "INSERT INTO trial_params (study_id, number, name, int_value, float_value, text_value)
+                             VALUES (?1, ?2, ?3, ?4::BIGINT, ?5::DOUBLE PRECISION, ?6::TEXT)",
+                            &[Val::Int(s.study_id), Val::Int(next), name.into(), i, f, t],
+                        )?
+                    }
+                };
             }
             Ok(Some(Trial {
                 number,
@@ -437,36 +469,32 @@ impl Study {
         })
     }
 
-    /// The state, start time and attributes of a trial that must be RUNNING.
-    fn running(&self, tx: &Transaction<'_>, number: u64) -> Result<(f64, Value)> {
+    /// The start time and attributes of a trial that must be RUNNING. On a rerun after a lost
+    /// connection, a trial found in `done_as` (the state the lost attempt was writing) yields
+    /// `None`: that attempt committed.
+    fn running(&self, tx: &mut dyn Tx, number: u64, done_as: Option<TrialState>) -> TxResult<Option<(f64, Value)>> {
         let (state, started, attrs) = self.state_of(tx, number)?;
         if state != TrialState::Running {
-            return Err(StudyError::NotRunning { path: self.path.clone(), name: self.name.clone(), number, state });
+            if tx.is_retry() && done_as == Some(state) {
+                return Ok(None);
+            }
+            return Err(StudyError::NotRunning { at: self.at.clone(), name: self.name.clone(), number, state }.into());
         }
-        Ok((started, attrs))
+        Ok(Some((started, attrs)))
     }
 
-    fn state_of(&self, tx: &Transaction<'_>, number: u64) -> Result<(TrialState, f64, Value)> {
-        let row: Option<(String, f64, String)> = tx
-            .query_row(
-                "SELECT state, started_unix, attrs FROM trials WHERE study_id = ?1 AND number = ?2",
-                params![self.study_id, sql_num(number)],
-                |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)),
-            )
-            .optional()
-            .at(&self.path)?;
-        let Some((state, started, attrs)) = row else {
-            return Err(StudyError::UnknownTrial { path: self.path.clone(), name: self.name.clone(), number });
+    fn state_of(&self, tx: &mut dyn Tx, number: u64) -> TxResult<(TrialState, f64, Value)> {
+        let row = tx.query_opt(
+            "SELECT state, started_unix, attrs FROM trials WHERE study_id = ?1 AND number = ?2",
+            &vals![self.study_id, sql_num(number)],
+        )?;
+        let Some(row) = row else {
+            return Err(StudyError::UnknownTrial { at: self.at.clone(), name: self.name.clone(), number }.into());
         };
-        let corrupt = |what, detail: String| StudyError::Corrupt {
-            path: self.path.clone(),
-            number: sql_num(number),
-            what,
-            detail,
-        };
-        let state = state.parse().map_err(|e| corrupt("state", format!("{e}")))?;
-        let attrs = serde_json::from_str(&attrs).map_err(|e| corrupt("attrs", e.to_string()))?;
-        Ok((state, started, attrs))
+        let n = sql_num(number);
+        let state = row.text(0)?.parse().map_err(|e| self.corrupt(n, "state", format!("{e}")))?;
+        let attrs = serde_json::from_str(&row.text(2)?).map_err(|e| self.corrupt(n, "attrs", e.to_string()))?;
+        Ok((state, row.f64(1)?, attrs))
     }
 
     /// Merges the keys of `new` (an object, or null for none) into `old`.
@@ -490,22 +518,23 @@ impl Study {
     /// diverged model) marks the trial FAILED instead, so it never ranks; the returned state
     /// says which.
     pub fn tell(&self, number: u64, value: f64, attrs: Value) -> Result<TrialState> {
+        let (state, val, msg) = if value.is_finite() {
+            (TrialState::Complete, Some(value), None)
+        } else {
+            (TrialState::Failed, None, Some(format!("objective value {value} is not finite")))
+        };
         self.write(|s, tx| {
-            let (started, old) = s.running(tx, number)?;
-            let attrs = Self::merge_attrs(number, old, attrs)?;
-            let now = now_unix();
-            let (state, val, msg) = if value.is_finite() {
-                (TrialState::Complete, Some(value), None)
-            } else {
-                (TrialState::Failed, None, Some(format!("objective value {value} is not finite")))
+            let Some((started, old)) = s.running(tx, number, Some(state))? else {
+                return Ok(state);
             };
-            tx.execute(
+            let attrs = Self::merge_attrs(number, old, attrs.clone())?;
+            let now = store::now_unix();
+            tx.exec(
                 "UPDATE trials SET state = ?3, value = ?4, attrs = ?5, finished_unix = ?6,
                  duration_s = ?7, heartbeat_unix = ?6, message = ?8
                  WHERE study_id = ?1 AND number = ?2",
-                params![s.study_id, sql_num(number), state.as_str(), val, attrs, now, now - started, msg],
-            )
-            .at(&s.path)?;
+                &vals![s.study_id, sql_num(number), state.as_str(), val, attrs, now, now - started, msg.clone()],
+            )?;
             Ok(state)
         })
     }
@@ -522,27 +551,27 @@ impl Study {
 
     fn finish_without_value(&self, number: u64, state: TrialState, msg: Option<&str>) -> Result<()> {
         self.write(|s, tx| {
-            let (started, _) = s.running(tx, number)?;
+            let Some((started, _)) = s.running(tx, number, Some(state))? else {
+                return Ok(());
+            };
             let last: Option<f64> = if state == TrialState::Pruned {
-                tx.query_row(
+                tx.query_opt(
                     "SELECT value FROM trial_intermediate WHERE study_id = ?1 AND number = ?2
                      ORDER BY step DESC LIMIT 1",
-                    params![s.study_id, sql_num(number)],
-                    |r| r.get::<_, Option<f64>>(0),
-                )
-                .optional()
-                .at(&s.path)?
+                    &vals![s.study_id, sql_num(number)],
+                )?
+                .map(|r| r.opt_f64(0))
+                .transpose()?
                 .flatten()
             } else {
                 None
             };
-            let now = now_unix();
-            tx.execute(
+            let now = store::now_unix();
+            tx.exec(
                 "UPDATE trials SET state = ?3, value = ?4, finished_unix = ?5, duration_s = ?6,
                  heartbeat_unix = ?5, message = ?7 WHERE study_id = ?1 AND number = ?2",
-                params![s.study_id, sql_num(number), state.as_str(), last, now, now - started, msg],
-            )
-            .at(&s.path)?;
+                &vals![s.study_id, sql_num(number), state.as_str(), last, now, now - started, msg],
+            )?;
             Ok(())
         })
     }
@@ -552,32 +581,30 @@ impl Study {
     /// trial's heartbeat. NaN is stored as NULL and read back as NaN.
     pub fn report(&self, number: u64, step: u64, value: f64) -> Result<()> {
         self.write(|s, tx| {
-            s.running(tx, number)?;
+            s.running(tx, number, None)?;
             let v = (!value.is_nan()).then_some(value);
-            tx.execute(
-                "INSERT OR REPLACE INTO trial_intermediate (study_id, number, step, value)
-                 VALUES (?1, ?2, ?3, ?4)",
-                params![s.study_id, sql_num(number), sql_num(step), v],
-            )
-            .at(&s.path)?;
+            tx.exec(
+                "INSERT INTO trial_intermediate (study_id, number, step, value) VALUES (?1, ?2, ?3, ?4)
+                 ON CONFLICT (study_id, number, step) DO UPDATE SET value = excluded.value",
+                &vals![s.study_id, sql_num(number), sql_num(step), v],
+            )?;
             s.touch(tx, number)
         })
     }
 
-    fn touch(&self, tx: &Transaction<'_>, number: u64) -> Result<()> {
-        tx.execute(
+    fn touch(&self, tx: &mut dyn Tx, number: u64) -> TxResult<()> {
+        tx.exec(
             "UPDATE trials SET heartbeat_unix = ?3 WHERE study_id = ?1 AND number = ?2",
-            params![self.study_id, sql_num(number), now_unix()],
-        )
-        .at(&self.path)?;
+            &vals![self.study_id, sql_num(number), store::now_unix()],
+        )?;
         Ok(())
     }
 
     /// Refreshes the heartbeat of a RUNNING trial (for long steps without a `report`), which
-    /// [`Study::fail_stale`] looks at.
+    /// the heartbeat timeout and [`Study::fail_stale`] look at.
     pub fn heartbeat(&self, number: u64) -> Result<()> {
         self.write(|s, tx| {
-            s.running(tx, number)?;
+            s.running(tx, number, None)?;
             s.touch(tx, number)
         })
     }
@@ -587,31 +614,26 @@ impl Study {
     /// numbers.
     pub fn fail_stale(&self, older_than: Duration) -> Result<Vec<u64>> {
         self.write(|s, tx| {
-            let now = now_unix();
+            let now = store::now_unix();
             let limit = now - older_than.as_secs_f64();
-            let stale: Vec<(i64, f64, String, i64)> = {
-                let mut st = tx
-                    .prepare(
-                        "SELECT number, started_unix, owner_host, owner_pid FROM trials
-                         WHERE study_id = ?1 AND state = 'RUNNING' AND heartbeat_unix < ?2",
-                    )
-                    .at(&s.path)?;
-                st.query_map(params![s.study_id, limit], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?)))
-                    .at(&s.path)?
-                    .collect::<rusqlite::Result<_>>()
-                    .at(&s.path)?
-            };
-            for (number, started, host, pid) in &stale {
+            let stale = tx.query(
+                "SELECT number, started_unix, owner_host, owner_pid FROM trials
+                 WHERE study_id = ?1 AND state = 'RUNNING' AND heartbeat_unix < ?2 ORDER BY number",
+                &vals![s.study_id, limit],
+            )?;
+            let mut out = Vec::new();
+            for r in stale {
+                let (number, started, host, pid) = (r.i64(0)?, r.f64(1)?, r.text(2)?, r.i64(3)?);
                 let msg =
                     format!("no heartbeat from process {pid} on {host} for over {:.0} s", older_than.as_secs_f64());
-                tx.execute(
+                tx.exec(
                     "UPDATE trials SET state = 'FAILED', finished_unix = ?3, duration_s = ?4,
                      message = ?5 WHERE study_id = ?1 AND number = ?2",
-                    params![s.study_id, number, now, now - started, msg],
-                )
-                .at(&s.path)?;
+                    &vals![s.study_id, number, now, now - started, msg],
+                )?;
+                out.push(number as u64);
             }
-            Ok(stale.into_iter().map(|t| t.0 as u64).collect())
+            Ok(out)
         })
     }
 
@@ -636,7 +658,7 @@ impl Study {
     /// One trial.
     pub fn trial(&self, number: u64) -> Result<Trial> {
         self.trials()?.into_iter().find(|t| t.number == number).ok_or_else(|| StudyError::UnknownTrial {
-            path: self.path.clone(),
+            at: self.at.clone(),
             name: self.name.clone(),
             number,
         })
@@ -658,29 +680,17 @@ impl Study {
     /// Trials per state.
     pub fn counts(&self) -> Result<StateCounts> {
         self.read(|s, tx| {
-            let mut st =
-                tx.prepare("SELECT state, COUNT(*) FROM trials WHERE study_id = ?1 GROUP BY state").at(&s.path)?;
-            let rows: Vec<(String, i64)> = st
-                .query_map([s.study_id], |r| Ok((r.get(0)?, r.get(1)?)))
-                .at(&s.path)?
-                .collect::<rusqlite::Result<_>>()
-                .at(&s.path)?;
+            let rows =
+                tx.query("SELECT state, COUNT(*) FROM trials WHERE study_id = ?1 GROUP BY state", &vals![s.study_id])?;
             let mut c = StateCounts::default();
-            for (state, n) in rows {
-                let n = n as usize;
-                match state.parse() {
+            for r in rows {
+                let n = r.i64(1)? as usize;
+                match r.text(0)?.parse() {
                     Ok(TrialState::Running) => c.running = n,
                     Ok(TrialState::Complete) => c.complete = n,
                     Ok(TrialState::Failed) => c.failed = n,
                     Ok(TrialState::Pruned) => c.pruned = n,
-                    Err(e) => {
-                        return Err(StudyError::Corrupt {
-                            path: s.path.clone(),
-                            number: -1,
-                            what: "state",
-                            detail: e.to_string(),
-                        });
-                    }
+                    Err(e) => return Err(s.corrupt(-1, "state", e.to_string()).into()),
                 }
             }
             Ok(c)
@@ -688,111 +698,137 @@ impl Study {
     }
 
     /// Loads the trials (all, or those in `states`) in number order.
-    fn load(&self, tx: &Transaction<'_>, states: Option<&[TrialState]>, with_intermediate: bool) -> Result<Vec<Trial>> {
-        let path = &self.path;
-        let corrupt =
-            |number: i64, what, detail: String| StudyError::Corrupt { path: path.clone(), number, what, detail };
-        type Row = (i64, String, Option<f64>, String, f64, Option<f64>, Option<f64>, String, i64, Option<String>);
-        let rows: Vec<Row> = {
-            let mut st = tx
-                .prepare_cached(
-                    "SELECT number, state, value, attrs, started_unix, finished_unix, duration_s,
-                            owner_host, owner_pid, message
-                     FROM trials WHERE study_id = ?1 ORDER BY number",
-                )
-                .at(path)?;
-            st.query_map([self.study_id], |r| {
-                Ok((
-                    r.get(0)?,
-                    r.get(1)?,
-                    r.get(2)?,
-                    r.get(3)?,
-                    r.get(4)?,
-                    r.get(5)?,
-                    r.get(6)?,
-                    r.get(7)?,
-                    r.get(8)?,
-                    r.get(9)?,
-                ))
-            })
-            .at(path)?
-            .collect::<rusqlite::Result<_>>()
-            .at(path)?
-        };
+    fn load(&self, tx: &mut dyn Tx, states: Option<&[TrialState]>, with_intermediate: bool) -> TxResult<Vec<Trial>> {
+        let rows = tx.query(
+            "SELECT number, state, value, attrs, started_unix, finished_unix, duration_s,
+                    owner_host, owner_pid, message
+             FROM trials WHERE study_id = ?1 ORDER BY number",
+            &vals![self.study_id],
+        )?;
         let mut params = self.load_params(tx)?;
         let mut inter = if with_intermediate { self.load_intermediate(tx, None)? } else { BTreeMap::new() };
         let mut out = Vec::with_capacity(rows.len());
-        for (number, state, value, attrs, started, finished, duration, host, pid, message) in rows {
-            let state: TrialState = state.parse().map_err(|e| corrupt(number, "state", format!("{e}")))?;
+        for r in rows {
+            let number = r.i64(0)?;
+            let state: TrialState = r.text(1)?.parse().map_err(|e| self.corrupt(number, "state", format!("{e}")))?;
             if states.is_some_and(|s| !s.contains(&state)) {
                 continue;
             }
-            let attrs: Value = serde_json::from_str(&attrs).map_err(|e| corrupt(number, "attrs", e.to_string()))?;
+            let attrs: Value =
+                serde_json::from_str(&r.text(3)?).map_err(|e| self.corrupt(number, "attrs", e.to_string()))?;
             let n = number as u64;
             out.push(Trial {
                 number: n,
                 state,
                 params: params.remove(&n).unwrap_or_default(),
-                value,
+                value: r.opt_f64(2)?,
                 attrs,
                 intermediate: inter.remove(&n).unwrap_or_default(),
-                started_unix: started,
-                finished_unix: finished,
-                duration_s: duration,
-                owner: Owner { host, pid: u32::try_from(pid).unwrap_or(u32::MAX) },
-                message,
+                started_unix: r.f64(4)?,
+                finished_unix: r.opt_f64(5)?,
+                duration_s: r.opt_f64(6)?,
+                owner: Owner { host: r.text(7)?, pid: u32::try_from(r.i64(8)?).unwrap_or(u32::MAX) },
+                message: r.opt_text(9)?,
             });
         }
         Ok(out)
     }
 
-    fn load_params(&self, tx: &Transaction<'_>) -> Result<BTreeMap<u64, Params>> {
-        let mut st = tx
-            .prepare_cached(
-                "SELECT number, name, value FROM trial_params WHERE study_id = ?1
-                 ORDER BY number, name",
-            )
-            .at(&self.path)?;
-        let mut rows = st.query([self.study_id]).at(&self.path)?;
+    fn load_params(&self, tx: &mut dyn Tx) -> TxResult<BTreeMap<u64, Params>> {
+        let rows = match tx.dialect() {
+            Dialect::Sqlite => tx.query(
+                "SELECT number, name, value FROM trial_params WHERE study_id = ?1 ORDER BY number, name",
+                &vals![self.study_id],
+            )?,
+            Dialect::Postgres => tx
+                .query(
+                    "SELECT number, name, int_value, float_value, text_value FROM trial_params
+                     WHERE study_id = ?1 ORDER BY number, name",
+                    &vals![self.study_id],
+                )?
+                .into_iter()
+                .map(|Row(mut v)| {
+                    let value = v.drain(2..).find(|x| *x != Val::Null).unwrap_or(Val::Null);
+                    v.push(value);
+                    Row(v)
+                })
+                .collect(),
+        };
         let mut out: BTreeMap<u64, Params> = BTreeMap::new();
-        while let Some(r) = rows.next().at(&self.path)? {
-            let number: i64 = r.get(0).at(&self.path)?;
-            let name: String = r.get(1).at(&self.path)?;
-            let v = match r.get_ref(2).at(&self.path)? {
-                ValueRef::Integer(i) => ParamValue::Int(i),
-                ValueRef::Real(f) => ParamValue::Float(f),
-                ValueRef::Text(t) => ParamValue::Str(String::from_utf8_lossy(t).into_owned()),
-                other => {
-                    return Err(StudyError::Corrupt {
-                        path: self.path.clone(),
-                        number,
-                        what: "parameter",
-                        detail: format!("'{name}' has SQL type {:?}", other.data_type()),
-                    });
-                }
+        for r in rows {
+            let number = r.i64(0)?;
+            let name = r.text(1)?;
+            let v = match r.val(2)? {
+                Val::Int(i) => ParamValue::Int(*i),
+                Val::Real(f) => ParamValue::Float(*f),
+                Val::Text(t) => ParamValue::Str(t.clone()),
+                Val::Null => return Err(self.corrupt(number, "parameter", format!("'{name}' has no value")).into()),
             };
             out.entry(number as u64).or_default().insert(name, v);
         }
         Ok(out)
     }
 
-    fn load_intermediate(&self, tx: &Transaction<'_>, only: Option<u64>) -> Result<BTreeMap<u64, BTreeMap<u64, f64>>> {
-        let mut st = tx
-            .prepare_cached(
+    fn load_intermediate(&self, tx: &mut dyn Tx, only: Option<u64>) -> TxResult<BTreeMap<u64, BTreeMap<u64, f64>>> {
+        let rows = match only {
+            Some(n) => tx.query(
                 "SELECT number, step, value FROM trial_intermediate
-                 WHERE study_id = ?1 AND (?2 IS NULL OR number = ?2) ORDER BY number, step",
-            )
-            .at(&self.path)?;
-        let rows: Vec<(i64, i64, Option<f64>)> = st
-            .query_map(params![self.study_id, only.map(sql_num)], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)))
-            .at(&self.path)?
-            .collect::<rusqlite::Result<_>>()
-            .at(&self.path)?;
+                 WHERE study_id = ?1 AND number = ?2 ORDER BY number, step",
+                &vals![self.study_id, sql_num(n)],
+            )?,
+            None => tx.query(
+                "SELECT number, step, value FROM trial_intermediate WHERE study_id = ?1 ORDER BY number, step",
+                &vals![self.study_id],
+            )?,
+        };
         let mut out: BTreeMap<u64, BTreeMap<u64, f64>> = BTreeMap::new();
-        for (number, step, v) in rows {
-            out.entry(number as u64).or_default().insert(step as u64, v.unwrap_or(f64::NAN));
+        for r in rows {
+            out.entry(r.i64(0)? as u64).or_default().insert(r.i64(1)? as u64, r.opt_f64(2)?.unwrap_or(f64::NAN));
         }
         Ok(out)
+    }
+
+    /// Beats trial `number`'s heartbeat from a thread with its own connection every `every`,
+    /// until the returned guard is dropped. Errors are logged, not fatal: a missed beat only
+    /// matters once the timeout has passed, and the main connection's retry handles an outage.
+    fn beat_in_background(&self, number: u64, every: Duration) -> Beater {
+        let (stop, stopped) = mpsc::channel::<()>();
+        let (location, options, study_id, name) =
+            (self.location.clone(), self.options, self.study_id, self.name.clone());
+        let handle = std::thread::spawn(move || {
+            let no_retry = RetryPolicy { retry_for: Duration::ZERO, ..options.retry };
+            let mut store: Option<Box<dyn Store>> = None;
+            loop {
+                match stopped.recv_timeout(every) {
+                    Err(mpsc::RecvTimeoutError::Timeout) => {}
+                    _ => return,
+                }
+                if store.is_none() {
+                    store = store::open(&location, options.busy_timeout, no_retry)
+                        .map_err(|e| tracing::warn!(study = %name, trial = number, "heartbeat: {e}"))
+                        .ok();
+                }
+                let Some(s) = store.as_mut() else { continue };
+                let r = store::transaction::<_, DbError>(&mut **s, Mode::Write, |tx| {
+                    tx.exec(
+                        "UPDATE trials SET heartbeat_unix = ?3 WHERE study_id = ?1 AND number = ?2
+                         AND state = 'RUNNING'",
+                        &vals![study_id, sql_num(number), store::now_unix()],
+                    )
+                });
+                match r {
+                    Ok(0) => return, // finished, or failed by another worker
+                    Ok(_) => {}
+                    Err(e) => {
+                        tracing::warn!(study = %name, trial = number, "heartbeat: {e}");
+                        if matches!(e, DbError::Connection(_) | DbError::Lost { .. }) {
+                            store = None;
+                        }
+                    }
+                }
+            }
+        });
+        Beater { stop: Some(stop), handle: Some(handle) }
     }
 
     /// Runs trials until the study has `max_trials` trials COMPLETE, PRUNED or RUNNING (see
@@ -801,6 +837,12 @@ impl Study {
     /// error's message and the loop goes on, up to `max_failures` failures in this call
     /// ([`StudyError::TooManyFailures`] after that); [`Outcome::Interrupted`] marks it FAILED and
     /// ends the loop. The one optimisation loop of checkup (`checkup tune` and `experiment`).
+    /// With a heartbeat timeout, each trial's heartbeat is beaten from a thread meanwhile.
+    ///
+    /// A trial that another worker marked FAILED meanwhile (its heartbeat was missed, e.g.
+    /// while the database was unreachable for longer than the timeout) keeps that state: the
+    /// result is dropped with a warning and the loop goes on, as Optuna does. A store error
+    /// (e.g. the connection stayed lost past the retry time) ends the loop with that error.
     ///
     /// The objective may call [`Study::report`], [`Study::should_prune`] and
     /// [`Study::heartbeat`] on the study it is given, and returns [`Outcome::Pruned`] to prune;
@@ -818,28 +860,42 @@ impl Study {
     {
         let mut sum = OptimizeSummary::default();
         while let Some(trial) = self.ask(Some(max_trials))? {
+            let beater = self
+                .options
+                .heartbeat_timeout
+                .map(|t| self.beat_in_background(trial.number, (t / 4).max(Duration::from_millis(50))));
+            let result = objective(self, &trial);
+            drop(beater);
             let mut failed = None;
-            match objective(self, &trial) {
-                Ok(Outcome::Complete { value, attrs }) => match self.tell(trial.number, value, attrs)? {
+            let recorded = match result {
+                Ok(Outcome::Complete { value, attrs }) => self.tell(trial.number, value, attrs).map(|st| match st {
                     TrialState::Complete => sum.complete += 1,
                     _ => sum.failed += 1,
-                },
-                Ok(Outcome::Pruned) => {
-                    self.prune(trial.number)?;
-                    sum.pruned += 1;
-                }
+                }),
+                Ok(Outcome::Pruned) => self.prune(trial.number).map(|()| sum.pruned += 1),
                 Ok(Outcome::Interrupted(msg)) => {
-                    self.fail(trial.number, &msg)?;
-                    sum.failed += 1;
                     sum.interrupted = true;
+                    self.fail(trial.number, &msg).map(|()| sum.failed += 1)
                 }
                 Err(e) => {
                     let msg = e.to_string();
-                    self.fail(trial.number, &msg)?;
-                    sum.failed += 1;
                     tracing::warn!(study = %self.name, trial = trial.number, "trial failed: {msg}");
+                    let r = self.fail(trial.number, &msg).map(|()| sum.failed += 1);
                     failed = Some(msg);
+                    r
                 }
+            };
+            match recorded {
+                Ok(()) => {}
+                Err(StudyError::NotRunning { state: TrialState::Failed, .. }) => {
+                    tracing::warn!(
+                        study = %self.name,
+                        trial = trial.number,
+                        "trial was marked FAILED by another worker meanwhile (missed heartbeats); its result is dropped"
+                    );
+                    sum.failed += 1;
+                }
+                Err(e) => return Err(e),
             }
             let t = self.trial(trial.number)?;
             tracing::info!("{}", t.summary_line());
@@ -893,8 +949,13 @@ impl Study {
         .map_err(io_err)
     }
 
-    pub fn path(&self) -> &Path {
-        &self.path
+    /// Where the study is stored.
+    pub fn location(&self) -> &Location {
+        &self.location
+    }
+    /// The SQLite file, for a study in one.
+    pub fn path(&self) -> Option<&Path> {
+        self.location.path()
     }
     pub fn name(&self) -> &str {
         &self.name
@@ -905,11 +966,37 @@ impl Study {
     pub fn direction(&self) -> Direction {
         self.direction
     }
+    pub fn options(&self) -> &StudyOptions {
+        &self.options
+    }
+
+    /// Runs one statement on the study's store (tests that forge states: other owners, old
+    /// heartbeats, newer schemas).
+    #[cfg(test)]
+    pub(crate) fn exec_sql(&self, sql: &str, args: &[Val]) -> Result<u64> {
+        self.transaction(Mode::Write, |_, tx| Ok(tx.exec(sql, args)?))
+    }
+}
+
+/// Stops the heartbeat thread of [`Study::beat_in_background`] when dropped.
+struct Beater {
+    stop: Option<mpsc::Sender<()>>,
+    handle: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Drop for Beater {
+    fn drop(&mut self) {
+        drop(self.stop.take());
+        if let Some(h) = self.handle.take() {
+            let _ = h.join();
+        }
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::store::testing::{Backend, on_both_backends, store};
     use crate::tune::ParamsExt;
     use serde_json::json;
 
@@ -920,14 +1007,23 @@ mod tests {
             + p.get_f64("hidden").unwrap() / 10_000.0
     }
 
-    fn open(path: &Path) -> Study {
-        Study::open(path, "s", &SearchSpace::paper(), Direction::Maximize, TpeSettings::with_seed(11)).unwrap()
+    fn open(at: &Location) -> Study {
+        open_with(at, StudyOptions::default())
     }
 
-    #[test]
-    fn trials_survive_reopen_and_numbering_continues() {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("study.sqlite");
+    fn open_with(at: &Location, options: StudyOptions) -> Study {
+        Study::open_at(at, "s", &SearchSpace::paper(), Direction::Maximize, TpeSettings::with_seed(11), options)
+            .unwrap()
+    }
+
+    /// `Study::open` on any location.
+    fn open_named(at: &Location, name: &str, space: &SearchSpace, dir: Direction, tpe: TpeSettings) -> Result<Study> {
+        Study::open_at(at, name, space, dir, tpe, StudyOptions::default())
+    }
+
+    fn trials_survive_reopen_and_numbering_continues(b: Backend) {
+        let Some(st) = store(b, "trials_survive_reopen_and_numbering_continues") else { return };
+        let path = st.location.clone();
         let (a, b, c) = {
             let s = open(&path);
             let a = s.ask(None).unwrap().unwrap();
@@ -959,8 +1055,8 @@ mod tests {
         assert_eq!(s.counts().unwrap(), StateCounts { running: 2, complete: 1, failed: 1, pruned: 0 });
     }
 
-    #[test]
-    fn study_run_equals_in_memory_run_bit_for_bit() {
+    fn study_run_equals_in_memory_run_bit_for_bit(b: Backend) {
+        let Some(st) = store(b, "study_run_equals_in_memory_run_bit_for_bit") else { return };
         // The history read back from SQLite must be exactly what was sampled, or a resumed
         // study would drift from an uninterrupted one.
         let space = SearchSpace::new()
@@ -979,28 +1075,26 @@ mod tests {
             c + (p.get_f64("lr").unwrap().log10() + 3.0).powi(2) + p.get_f64("n").unwrap() / 10.0
         };
         let mem = crate::tune::tpe::tests::run(&space, TpeSettings::with_seed(4), Direction::Minimize, 16, f);
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("s.db");
+        let path = st.location.clone();
         let mut seen = Vec::new();
         for _ in 0..16 {
             // Reopen every trial: resuming must not change the sequence.
-            let s = Study::open(&path, "x", &space, Direction::Minimize, TpeSettings::with_seed(4)).unwrap();
+            let s = open_named(&path, "x", &space, Direction::Minimize, TpeSettings::with_seed(4)).unwrap();
             let t = s.ask(None).unwrap().unwrap();
             s.tell(t.number, f(&t.params), Value::Null).unwrap();
             seen.push(t.params);
         }
         let mem_params: Vec<Params> = mem.into_iter().map(|t| t.params).collect();
         assert_eq!(seen, mem_params);
-        let s = Study::open(&path, "x", &space, Direction::Minimize, TpeSettings::default()).unwrap();
+        let s = open_named(&path, "x", &space, Direction::Minimize, TpeSettings::default()).unwrap();
         let stored: Vec<Params> = s.trials().unwrap().into_iter().map(|t| t.params).collect();
         assert_eq!(stored, mem_params);
         assert!(stored.iter().any(|p| p["c"] == ParamValue::Float(5.0)));
     }
 
-    #[test]
-    fn running_trials_of_dead_owners_fail_on_open_live_ones_stay() {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("study.sqlite");
+    fn running_trials_of_dead_owners_fail_on_open_live_ones_stay(b: Backend) {
+        let Some(st) = store(b, "running_trials_of_dead_owners_fail_on_open_live_ones_stay") else { return };
+        let path = st.location.clone();
         let s = open(&path);
         for _ in 0..4 {
             s.ask(None).unwrap().unwrap();
@@ -1013,13 +1107,11 @@ mod tests {
         let (ns, start) = rest.split_once('/').unwrap();
         let start: u64 = start.parse().unwrap();
         let set_owner = |number: i64, host: &str, pid: u32, token: String| {
-            s.conn
-                .execute(
-                    "UPDATE trials SET owner_host = ?2, owner_pid = ?3, owner_token = ?4
-                     WHERE number = ?1",
-                    params![number, host, i64::from(pid), token],
-                )
-                .unwrap();
+            s.exec_sql(
+                "UPDATE trials SET owner_host = ?2, owner_pid = ?3, owner_token = ?4 WHERE number = ?1",
+                &vals![number, host, i64::from(pid), token],
+            )
+            .unwrap();
         };
         // #0: a process that has exited. #1: our pid, but another start time (pid reuse).
         // #2: a process on another host. #3: this live process.
@@ -1036,31 +1128,32 @@ mod tests {
         assert!(msg.contains(&format!("owner process {dead_pid}")) && msg.contains("gone"), "{msg}");
         assert!(t[0].finished_unix.is_some());
         // The other host's trial can still be cleared by its missing heartbeat.
-        s.conn.execute("UPDATE trials SET heartbeat_unix = heartbeat_unix - 3600 WHERE number IN (2, 3)", []).unwrap();
+        s.exec_sql("UPDATE trials SET heartbeat_unix = heartbeat_unix - 3600 WHERE number IN (2, 3)", &[]).unwrap();
         s.heartbeat(3).unwrap();
         assert_eq!(s.fail_stale(Duration::from_secs(600)).unwrap(), [2]);
         assert_eq!(s.trial(2).unwrap().state, Failed);
         assert_eq!(s.trial(3).unwrap().state, Running);
     }
 
-    #[test]
-    fn space_or_direction_mismatch_is_refused_with_a_clear_error() {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("study.sqlite");
+    fn space_or_direction_mismatch_is_refused_with_a_clear_error(b: Backend) {
+        let Some(st) = store(b, "space_or_direction_mismatch_is_refused_with_a_clear_error") else { return };
+        let path = st.location.clone();
         open(&path);
         let other = SearchSpace::paper().float("dropout", 0.0, 0.5, false).unwrap();
-        let e = Study::open(&path, "s", &other, Direction::Maximize, TpeSettings::default()).unwrap_err();
+        let e = open_named(&path, "s", &other, Direction::Maximize, TpeSettings::default()).unwrap_err();
         assert!(matches!(e, StudyError::SpaceMismatch { .. }), "{e}");
         let msg = e.to_string();
-        assert!(msg.contains("'dropout' only in the given space") && msg.contains("study.sqlite"), "{msg}");
-        let e =
-            Study::open(&path, "s", &SearchSpace::paper(), Direction::Minimize, TpeSettings::default()).unwrap_err();
+        assert!(msg.contains("'dropout' only in the given space") && msg.contains(&path.to_string()), "{msg}");
+        let e = open_named(&path, "s", &SearchSpace::paper(), Direction::Minimize, TpeSettings::default()).unwrap_err();
         assert!(matches!(e, StudyError::DirectionMismatch { .. }), "{e}");
         // Another study name in the same file may use another space; sampler settings may change.
-        Study::open(&path, "t", &other, Direction::Minimize, TpeSettings::default()).unwrap();
-        Study::open(&path, "s", &SearchSpace::paper(), Direction::Maximize, TpeSettings::with_seed(99)).unwrap();
+        open_named(&path, "t", &other, Direction::Minimize, TpeSettings::default()).unwrap();
+        open_named(&path, "s", &SearchSpace::paper(), Direction::Maximize, TpeSettings::with_seed(99)).unwrap();
+        if b != Backend::Sqlite {
+            return;
+        }
         let e = Study::open(
-            &dir.path().join("no/such/dir.sqlite"),
+            &st.dir.path().join("no/such/dir.sqlite"),
             "s",
             &SearchSpace::paper(),
             Direction::Maximize,
@@ -1070,14 +1163,27 @@ mod tests {
         assert!(e.to_string().contains("no/such/dir.sqlite"), "{e}");
     }
 
-    #[test]
-    fn foreign_files_and_newer_schemas_are_errors_not_panics() {
-        let dir = tempfile::tempdir().unwrap();
-        let junk = dir.path().join("notes.txt");
+    fn foreign_files_and_newer_schemas_are_errors_not_panics(b: Backend) {
+        let Some(st) = store(b, "foreign_files_and_newer_schemas_are_errors_not_panics") else { return };
+        let path = st.location.clone();
+        let s = open(&path);
+        let key = match b {
+            Backend::Sqlite => "schema_version",
+            Backend::Postgres => "study_schema_version",
+        };
+        s.exec_sql("UPDATE checkup_meta SET value = '2' WHERE key = ?1", &vals![key]).unwrap();
+        drop(s);
+        let e = open_named(&path, "s", &SearchSpace::paper(), Direction::Maximize, TpeSettings::default()).unwrap_err();
+        assert!(matches!(e, StudyError::SchemaVersion { .. }), "{e}");
+        assert!(e.to_string().contains("schema version 2"), "{e}");
+        if b != Backend::Sqlite {
+            return;
+        }
+        let junk = st.dir.path().join("notes.txt");
         std::fs::write(&junk, "window,hidden\n".repeat(200)).unwrap();
         let e =
             Study::open(&junk, "s", &SearchSpace::paper(), Direction::Maximize, TpeSettings::default()).unwrap_err();
-        assert!(matches!(e, StudyError::Sqlite { .. }) && e.to_string().contains("notes.txt"), "{e}");
+        assert!(matches!(e, StudyError::Db { .. }) && e.to_string().contains("notes.txt"), "{e}");
         let e = Study::open(
             Path::new("/dev/null"),
             "s",
@@ -1087,21 +1193,11 @@ mod tests {
         )
         .unwrap_err();
         assert!(e.to_string().contains("/dev/null") && e.to_string().contains("character device"), "{e}");
-
-        let path = dir.path().join("s.db");
-        let s = open(&path);
-        s.conn.execute("UPDATE checkup_meta SET value = '2' WHERE key = 'schema_version'", []).unwrap();
-        drop(s);
-        let e =
-            Study::open(&path, "s", &SearchSpace::paper(), Direction::Maximize, TpeSettings::default()).unwrap_err();
-        assert!(matches!(e, StudyError::SchemaVersion { .. }), "{e}");
-        assert!(e.to_string().contains("schema version 2"), "{e}");
     }
 
-    #[test]
-    fn state_transitions_are_checked() {
-        let dir = tempfile::tempdir().unwrap();
-        let s = open(&dir.path().join("s.db"));
+    fn state_transitions_are_checked(b: Backend) {
+        let Some(st) = store(b, "state_transitions_are_checked") else { return };
+        let s = open(&st.location);
         let a = s.ask(None).unwrap().unwrap();
         s.tell(a.number, 0.5, Value::Null).unwrap();
         let e = s.tell(a.number, 0.6, Value::Null).unwrap_err();
@@ -1133,10 +1229,9 @@ mod tests {
         assert_eq!(s.trial(d.number).unwrap().value, Some(0.25));
     }
 
-    #[test]
-    fn budget_counts_running_complete_pruned_but_not_failed() {
-        let dir = tempfile::tempdir().unwrap();
-        let s = open(&dir.path().join("s.db"));
+    fn budget_counts_running_complete_pruned_but_not_failed(b: Backend) {
+        let Some(st) = store(b, "budget_counts_running_complete_pruned_but_not_failed") else { return };
+        let s = open(&st.location);
         let a = s.ask(Some(3)).unwrap().unwrap();
         let b = s.ask(Some(3)).unwrap().unwrap();
         let c = s.ask(Some(3)).unwrap().unwrap();
@@ -1152,10 +1247,9 @@ mod tests {
         assert!(s.ask(Some(0)).unwrap().is_none());
     }
 
-    #[test]
-    fn threads_with_their_own_study_share_one_file() {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("study.sqlite");
+    fn threads_with_their_own_study_share_one_file(b: Backend) {
+        let Some(st) = store(b, "threads_with_their_own_study_share_one_file") else { return };
+        let path = st.location.clone();
         const N: usize = 24;
         let handles: Vec<_> = (0..4)
             .map(|_| {
@@ -1189,27 +1283,39 @@ mod tests {
             return;
         };
         let n: usize = std::env::var("CHECKUP_TUNE_WORKER_N").unwrap().parse().unwrap();
-        let s = open(Path::new(&db));
+        let ms = |key: &str| std::env::var(key).ok().map(|v| Duration::from_millis(v.parse().unwrap()));
+        let options = StudyOptions { heartbeat_timeout: ms("CHECKUP_TUNE_WORKER_HEARTBEAT_MS"), ..Default::default() };
+        let s = open_with(&Location::parse(&db).unwrap(), options);
         if std::env::var_os("CHECKUP_TUNE_WORKER_CRASH").is_some() {
             // Take a trial and die without a word, like a killed trainer.
             s.ask(Some(n)).unwrap().unwrap();
             std::process::exit(0);
         }
-        while let Some(t) = s.ask(Some(n)).unwrap() {
-            s.tell(t.number, objective(&t.params), json!({"pid": std::process::id()})).unwrap();
-        }
+        let pause = ms("CHECKUP_TUNE_WORKER_TRIAL_MS").unwrap_or_default();
+        s.optimize(
+            n,
+            0,
+            |_, t| {
+                std::thread::sleep(pause);
+                Ok::<_, String>(Outcome::Complete {
+                    value: objective(&t.params),
+                    attrs: json!({"pid": std::process::id()}),
+                })
+            },
+            &mut |_| {},
+        )
+        .unwrap();
     }
 
-    #[test]
-    fn processes_share_one_file_and_a_dead_workers_trial_is_rerun() {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("study.sqlite");
+    fn processes_share_one_file_and_a_dead_workers_trial_is_rerun(b: Backend) {
+        let Some(st) = store(b, "processes_share_one_file_and_a_dead_workers_trial_is_rerun") else { return };
+        let path = st.location.clone();
         const N: usize = 20;
         let exe = std::env::current_exe().unwrap();
         let worker = |crash: bool| {
             let mut cmd = std::process::Command::new(&exe);
             cmd.args(["--exact", "tune::study::tests::worker_process", "--ignored", "--test-threads=1"])
-                .env("CHECKUP_TUNE_WORKER_DB", &path)
+                .env("CHECKUP_TUNE_WORKER_DB", st.arg())
                 .env("CHECKUP_TUNE_WORKER_N", N.to_string())
                 .stdout(std::process::Stdio::null());
             if crash {
@@ -1235,10 +1341,9 @@ mod tests {
         assert!(!pids.is_empty() && pids.len() <= 3);
     }
 
-    #[test]
-    fn should_prune_compares_with_completed_trials() {
-        let dir = tempfile::tempdir().unwrap();
-        let s = open(&dir.path().join("s.db"));
+    fn should_prune_compares_with_completed_trials(b: Backend) {
+        let Some(st) = store(b, "should_prune_compares_with_completed_trials") else { return };
+        let s = open(&st.location);
         for end in [0.5, 0.6, 0.7, 0.8, 0.9] {
             let t = s.ask(None).unwrap().unwrap();
             s.report(t.number, 0, end / 2.0).unwrap();
@@ -1258,10 +1363,9 @@ mod tests {
         assert!(s.should_prune(t.number, &pruner).unwrap());
     }
 
-    #[test]
-    fn optimize_reruns_failures_prunes_and_stops_at_the_failure_limit() {
-        let dir = tempfile::tempdir().unwrap();
-        let s = open(&dir.path().join("s.db"));
+    fn optimize_reruns_failures_prunes_and_stops_at_the_failure_limit(b: Backend) {
+        let Some(st) = store(b, "optimize_reruns_failures_prunes_and_stops_at_the_failure_limit") else { return };
+        let s = open(&st.location);
         let mut calls = 0;
         let mut ended = Vec::new();
         let sum = s
@@ -1286,14 +1390,8 @@ mod tests {
         assert_eq!(s.counts().unwrap().finished(), 6);
         assert_eq!(s.trial(1).unwrap().message.as_deref(), Some("crash 2"));
 
-        let s2 = Study::open(
-            &dir.path().join("s.db"),
-            "other",
-            &SearchSpace::paper(),
-            Direction::Maximize,
-            TpeSettings::default(),
-        )
-        .unwrap();
+        let s2 = open_named(&st.location, "other", &SearchSpace::paper(), Direction::Maximize, TpeSettings::default())
+            .unwrap();
         let e = s2.optimize(10, 2, |_, _| Err::<Outcome, _>("always"), &mut |_| {}).unwrap_err();
         assert!(matches!(e, StudyError::TooManyFailures { failures: 3, limit: 2, .. }), "{e}");
         assert_eq!(s2.counts().unwrap().failed, 3);
@@ -1311,11 +1409,10 @@ mod tests {
         assert_eq!(s2.trials().unwrap().last().unwrap().message.as_deref(), Some("interrupted by the user"));
     }
 
-    #[test]
-    fn best_follows_direction_and_exports_are_complete() {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("s.db");
-        let s = Study::open(&path, "m", &SearchSpace::paper(), Direction::Minimize, TpeSettings::default()).unwrap();
+    fn best_follows_direction_and_exports_are_complete(b: Backend) {
+        let Some(st) = store(b, "best_follows_direction_and_exports_are_complete") else { return };
+        let path = st.location.clone();
+        let s = open_named(&path, "m", &SearchSpace::paper(), Direction::Minimize, TpeSettings::default()).unwrap();
         assert!(s.best().unwrap().is_none());
         for v in [0.3, 0.1, 0.2, 0.1] {
             let t = s.ask(None).unwrap().unwrap();
@@ -1330,7 +1427,7 @@ mod tests {
         assert!(lines[1].starts_with("#1 COMPLETE value=0.100000 hidden="), "{}", lines[1]);
         assert!(lines[4].contains("FAILED") && lines[4].contains("quoted"));
 
-        let csv_path = dir.path().join("trials.csv");
+        let csv_path = st.dir.path().join("trials.csv");
         s.export_csv(&csv_path).unwrap();
         let mut r = csv::Reader::from_path(&csv_path).unwrap();
         let header = r.headers().unwrap().clone();
@@ -1344,4 +1441,114 @@ mod tests {
         let lr: f64 = rows[0][lr_col].parse().unwrap();
         assert_eq!(ParamValue::Float(lr), s.trial(0).unwrap().params["lr"]);
     }
+
+    /// A worker process of the multi-process tests (see `worker_process`).
+    fn spawn_worker(st: &crate::store::testing::TestStore, n: usize, env: &[(&str, String)]) -> std::process::Child {
+        let mut cmd = std::process::Command::new(std::env::current_exe().unwrap());
+        cmd.args(["--exact", "tune::study::tests::worker_process", "--ignored", "--test-threads=1"])
+            .env("CHECKUP_TUNE_WORKER_DB", st.arg())
+            .env("CHECKUP_TUNE_WORKER_N", n.to_string())
+            .stdout(std::process::Stdio::null());
+        for (k, v) in env {
+            cmd.env(k, v);
+        }
+        cmd.spawn().unwrap()
+    }
+
+    fn wait_for(what: &str, mut cond: impl FnMut() -> bool) {
+        let t0 = std::time::Instant::now();
+        while !cond() {
+            assert!(t0.elapsed() < Duration::from_secs(60), "timed out waiting for {what}");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    fn sigkill_of_a_worker_on_another_machine_fails_its_trial_after_the_heartbeat_timeout(b: Backend) {
+        let Some(st) = store(b, "sigkill_of_a_worker_on_another_machine_fails_its_trial_after_the_heartbeat_timeout")
+        else {
+            return;
+        };
+        const N: usize = 12;
+        let beat = ("CHECKUP_TUNE_WORKER_HEARTBEAT_MS", "800".to_owned());
+        let quick = ("CHECKUP_TUNE_WORKER_TRIAL_MS", "30".to_owned());
+        // A first worker runs part of the study and stops; the study resumes later.
+        assert!(spawn_worker(&st, 3, &[beat.clone(), quick.clone()]).wait().unwrap().success());
+        // A worker stuck in a long trial is killed with SIGKILL.
+        let mut stuck = spawn_worker(&st, N, &[beat.clone(), ("CHECKUP_TUNE_WORKER_TRIAL_MS", "60000".to_owned())]);
+        let s = open(&st.location);
+        wait_for("the stuck worker's trial", || s.counts().unwrap().running == 1);
+        std::thread::sleep(Duration::from_millis(300)); // its heartbeat thread beats at least once
+        stuck.kill().unwrap();
+        stuck.wait().unwrap();
+        // As if it ran on another machine: only the missing heartbeat can tell it is dead.
+        s.exec_sql("UPDATE trials SET owner_host = 'another-machine' WHERE state = 'RUNNING'", &[]).unwrap();
+        let killed = s.trials().unwrap().into_iter().find(|t| t.state == TrialState::Running).unwrap().number;
+        assert_eq!(killed, 3);
+        // Not yet timed out: a study opened now leaves it alone.
+        assert_eq!(s.trial(killed).unwrap().state, TrialState::Running);
+        std::thread::sleep(Duration::from_millis(900));
+        let workers: Vec<_> = (0..3).map(|_| spawn_worker(&st, N, &[beat.clone(), quick.clone()])).collect();
+        for mut w in workers {
+            assert!(w.wait().unwrap().success());
+        }
+        let t = s.trials().unwrap();
+        let c = s.counts().unwrap();
+        assert_eq!((c.complete, c.failed, c.running), (N, 1, 0), "{c:?}");
+        assert!(t.iter().enumerate().all(|(i, t)| t.number == i as u64), "no gaps, no duplicates");
+        let msg = t[killed as usize].message.as_deref().unwrap();
+        assert!(msg.contains("no heartbeat from process") && msg.contains("another-machine"), "{msg}");
+        assert!(t.iter().filter(|t| t.number != killed).all(|t| t.state == TrialState::Complete));
+    }
+
+    fn heartbeats_keep_a_slow_trial_alive_and_silence_fails_it(b: Backend) {
+        let Some(st) = store(b, "heartbeats_keep_a_slow_trial_alive_and_silence_fails_it") else { return };
+        let options = StudyOptions { heartbeat_timeout: Some(Duration::from_millis(400)), ..Default::default() };
+        let s = open_with(&st.location, options);
+        let sum = s
+            .optimize(
+                1,
+                0,
+                |_, t| {
+                    std::thread::sleep(Duration::from_millis(1200));
+                    // Another worker asks meanwhile: the beaten trial is not stale.
+                    let other = open_with(&st.location, options);
+                    let o = other.ask(None).unwrap().unwrap();
+                    assert_eq!(other.trial(t.number).unwrap().state, TrialState::Running);
+                    other
+                        .exec_sql(
+                            "UPDATE trials SET owner_host = 'elsewhere' WHERE number = ?1",
+                            &vals![sql_num(o.number)],
+                        )
+                        .unwrap();
+                    Ok::<_, String>(Outcome::Complete { value: 0.5, attrs: Value::Null })
+                },
+                &mut |_| {},
+            )
+            .unwrap();
+        assert_eq!(sum.complete, 1);
+        // Trial #1 (another host's, nobody beats it) times out.
+        std::thread::sleep(Duration::from_millis(500));
+        assert_eq!(s.ask(None).unwrap().unwrap().number, 2);
+        let t1 = s.trial(1).unwrap();
+        assert_eq!(t1.state, TrialState::Failed);
+        assert!(t1.message.unwrap().contains("no heartbeat from process"));
+        assert_eq!(s.trial(0).unwrap().state, TrialState::Complete);
+    }
+
+    on_both_backends!(
+        trials_survive_reopen_and_numbering_continues,
+        study_run_equals_in_memory_run_bit_for_bit,
+        running_trials_of_dead_owners_fail_on_open_live_ones_stay,
+        space_or_direction_mismatch_is_refused_with_a_clear_error,
+        foreign_files_and_newer_schemas_are_errors_not_panics,
+        state_transitions_are_checked,
+        budget_counts_running_complete_pruned_but_not_failed,
+        threads_with_their_own_study_share_one_file,
+        processes_share_one_file_and_a_dead_workers_trial_is_rerun,
+        should_prune_compares_with_completed_trials,
+        optimize_reruns_failures_prunes_and_stops_at_the_failure_limit,
+        best_follows_direction_and_exports_are_complete,
+        sigkill_of_a_worker_on_another_machine_fails_its_trial_after_the_heartbeat_timeout,
+        heartbeats_keep_a_slow_trial_alive_and_silence_fails_it,
+    );
 }
