@@ -86,12 +86,13 @@ stop() {
 }
 
 kill_server() {
-    local pid
+    local pid children
     [ -f "$dir/data/postmaster.pid" ] || return 0
     pid=$(head -n 1 "$dir/data/postmaster.pid")
     # The postmaster and its children (backends, writer, checkpointer) all at once, like a crash.
-    pkill -KILL -P "$pid" 2>/dev/null || true
+    children=$(ps -o pid= --ppid "$pid" || true)
     kill -KILL "$pid" 2>/dev/null || true
+    for child in $children; do kill -KILL "$child" 2>/dev/null || true; done
     while kill -0 "$pid" 2>/dev/null; do sleep 0.05; done
 }
 

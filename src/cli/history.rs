@@ -10,14 +10,16 @@ use std::process::ExitCode;
 use anyhow::{Context, Result};
 use checkup::history::{self, History, RobotSummary, TrendOptions, date};
 use checkup::report::{self, Driver, HistoryPoint, HistoryReport, RobotHistory};
+use checkup::store::{Location, RetryPolicy};
 use serde::Serialize;
 
 use super::common;
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// The run history written by `score --history` / `watch --history`.
-    pub db: PathBuf,
+    /// The run history written by `score --history` / `watch --history`: a SQLite file or a
+    /// PostgreSQL database (`postgres://user@host/db`).
+    pub db: Location,
     /// Only this robot.
     #[arg(long, value_name = "ID")]
     pub robot: Option<String>,
@@ -68,18 +70,20 @@ fn method(o: &TrendOptions) -> String {
 pub fn run(a: Args) -> Result<ExitCode> {
     anyhow::ensure!(a.window >= 3, "--window must be at least 3, got {}", a.window);
     anyhow::ensure!(a.alpha > 0.0 && a.alpha < 1.0, "--alpha must be in (0, 1), got {}", a.alpha);
-    anyhow::ensure!(a.db.exists(), "{}: no such history file", a.db.display());
+    if let Some(path) = a.db.path() {
+        anyhow::ensure!(path.exists(), "{}: no such history file", path.display());
+    }
     let since = match &a.since {
         Some(s) => Some(date::parse_datetime(s).with_context(|| format!("--since {s:?}: expected YYYY-MM-DD"))?),
         None => None,
     };
     let opts = TrendOptions { window: a.window, alpha: a.alpha, min_runs: a.min_runs };
-    let db = History::open(&a.db)?;
+    let db = History::open_at(&a.db, RetryPolicy::default())?;
     let summaries = history::summarize(db.runs(a.robot.as_deref(), since)?, &opts);
     if let Some(dir) = &a.report {
         common::report_dir(dir)?;
         let page = HistoryReport {
-            source: a.db.display().to_string(),
+            source: a.db.to_string(),
             method: method(&opts),
             robots: summaries.iter().map(|s| robot_page(s, &opts)).collect(),
         };
@@ -90,14 +94,14 @@ pub fn run(a: Args) -> Result<ExitCode> {
     }
     if a.json {
         let out = Out {
-            db: a.db.display().to_string(),
+            db: a.db.to_string(),
             options: opts,
             robots: summaries.iter().map(|s| RobotOut { status: s.status(&opts), summary: s }).collect(),
         };
         println!("{}", serde_json::to_string_pretty(&out)?);
     } else {
         if summaries.is_empty() {
-            println!("{}: no runs recorded{}", a.db.display(), if a.robot.is_some() { " for that robot" } else { "" });
+            println!("{}: no runs recorded{}", a.db, if a.robot.is_some() { " for that robot" } else { "" });
         }
         for s in &summaries {
             print_robot(s, &opts, a.runs);

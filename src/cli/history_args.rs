@@ -9,13 +9,15 @@ use checkup::bundle::sha256_hex;
 use checkup::detector::Detector;
 use checkup::history::{self, History, RunMeta, date};
 use checkup::score::RunScore;
+use checkup::store::{Location, RetryPolicy};
 use checkup::watch::Outcome;
 
 #[derive(clap::Args, Debug, Clone, Default)]
 pub struct HistoryArgs {
-    /// Record every scored run in this run history (SQLite, created when missing; see `checkup history`).
+    /// Record every scored run in this run history: a SQLite file (created when missing) or a
+    /// PostgreSQL database, `postgres://user@host/db` (see `checkup history`).
     #[arg(long, value_name = "DB")]
-    pub history: Option<PathBuf>,
+    pub history: Option<Location>,
     /// The robot the runs come from (with --history; or give it per run with --manifest).
     #[arg(long, value_name = "ID")]
     pub robot: Option<String>,
@@ -66,7 +68,7 @@ impl HistoryArgs {
             None => HashMap::new(),
         };
         Ok(Some(Recorder {
-            db: History::open(path)?,
+            db: History::open_at(path, RetryPolicy::default())?,
             robot: self.robot.clone(),
             started,
             model: model.display().to_string(),
@@ -130,7 +132,7 @@ impl Recorder {
     fn save(&mut self, det: &Detector, score: &RunScore, steps: usize, meta: RunMeta) -> Result<String> {
         let rec = history::record_of(det, score, steps, meta);
         let r = self.db.record(&rec)?;
-        let db = self.db.path().display();
+        let db = self.db.location();
         Ok(if r.new {
             format!("recorded as run {} of robot {} in {db}", r.id, rec.robot)
         } else {

@@ -1,4 +1,5 @@
-//! `checkup tune --data DIR --study FILE --trials N [--config FILE] [--set key=value]...`
+//! `checkup tune --data DIR --study FILE|URL --trials N [--config FILE] [--set key=value]...`,
+//! `checkup tune --status --study FILE|URL`
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -6,7 +7,8 @@ use std::process::ExitCode;
 use anyhow::{Result, bail};
 use checkup::dataset::{Dataset, LoadOptions};
 use checkup::experiment::{self, DEFAULT_MAX_FAILURES, TuneBudget, apply_params};
-use checkup::tune::{Direction, MedianPruner, SearchSpace, Study, TpeSettings};
+use checkup::store::{Location, RetryPolicy};
+use checkup::tune::{Direction, MedianPruner, SearchSpace, Study, StudyOptions, TpeSettings, studies_at};
 
 use super::common::{self, ConfigArgs, Progress};
 
@@ -55,17 +57,32 @@ impl SpaceArgs {
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
+    /// The data set (not needed with --status).
+    #[arg(long, required_unless_present = "status")]
+    pub data: Option<PathBuf>,
+    /// Where the study lives: a SQLite file, or a PostgreSQL database shared by workers on
+    /// several machines, `postgres://user@host/db?study=NAME`. Rerunning resumes; any number
+    /// of processes may work on one study at once.
     #[arg(long)]
-    pub data: PathBuf,
-    /// Study file (SQLite). Rerunning with the same file resumes; several processes may share it.
-    #[arg(long)]
-    pub study: PathBuf,
+    pub study: Location,
     /// Total finished trials the study should reach (paper: 50).
     #[arg(long, default_value_t = 50)]
     pub trials: usize,
-    /// Study name inside the file.
-    #[arg(long, default_value = "checkup")]
-    pub name: String,
+    /// Study name inside the file or database (default: the URL's `?study=`, else "checkup").
+    #[arg(long)]
+    pub name: Option<String>,
+    /// Print the state of every study in --study (trials per state, best, running trials and
+    /// their heartbeats) and exit.
+    #[arg(long)]
+    pub status: bool,
+    /// Mark FAILED a RUNNING trial of any worker, on any machine, whose heartbeat is older than
+    /// this many seconds (each worker beats every quarter of it); 0: only trials of dead
+    /// processes on this machine.
+    #[arg(long, value_name = "SECONDS", default_value_t = 120)]
+    pub heartbeat_timeout: u64,
+    /// Retry a lost database connection this long (with back-off) before the worker gives up.
+    #[arg(long, value_name = "SECONDS", default_value_t = 300)]
+    pub retry_for: u64,
     #[command(flatten)]
     pub cfg: ConfigArgs,
     #[command(flatten)]
@@ -76,7 +93,8 @@ pub struct Args {
     /// Prune hopeless trials with a median pruner on per-epoch val AUROC (off in the paper).
     #[arg(long)]
     pub prune: bool,
-    /// Write the best configuration here (default: STUDY.best.toml).
+    /// Write the best configuration here (default: STUDY.best.toml; NAME.best.toml in the
+    /// current folder for a PostgreSQL study).
     #[arg(long)]
     pub out_config: Option<PathBuf>,
     /// Stop after this many failed trials.
@@ -94,21 +112,41 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> Result<ExitCode> {
+    let options = StudyOptions {
+        heartbeat_timeout: (a.heartbeat_timeout > 0).then(|| std::time::Duration::from_secs(a.heartbeat_timeout)),
+        retry: RetryPolicy { retry_for: std::time::Duration::from_secs(a.retry_for), ..RetryPolicy::default() },
+        ..StudyOptions::default()
+    };
+    if a.status {
+        for s in studies_at(&a.study, options)? {
+            for line in s.lines() {
+                println!("{line}");
+            }
+        }
+        return Ok(ExitCode::SUCCESS);
+    }
+    let name = match (a.study.study_name(), a.name.as_deref()) {
+        (Some(u), Some(n)) if u != n => bail!("--study names study `{u}` and --name `{n}`: give one of them"),
+        (Some(u), _) => u.to_owned(),
+        (None, Some(n)) => n.to_owned(),
+        (None, None) => "checkup".to_owned(),
+    };
+    let data = a.data.as_ref().expect("clap requires --data without --status");
     let base = a.cfg.load()?;
     if a.trials == 0 {
         bail!("--trials must be at least 1");
     }
     let space = a.space.space(&a.cfg)?;
     eprintln!("{}", experiment::objective_line(&base));
-    let ds = Dataset::load(&a.data, &LoadOptions { read: base.read_options(), splits: None })?;
+    let ds = Dataset::load(data, &LoadOptions { read: base.read_options(), splits: None })?;
     let seed = a.seed.unwrap_or(base.train.seed);
-    let study = Study::open(&a.study, &a.name, &space, Direction::Maximize, TpeSettings::with_seed(seed))?;
+    let study = Study::open_at(&a.study, &name, &space, Direction::Maximize, TpeSettings::with_seed(seed), options)?;
     let c = study.counts()?;
     if c.finished() + c.failed > 0 {
         eprintln!(
             "resuming study `{}` in {}: {} finished, {} failed, {} running elsewhere",
-            a.name,
-            a.study.display(),
+            name,
+            a.study,
             c.finished(),
             c.failed,
             c.running
@@ -128,12 +166,15 @@ pub fn run(a: Args) -> Result<ExitCode> {
         println!("trials written to {}", path.display());
     }
     let c = study.counts()?;
-    println!("study `{}`: {} finished ({} pruned), {} failed", a.name, c.finished(), c.pruned, c.failed);
+    println!("study `{}`: {} finished ({} pruned), {} failed", name, c.finished(), c.pruned, c.failed);
     match best {
         Some(t) => {
             println!("best: {}", t.summary_line());
             let cfg = apply_params(&base, &t.params)?;
-            let path = a.out_config.unwrap_or_else(|| common::sibling(&a.study, ".best.toml"));
+            let path = a.out_config.unwrap_or_else(|| match &a.study {
+                Location::Sqlite(file) => common::sibling(file, ".best.toml"),
+                Location::Postgres(_) => PathBuf::from(format!("{name}.best.toml")),
+            });
             cfg.save(&path)?;
             println!(
                 "best configuration written to {} (use: checkup train --config {})",

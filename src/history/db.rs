@@ -1,27 +1,38 @@
-//! The run history's storage: one SQLite file (e.g. `fleet.db`).
+//! The run history's storage: a SQLite file (e.g. `fleet.db`) or a PostgreSQL database
+//! (`postgres://user@host/db`), for many robots' laptops writing to one place; see
+//! [`crate::store`].
 //!
 //! * **Schema**: table `runs` (one row per scored run: robot, start time, file and its SHA-256,
 //!   model and its SHA-256, score, threshold, verdict, top channels, how it was recorded) and
 //!   `channel_scores` (every channel's `s_f` and calibrated evidence `z_f` of a run). The version
-//!   is SQLite's `user_version`; [`History::open`] applies the migrations a file lacks, each in
-//!   one transaction, and refuses a file of a newer version.
-//! * **Durability and concurrency**: WAL journal (readers never block the writer), every record
-//!   is one `BEGIN IMMEDIATE` transaction (the run and all its channel rows, or nothing), a busy
-//!   timeout for concurrent writers. A writer killed at any point leaves every committed run and
-//!   no partial one (tested with `kill -9`).
+//!   is SQLite's `user_version` (PostgreSQL: key `history_schema_version` of `checkup_meta`);
+//!   [`History::open_at`] applies the migrations a store lacks in one transaction, and refuses
+//!   a store of a newer version.
+//! * **Durability and concurrency**: every record is one write transaction (the run and all its
+//!   channel rows, or nothing). SQLite: WAL journal (readers never block the writer),
+//!   `BEGIN IMMEDIATE`, a busy timeout for concurrent writers; a writer killed at any point
+//!   leaves every committed run and no partial one (tested with `kill -9`). PostgreSQL: writers
+//!   serialise on an advisory lock, and a lost connection is retried with back-off.
 //! * **Idempotent**: a run is identified by (robot, file SHA-256, model SHA-256); recording it
 //!   again updates that row instead of adding one.
 
-use std::path::{Path, PathBuf};
+use std::cell::RefCell;
+use std::path::Path;
 use std::time::Duration;
 
-use rusqlite::{Connection, OptionalExtension, TransactionBehavior, params};
+use crate::store::{self, DbError, Dialect, Location, Mode, RetryPolicy, Schema, SchemaError, Store, Tx, Val, vals};
 
-/// The newest schema version this checkup writes (SQLite `user_version`).
+/// The newest schema version this checkup writes.
 pub const SCHEMA_VERSION: i64 = 1;
 
-/// Migration `k` brings a file from version `k` to `k + 1`.
-const MIGRATIONS: &[&str] = &["
+/// Advisory lock `(HISTORY_LOCK, 1)` serialises history writers (PostgreSQL).
+const HISTORY_LOCK: i32 = 0x636b_6869; // "ckhi"
+
+static HISTORY_SCHEMA: Schema = Schema {
+    sqlite_key: None,
+    postgres_key: "history_schema_version",
+    lock: (HISTORY_LOCK, 0),
+    sqlite: &["
 CREATE TABLE runs (
     id INTEGER PRIMARY KEY,
     robot TEXT NOT NULL,
@@ -50,32 +61,67 @@ CREATE TABLE channel_scores (
     z_f REAL,
     PRIMARY KEY (run_id, channel)
 );
-"];
+"],
+    // `seq` keeps the channels in the model's order (SQLite uses its rowid).
+    postgres: &["
+CREATE TABLE runs (
+    id BIGSERIAL PRIMARY KEY,
+    robot TEXT NOT NULL,
+    started_unix DOUBLE PRECISION NOT NULL,
+    start_source TEXT NOT NULL,
+    file TEXT NOT NULL,
+    file_sha256 TEXT NOT NULL,
+    model TEXT NOT NULL,
+    model_sha256 TEXT NOT NULL,
+    score DOUBLE PRECISION NOT NULL,
+    threshold DOUBLE PRECISION,
+    anomalous BOOLEAN,
+    calibrated BOOLEAN NOT NULL,
+    scored_steps BIGINT NOT NULL,
+    top_channels TEXT NOT NULL,
+    recorded_by TEXT NOT NULL,
+    recorded_unix DOUBLE PRECISION NOT NULL,
+    UNIQUE (robot, file_sha256, model_sha256)
+);
+CREATE INDEX runs_robot_started ON runs (robot, started_unix);
+CREATE TABLE channel_scores (
+    seq BIGSERIAL,
+    run_id BIGINT NOT NULL REFERENCES runs (id) ON DELETE CASCADE,
+    channel TEXT NOT NULL,
+    subsystem TEXT NOT NULL,
+    s_f DOUBLE PRECISION NOT NULL,
+    z_f DOUBLE PRECISION,
+    PRIMARY KEY (run_id, channel)
+);
+"],
+};
 
-/// Errors of the history file; each names it.
+/// Errors of the history; each names its file or server.
 #[derive(Debug, thiserror::Error)]
 pub enum HistoryError {
-    #[error("history {}: {source}", path.display())]
-    Sqlite {
-        path: PathBuf,
+    #[error("history {at}: {source}")]
+    Db {
+        at: String,
         #[source]
-        source: rusqlite::Error,
+        source: DbError,
     },
-    #[error("history {}: schema version {found} is newer than this checkup's ({known}); use a newer checkup", path.display())]
-    NewerSchema { path: PathBuf, found: i64, known: i64 },
-    #[error("history {}: run {id}: {what}", path.display())]
-    Corrupt { path: PathBuf, id: i64, what: String },
+    #[error("history {at}: schema version {found} is newer than this checkup's ({known}); use a newer checkup")]
+    NewerSchema { at: String, found: String, known: usize },
+    #[error("history {at}: run {id}: {what}")]
+    Corrupt { at: String, id: i64, what: String },
     #[error("{0}")]
     Invalid(String),
 }
 
-trait At<T> {
-    fn at(self, path: &Path) -> Result<T, HistoryError>;
+/// A store error inside a transaction, before the location is attached.
+enum TxError {
+    Db(DbError),
+    History(HistoryError),
 }
 
-impl<T> At<T> for rusqlite::Result<T> {
-    fn at(self, path: &Path) -> Result<T, HistoryError> {
-        self.map_err(|source| HistoryError::Sqlite { path: path.to_path_buf(), source })
+impl From<DbError> for TxError {
+    fn from(e: DbError) -> Self {
+        TxError::Db(e)
     }
 }
 
@@ -164,46 +210,70 @@ pub struct Recorded {
     pub new: bool,
 }
 
-/// An open history file.
-#[derive(Debug)]
+/// An open history.
 pub struct History {
-    conn: Connection,
-    path: PathBuf,
+    store: RefCell<Box<dyn Store>>,
+    location: Location,
+    at: String,
+}
+
+impl std::fmt::Debug for History {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("History").field("location", &self.at).finish_non_exhaustive()
+    }
 }
 
 impl History {
-    /// Opens (creating it when missing) and migrates the history at `path`.
+    /// Opens (creating it when missing) and migrates the history file at `path`.
     pub fn open(path: &Path) -> Result<History, HistoryError> {
-        let conn = Connection::open(path).at(path)?;
-        conn.busy_timeout(Duration::from_secs(30)).at(path)?;
-        let mode: String = conn.pragma_update_and_check(None, "journal_mode", "wal", |r| r.get(0)).at(path)?;
-        if !mode.eq_ignore_ascii_case("wal") {
-            tracing::warn!("history {}: journal mode {mode}, not WAL", path.display());
+        History::open_at(&Location::from(path), RetryPolicy::default())
+    }
+
+    /// Opens and migrates the history at `location` (a SQLite file, created when missing, or
+    /// a PostgreSQL database, connected to once: a server that is down is an error now; later
+    /// lost connections are retried per `retry`).
+    pub fn open_at(location: &Location, retry: RetryPolicy) -> Result<History, HistoryError> {
+        let at = location.to_string();
+        if location.study_name().is_some() {
+            return Err(HistoryError::Invalid(format!("history {at}: ?study= names a tuning study, not a history")));
         }
-        conn.pragma_update(None, "synchronous", "NORMAL").at(path)?;
-        conn.pragma_update(None, "foreign_keys", true).at(path)?;
-        let mut h = History { conn, path: path.to_path_buf() };
-        h.migrate()?;
+        let db = |source| HistoryError::Db { at: at.clone(), source };
+        let store = store::open(location, Duration::from_secs(30), retry).map_err(db)?;
+        if let Some(conn) = store.sqlite_connection() {
+            let mode: String =
+                conn.pragma_update_and_check(None, "journal_mode", "wal", |r| r.get(0)).map_err(|e| db(e.into()))?;
+            if !mode.eq_ignore_ascii_case("wal") {
+                tracing::warn!("history {at}: journal mode {mode}, not WAL");
+            }
+            conn.pragma_update(None, "synchronous", "NORMAL").map_err(|e| db(e.into()))?;
+        }
+        let h = History { store: RefCell::new(store), location: location.clone(), at };
+        h.transaction(Mode::Write, |h, tx| {
+            HISTORY_SCHEMA.migrate(tx).map_err(|e| match e {
+                SchemaError::Db(e) => TxError::Db(e),
+                SchemaError::Newer { found, known } => {
+                    TxError::History(HistoryError::NewerSchema { at: h.at.clone(), found, known })
+                }
+            })
+        })?;
         Ok(h)
     }
 
-    /// The file.
-    pub fn path(&self) -> &Path {
-        &self.path
+    fn transaction<T>(
+        &self,
+        mode: Mode,
+        mut f: impl FnMut(&History, &mut dyn Tx) -> Result<T, TxError>,
+    ) -> Result<T, HistoryError> {
+        let mut store = self.store.borrow_mut();
+        store::transaction(&mut **store, mode, |tx| f(self, tx)).map_err(|e| match e {
+            TxError::Db(source) => HistoryError::Db { at: self.at.clone(), source },
+            TxError::History(e) => e,
+        })
     }
 
-    fn migrate(&mut self) -> Result<(), HistoryError> {
-        let path = self.path.clone();
-        let tx = self.conn.transaction_with_behavior(TransactionBehavior::Immediate).at(&path)?;
-        let version: i64 = tx.query_row("PRAGMA user_version", [], |r| r.get(0)).at(&path)?;
-        if version > SCHEMA_VERSION {
-            return Err(HistoryError::NewerSchema { path, found: version, known: SCHEMA_VERSION });
-        }
-        for (k, sql) in MIGRATIONS.iter().enumerate().skip(version.max(0) as usize) {
-            tx.execute_batch(sql).at(&path)?;
-            tx.pragma_update(None, "user_version", k as i64 + 1).at(&path)?;
-        }
-        tx.commit().at(&path)
+    /// Where the history is.
+    pub fn location(&self) -> &Location {
+        &self.location
     }
 
     /// Records one run (with all its channels) in one transaction; the same run (robot, file
@@ -212,146 +282,162 @@ impl History {
         if r.robot.is_empty() {
             return Err(HistoryError::Invalid("a run's robot id must not be empty".into()));
         }
-        let path = self.path.clone();
-        let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64());
-        let tx = self.conn.transaction_with_behavior(TransactionBehavior::Immediate).at(&path)?;
-        let existing: Option<i64> = tx
-            .query_row(
-                "SELECT id FROM runs WHERE robot = ?1 AND file_sha256 = ?2 AND model_sha256 = ?3",
-                params![r.robot, r.file_sha256, r.model_sha256],
-                |row| row.get(0),
-            )
-            .optional()
-            .at(&path)?;
         let top = serde_json::to_string(&r.top_channels).unwrap_or_else(|_| "[]".into());
-        let values = params![
-            r.robot,
-            r.started_unix,
-            r.start_source.as_str(),
-            r.file,
-            r.file_sha256,
-            r.model,
-            r.model_sha256,
-            r.score,
-            r.threshold,
-            r.anomalous,
-            r.calibrated,
-            r.scored_steps as i64,
-            top,
-            r.recorded_by,
-            now
-        ];
-        let id = match existing {
-            Some(id) => {
-                tx.execute(
-                    "UPDATE runs SET robot = ?1, started_unix = ?2, start_source = ?3, file = ?4, file_sha256 = ?5,
-                     model = ?6, model_sha256 = ?7, score = ?8, threshold = ?9, anomalous = ?10, calibrated = ?11,
-                     scored_steps = ?12, top_channels = ?13, recorded_by = ?14, recorded_unix = ?15 WHERE id = ?16",
-                    rusqlite::params_from_iter(
-                        values.iter().copied().chain(std::iter::once(&id as &dyn rusqlite::ToSql)),
-                    ),
-                )
-                .at(&path)?;
-                tx.execute("DELETE FROM channel_scores WHERE run_id = ?1", [id]).at(&path)?;
-                id
-            }
-            None => {
-                tx.execute(
-                    "INSERT INTO runs (robot, started_unix, start_source, file, file_sha256, model, model_sha256,
-                     score, threshold, anomalous, calibrated, scored_steps, top_channels, recorded_by, recorded_unix)
-                     VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15)",
-                    values,
-                )
-                .at(&path)?;
-                tx.last_insert_rowid()
-            }
-        };
-        {
-            let mut ins = tx
-                .prepare(
-                    "INSERT INTO channel_scores (run_id, channel, subsystem, s_f, z_f) VALUES (?1, ?2, ?3, ?4, ?5)",
-                )
-                .at(&path)?;
+        self.transaction(Mode::Write, |_, tx| {
+            tx.lock(HISTORY_LOCK, 1)?;
+            let now = store::now_unix();
+            let existing = tx
+                .query_opt(
+                    "SELECT id FROM runs WHERE robot = ?1 AND file_sha256 = ?2 AND model_sha256 = ?3",
+                    &vals![&r.robot, &r.file_sha256, &r.model_sha256],
+                )?
+                .map(|row| row.i64(0))
+                .transpose()?;
+            let mut values: Vec<Val> = vals![
+                &r.robot,
+                r.started_unix,
+                r.start_source.as_str(),
+                &r.file,
+                &r.file_sha256,
+                &r.model,
+                &r.model_sha256,
+                r.score,
+                r.threshold,
+                r.anomalous,
+                r.calibrated,
+                r.scored_steps as i64,
+                &top,
+                &r.recorded_by,
+                now
+            ]
+            .into();
+            let id = match existing {
+                Some(id) => {
+                    values.push(Val::Int(id));
+                    tx.exec(
+                        "UPDATE runs SET robot = ?1, started_unix = ?2, start_source = ?3, file = ?4, file_sha256 = ?5,
+                         model = ?6, model_sha256 = ?7, score = ?8, threshold = ?9, anomalous = ?10, calibrated = ?11,
+                         scored_steps = ?12, top_channels = ?13, recorded_by = ?14, recorded_unix = ?15 WHERE id = ?16",
+                        &values,
+                    )?;
+                    tx.exec("DELETE FROM channel_scores WHERE run_id = ?1", &vals![id])?;
+                    id
+                }
+                None => tx
+                    .query_one(
+                        "INSERT INTO runs (robot, started_unix, start_source, file, file_sha256, model, model_sha256,
+                         score, threshold, anomalous, calibrated, scored_steps, top_channels, recorded_by, recorded_unix)
+                         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15) RETURNING id",
+                        &values,
+                    )?
+                    .i64(0)?,
+            };
             for c in &r.channels {
-                ins.execute(params![id, c.channel, c.subsystem, c.s_f, c.z_f]).at(&path)?;
+                tx.exec(
+                    "INSERT INTO channel_scores (run_id, channel, subsystem, s_f, z_f) VALUES (?1, ?2, ?3, ?4, ?5)",
+                    &vals![id, &c.channel, &c.subsystem, c.s_f, c.z_f],
+                )?;
             }
-        }
-        tx.commit().at(&path)?;
-        Ok(Recorded { id, new: existing.is_none() })
+            Ok(Recorded { id, new: existing.is_none() })
+        })
     }
 
     /// The recorded runs, oldest first (by start time), optionally of one robot and from a time on.
     pub fn runs(&self, robot: Option<&str>, since_unix: Option<f64>) -> Result<Vec<StoredRun>, HistoryError> {
-        let path = &self.path;
-        let mut stmt = self
-            .conn
-            .prepare(
-                "SELECT id, robot, started_unix, start_source, file, file_sha256, model, model_sha256, score,
+        self.transaction(Mode::Read, |h, tx| {
+            let mut sql = "SELECT id, robot, started_unix, start_source, file, file_sha256, model, model_sha256, score,
                  threshold, anomalous, calibrated, scored_steps, top_channels, recorded_by, recorded_unix
-                 FROM runs WHERE (?1 IS NULL OR robot = ?1) AND (?2 IS NULL OR started_unix >= ?2)
-                 ORDER BY robot, started_unix, id",
-            )
-            .at(path)?;
-        let rows = stmt
-            .query_map(params![robot, since_unix], |row| {
-                Ok((
-                    row.get::<_, i64>(0)?,
-                    RunRecord {
-                        robot: row.get(1)?,
-                        started_unix: row.get(2)?,
-                        start_source: StartSource::Flag,
-                        file: row.get(4)?,
-                        file_sha256: row.get(5)?,
-                        model: row.get(6)?,
-                        model_sha256: row.get(7)?,
-                        score: row.get(8)?,
-                        threshold: row.get(9)?,
-                        anomalous: row.get(10)?,
-                        calibrated: row.get(11)?,
-                        scored_steps: row.get::<_, i64>(12)? as usize,
-                        top_channels: Vec::new(),
-                        channels: Vec::new(),
-                        recorded_by: row.get(14)?,
-                    },
-                    row.get::<_, String>(3)?,
-                    row.get::<_, String>(13)?,
-                    row.get::<_, f64>(15)?,
-                ))
-            })
-            .at(path)?
-            .collect::<rusqlite::Result<Vec<_>>>()
-            .at(path)?;
-        let mut chan = self
-            .conn
-            .prepare("SELECT channel, subsystem, s_f, z_f FROM channel_scores WHERE run_id = ?1 ORDER BY rowid")
-            .at(path)?;
-        let mut out = Vec::with_capacity(rows.len());
-        for (id, mut run, source, top, recorded_unix) in rows {
-            let corrupt = |what: String| HistoryError::Corrupt { path: path.clone(), id, what };
-            run.start_source =
-                StartSource::parse(&source).ok_or_else(|| corrupt(format!("start source {source:?}")))?;
-            run.top_channels = serde_json::from_str(&top).map_err(|e| corrupt(format!("top channels {top:?}: {e}")))?;
-            run.channels = chan
-                .query_map([id], |r| {
-                    Ok(ChannelRecord { channel: r.get(0)?, subsystem: r.get(1)?, s_f: r.get(2)?, z_f: r.get(3)? })
-                })
-                .at(path)?
-                .collect::<rusqlite::Result<Vec<_>>>()
-                .at(path)?;
-            out.push(StoredRun { id, run, recorded_unix });
-        }
-        Ok(out)
+                 FROM runs WHERE TRUE"
+                .to_owned();
+            let mut args = Vec::new();
+            if let Some(robot) = robot {
+                args.push(Val::from(robot));
+                sql.push_str(&format!(" AND robot = ?{}", args.len()));
+            }
+            if let Some(since) = since_unix {
+                args.push(Val::Real(since));
+                sql.push_str(&format!(" AND started_unix >= ?{}", args.len()));
+            }
+            sql.push_str(" ORDER BY robot, started_unix, id");
+            let rows = tx.query(&sql, &args)?;
+            let order = match tx.dialect() {
+                Dialect::Sqlite => "rowid",
+                Dialect::Postgres => "seq",
+            };
+            let chan_sql =
+                format!("SELECT channel, subsystem, s_f, z_f FROM channel_scores WHERE run_id = ?1 ORDER BY {order}");
+            let mut out = Vec::with_capacity(rows.len());
+            for row in rows {
+                let id = row.i64(0)?;
+                let corrupt = |what: String| TxError::History(HistoryError::Corrupt { at: h.at.clone(), id, what });
+                let source = row.text(3)?;
+                let top = row.text(13)?;
+                let channels = tx
+                    .query(&chan_sql, &vals![id])?
+                    .into_iter()
+                    .map(|c| {
+                        Ok(ChannelRecord {
+                            channel: c.text(0)?,
+                            subsystem: c.text(1)?,
+                            s_f: c.f64(2)?,
+                            z_f: c.opt_f64(3)?,
+                        })
+                    })
+                    .collect::<Result<Vec<_>, DbError>>()?;
+                let run = RunRecord {
+                    robot: row.text(1)?,
+                    started_unix: row.f64(2)?,
+                    start_source: StartSource::parse(&source)
+                        .ok_or_else(|| corrupt(format!("start source {source:?}")))?,
+                    file: row.text(4)?,
+                    file_sha256: row.text(5)?,
+                    model: row.text(6)?,
+                    model_sha256: row.text(7)?,
+                    score: row.f64(8)?,
+                    threshold: row.opt_f64(9)?,
+                    anomalous: row.opt_bool(10)?,
+                    calibrated: row.bool(11)?,
+                    scored_steps: row.i64(12)? as usize,
+                    top_channels: serde_json::from_str(&top)
+                        .map_err(|e| corrupt(format!("top channels {top:?}: {e}")))?,
+                    channels,
+                    recorded_by: row.text(14)?,
+                };
+                out.push(StoredRun { id, run, recorded_unix: row.f64(15)? });
+            }
+            Ok(out)
+        })
     }
 
-    /// `PRAGMA integrity_check`: `"ok"` for a sound file.
+    /// A check of the store's consistency: `"ok"` for a sound one. SQLite: `PRAGMA
+    /// integrity_check`; PostgreSQL (which checks its own pages and keys): every run's top
+    /// channels are a JSON list of names.
     pub fn integrity_check(&self) -> Result<String, HistoryError> {
-        self.conn.query_row("PRAGMA integrity_check", [], |r| r.get(0)).at(&self.path)
+        self.transaction(Mode::Read, |_, tx| {
+            Ok(match tx.dialect() {
+                Dialect::Sqlite => tx.query_one("PRAGMA integrity_check", &[])?.text(0)?,
+                Dialect::Postgres => {
+                    let mut bad = Vec::new();
+                    for r in tx.query("SELECT id, top_channels FROM runs ORDER BY id", &[])? {
+                        if serde_json::from_str::<Vec<String>>(&r.text(1)?).is_err() {
+                            bad.push(r.i64(0)?);
+                        }
+                    }
+                    if bad.is_empty() {
+                        "ok".to_owned()
+                    } else {
+                        format!("runs {bad:?}: top channels are not a JSON list")
+                    }
+                }
+            })
+        })
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::store::testing::{Backend, on_both_backends, store};
 
     pub(crate) fn record(robot: &str, file_hash: &str, score: f64, started: f64) -> RunRecord {
         RunRecord {
@@ -376,11 +462,18 @@ mod tests {
         }
     }
 
-    #[test]
-    fn records_reads_back_and_is_idempotent() {
-        let dir = tempfile::tempdir().unwrap();
-        let p = dir.path().join("h.db");
-        let mut h = History::open(&p).unwrap();
+    fn sql(h: &History, q: &str) -> String {
+        h.transaction(Mode::Write, |_, tx| {
+            let rows = tx.query(q, &[])?;
+            Ok(rows.first().map(|r| format!("{:?}", r.val(0).unwrap())).unwrap_or_default())
+        })
+        .unwrap()
+    }
+
+    fn records_reads_back_and_is_idempotent(b: Backend) {
+        let Some(st) = store(b, "records_reads_back_and_is_idempotent") else { return };
+        let p = &st.location;
+        let mut h = History::open_at(p, RetryPolicy::default()).unwrap();
         let a = h.record(&record("r1", "f1", 1.0, 100.0)).unwrap();
         assert!(a.new);
         h.record(&record("r1", "f2", 3.0, 50.0)).unwrap();
@@ -393,27 +486,68 @@ mod tests {
         assert_eq!(runs[1].run.score, 1.25, "updated in place");
         assert_eq!(runs[1].run.channels, record("r1", "f1", 1.25, 100.0).channels);
         assert_eq!(runs[1].run.top_channels, vec!["b", "a"]);
+        assert_eq!(runs[1].run.anomalous, Some(false));
         assert_eq!(h.runs(None, Some(60.0)).unwrap().len(), 1, "only r1/f1 starts at or after 60");
         drop(h);
-        // Reopening a current file migrates nothing and keeps everything.
-        let h = History::open(&p).unwrap();
+        // Reopening a current store migrates nothing and keeps everything.
+        let h = History::open_at(p, RetryPolicy::default()).unwrap();
         assert_eq!(h.runs(None, None).unwrap().len(), 3);
         assert_eq!(h.integrity_check().unwrap(), "ok");
-        let v: i64 = h.conn.query_row("PRAGMA user_version", [], |r| r.get(0)).unwrap();
-        assert_eq!(v, SCHEMA_VERSION);
-        let mode: String = h.conn.query_row("PRAGMA journal_mode", [], |r| r.get(0)).unwrap();
-        assert_eq!(mode, "wal");
+        if b == Backend::Sqlite {
+            assert_eq!(sql(&h, "PRAGMA user_version"), format!("Int({SCHEMA_VERSION})"));
+            assert_eq!(sql(&h, "PRAGMA journal_mode"), "Text(\"wal\")");
+        } else {
+            let v = sql(&h, "SELECT value FROM checkup_meta WHERE key = 'history_schema_version'");
+            assert_eq!(v, format!("Text(\"{SCHEMA_VERSION}\")"));
+        }
     }
 
-    #[test]
-    fn refuses_a_newer_schema_and_an_empty_robot() {
-        let dir = tempfile::tempdir().unwrap();
-        let p = dir.path().join("h.db");
-        let mut h = History::open(&p).unwrap();
+    fn refuses_a_newer_schema_and_an_empty_robot(b: Backend) {
+        let Some(st) = store(b, "refuses_a_newer_schema_and_an_empty_robot") else { return };
+        let p = &st.location;
+        let mut h = History::open_at(p, RetryPolicy::default()).unwrap();
         assert!(matches!(h.record(&record("", "f", 1.0, 0.0)), Err(HistoryError::Invalid(_))));
-        h.conn.pragma_update(None, "user_version", 99).unwrap();
+        match b {
+            Backend::Sqlite => sql(&h, "PRAGMA user_version = 99"),
+            Backend::Postgres => sql(&h, "UPDATE checkup_meta SET value = '99' WHERE key = 'history_schema_version'"),
+        };
         drop(h);
-        let e = History::open(&p).unwrap_err();
-        assert!(matches!(e, HistoryError::NewerSchema { found: 99, .. }), "{e}");
+        let e = History::open_at(p, RetryPolicy::default()).unwrap_err();
+        assert!(matches!(&e, HistoryError::NewerSchema { found, .. } if found == "99"), "{e}");
     }
+
+    fn concurrent_writers_lose_nothing_and_duplicate_nothing(b: Backend) {
+        let Some(st) = store(b, "concurrent_writers_lose_nothing_and_duplicate_nothing") else { return };
+        // Four writers, each with its own connection: 20 runs of its own and the same 5 shared
+        // runs (recorded by everyone: idempotent), interleaved.
+        let handles: Vec<_> = (0..4)
+            .map(|w| {
+                let loc = st.location.clone();
+                std::thread::spawn(move || {
+                    let mut h = History::open_at(&loc, RetryPolicy::default()).unwrap();
+                    for i in 0..20 {
+                        h.record(&record(&format!("robot{w}"), &format!("f{i}"), i as f64, i as f64)).unwrap();
+                        if i % 4 == 0 {
+                            h.record(&record("shared", &format!("s{}", i / 4), 1.0, 0.0)).unwrap();
+                        }
+                    }
+                })
+            })
+            .collect();
+        for h in handles {
+            h.join().unwrap();
+        }
+        let h = History::open_at(&st.location, RetryPolicy::default()).unwrap();
+        let runs = h.runs(None, None).unwrap();
+        assert_eq!(runs.len(), 4 * 20 + 5);
+        assert!(runs.iter().all(|r| r.run.channels.len() == 2), "every run has all its channels");
+        assert_eq!(h.runs(Some("robot2"), None).unwrap().len(), 20);
+        assert_eq!(h.integrity_check().unwrap(), "ok");
+    }
+
+    on_both_backends!(
+        records_reads_back_and_is_idempotent,
+        refuses_a_newer_schema_and_an_empty_robot,
+        concurrent_writers_lose_nothing_and_duplicate_nothing,
+    );
 }

@@ -257,6 +257,10 @@ pub trait Store: Send {
     /// Opens a fresh connection in place of a broken one.
     fn reconnect(&mut self) -> Result<(), DbError>;
     fn retry_policy(&self) -> RetryPolicy;
+    /// The SQLite connection, for settings only SQLite has (journal mode, pragmas).
+    fn sqlite_connection(&self) -> Option<&rusqlite::Connection> {
+        None
+    }
 }
 
 /// Opens a store at `location`: a SQLite file (created when missing, `busy` = how long a writer

@@ -36,11 +36,6 @@ impl SqliteStore {
         Ok(SqliteStore { conn, path: path.to_owned() })
     }
 
-    /// The connection, for settings only SQLite has (journal mode, pragmas).
-    pub fn connection(&self) -> &Connection {
-        &self.conn
-    }
-
     pub fn path(&self) -> &Path {
         &self.path
     }
@@ -118,6 +113,9 @@ impl Store for SqliteStore {
     }
     fn reconnect(&mut self) -> Result<(), DbError> {
         Ok(())
+    }
+    fn sqlite_connection(&self) -> Option<&Connection> {
+        Some(&self.conn)
     }
     fn retry_policy(&self) -> RetryPolicy {
         // A file has no connection to lose.

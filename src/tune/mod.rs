@@ -27,6 +27,8 @@
 //! # Ok::<(), checkup::tune::StudyError>(())
 //! ```
 
+#[cfg(test)]
+mod outage_tests;
 mod owner;
 mod parzen;
 pub mod pruner;
@@ -38,6 +40,6 @@ pub mod trial;
 
 pub use pruner::MedianPruner;
 pub use space::{Distribution, ParamError, ParamValue, Params, ParamsExt, SearchSpace, SpaceError};
-pub use study::{OptimizeSummary, Outcome, StateCounts, Study, StudyError, StudyOptions};
+pub use study::{OptimizeSummary, Outcome, StateCounts, Study, StudyError, StudyOptions, StudyStatus, studies_at};
 pub use tpe::{TpeError, TpeSampler, TpeSettings, gamma, observation_weights};
 pub use trial::{Direction, Owner, ParseNameError, Trial, TrialState, format_unix_utc};

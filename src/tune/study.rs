@@ -978,6 +978,117 @@ impl Study {
     }
 }
 
+/// One study's state, as `checkup tune --status` prints it.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct StudyStatus {
+    pub name: String,
+    pub direction: Direction,
+    #[serde(skip)]
+    pub counts: StateCounts,
+    /// The best COMPLETE trial's number and value.
+    pub best: Option<(u64, f64)>,
+    /// The RUNNING trials: number, owner host, owner pid, seconds since their last heartbeat.
+    pub running: Vec<(u64, String, u32, f64)>,
+}
+
+impl StudyStatus {
+    /// A few lines for a terminal.
+    pub fn lines(&self) -> Vec<String> {
+        let c = &self.counts;
+        let mut out = vec![format!(
+            "study `{}` ({}): {} complete, {} pruned, {} failed, {} running{}",
+            self.name,
+            self.direction,
+            c.complete,
+            c.pruned,
+            c.failed,
+            c.running,
+            self.best.map(|(n, v)| format!("; best #{n} value={v:.6}")).unwrap_or_default()
+        )];
+        for (n, host, pid, age) in &self.running {
+            out.push(format!("  #{n} RUNNING on {host} (pid {pid}), last heartbeat {age:.0} s ago"));
+        }
+        out
+    }
+}
+
+/// The state of every study at `location` (none for a store without studies), without opening
+/// one: no search space needed, nothing written but the schema of an empty store.
+pub fn studies_at(location: &Location, options: StudyOptions) -> Result<Vec<StudyStatus>> {
+    let at = location.to_string();
+    if let Some(path) = location.path()
+        && !path.is_file()
+    {
+        return Err(StudyError::Invalid { at, what: "no such study file".into() });
+    }
+    let db = |source| StudyError::Db { at: at.clone(), source };
+    let mut store = store::open(location, options.busy_timeout, options.retry).map_err(db)?;
+    let schema = |e| match e {
+        SchemaError::Db(e) => TxError::Db(e),
+        SchemaError::Newer { found, known } => {
+            TxError::Study(StudyError::SchemaVersion { at: at.clone(), found, known })
+        }
+    };
+    let lift = |e| match e {
+        TxError::Db(source) => StudyError::Db { at: at.clone(), source },
+        TxError::Study(e) => e,
+    };
+    store::transaction(&mut *store, Mode::Write, |tx| STUDY_SCHEMA.migrate(tx).map_err(schema)).map_err(lift)?;
+    let now = store::now_unix();
+    store::transaction(&mut *store, Mode::Read, |tx| {
+        let mut out = Vec::new();
+        for st in tx.query("SELECT study_id, name, direction FROM studies ORDER BY name", &[])? {
+            let (id, name) = (st.i64(0)?, st.text(1)?);
+            let direction: Direction = st.text(2)?.parse().map_err(|e| {
+                TxError::Study(StudyError::Corrupt {
+                    at: at.clone(),
+                    number: -1,
+                    what: "direction",
+                    detail: format!("{e}"),
+                })
+            })?;
+            let mut counts = StateCounts::default();
+            for r in tx.query("SELECT state, COUNT(*) FROM trials WHERE study_id = ?1 GROUP BY state", &vals![id])? {
+                let n = r.i64(1)? as usize;
+                match r.text(0)?.as_str() {
+                    "RUNNING" => counts.running = n,
+                    "COMPLETE" => counts.complete = n,
+                    "FAILED" => counts.failed = n,
+                    _ => counts.pruned = n,
+                }
+            }
+            let order = match direction {
+                Direction::Maximize => "DESC",
+                Direction::Minimize => "ASC",
+            };
+            let best = tx
+                .query_opt(
+                    &format!(
+                        "SELECT number, value FROM trials WHERE study_id = ?1 AND state = 'COMPLETE'
+                         AND value IS NOT NULL ORDER BY value {order}, number LIMIT 1"
+                    ),
+                    &vals![id],
+                )?
+                .map(|r| Ok::<_, DbError>((r.i64(0)? as u64, r.f64(1)?)))
+                .transpose()?;
+            let running = tx
+                .query(
+                    "SELECT number, owner_host, owner_pid, heartbeat_unix FROM trials
+                     WHERE study_id = ?1 AND state = 'RUNNING' ORDER BY number",
+                    &vals![id],
+                )?
+                .into_iter()
+                .map(|r| {
+                    Ok((r.i64(0)? as u64, r.text(1)?, u32::try_from(r.i64(2)?).unwrap_or(u32::MAX), now - r.f64(3)?))
+                })
+                .collect::<Result<Vec<_>, DbError>>()?;
+            out.push(StudyStatus { name, direction, counts, best, running });
+        }
+        Ok(out)
+    })
+    .map_err(lift)
+}
+
 /// Stops the heartbeat thread of [`Study::beat_in_background`] when dropped.
 struct Beater {
     stop: Option<mpsc::Sender<()>>,
@@ -1535,7 +1646,33 @@ mod tests {
         assert_eq!(s.trial(0).unwrap().state, TrialState::Complete);
     }
 
+    fn status_lists_every_study_without_opening_it(b: Backend) {
+        let Some(st) = store(b, "status_lists_every_study_without_opening_it") else { return };
+        let s = open(&st.location);
+        for v in [0.2, 0.7, 0.5] {
+            let t = s.ask(None).unwrap().unwrap();
+            s.tell(t.number, v, Value::Null).unwrap();
+        }
+        let f = s.ask(None).unwrap().unwrap();
+        s.fail(f.number, "x").unwrap();
+        s.ask(None).unwrap().unwrap();
+        open_named(&st.location, "m", &SearchSpace::paper(), Direction::Minimize, TpeSettings::default()).unwrap();
+        let all = studies_at(&st.location, StudyOptions::default()).unwrap();
+        assert_eq!(all.len(), 2);
+        assert_eq!((all[0].name.as_str(), all[0].counts, all[0].best), ("m", StateCounts::default(), None));
+        let c = StateCounts { running: 1, complete: 3, failed: 1, pruned: 0 };
+        assert_eq!((all[1].counts, all[1].best), (c, Some((1, 0.7))));
+        let lines = all[1].lines();
+        assert_eq!(lines[0], "study `s` (maximize): 3 complete, 0 pruned, 1 failed, 1 running; best #1 value=0.700000");
+        assert!(lines[1].starts_with(&format!("  #4 RUNNING on {} (pid {})", s.me.host, s.me.pid)), "{}", lines[1]);
+        if b == Backend::Sqlite {
+            let e = studies_at(&Location::from(st.dir.path().join("none.db")), StudyOptions::default()).unwrap_err();
+            assert!(e.to_string().contains("none.db: no such study file"), "{e}");
+        }
+    }
+
     on_both_backends!(
+        status_lists_every_study_without_opening_it,
         trials_survive_reopen_and_numbering_continues,
         study_run_equals_in_memory_run_bit_for_bit,
         running_trials_of_dead_owners_fail_on_open_live_ones_stay,
