@@ -1671,6 +1671,44 @@ mod tests {
         }
     }
 
+    /// Trial-claim latency and the store's overhead per trial, for the README:
+    /// `CHECKUP_TEST_PG_URL=... cargo test --lib -- --ignored --nocapture claim_latency`.
+    #[test]
+    #[ignore = "a measurement, not a check"]
+    fn claim_latency() {
+        for b in [Backend::Sqlite, Backend::Postgres] {
+            let Some(st) = store(b, "claim_latency") else { continue };
+            let s = open(&st.location);
+            const T: usize = 200;
+            let (mut ask, mut rest) = (Vec::new(), Vec::new());
+            for _ in 0..T {
+                let t0 = std::time::Instant::now();
+                let t = s.ask(Some(T)).unwrap().unwrap();
+                let t1 = std::time::Instant::now();
+                for step in 0..10 {
+                    s.report(t.number, step, 0.5).unwrap();
+                }
+                s.tell(t.number, objective(&t.params), json!({"epochs": 10})).unwrap();
+                ask.push((t1 - t0).as_secs_f64() * 1e3);
+                rest.push(t1.elapsed().as_secs_f64() * 1e3);
+            }
+            let med = |v: &mut Vec<f64>| {
+                v.sort_by(f64::total_cmp);
+                (v[v.len() / 2], v[v.len() * 9 / 10], v.iter().sum::<f64>() / v.len() as f64)
+            };
+            let (a, r) = (med(&mut ask), med(&mut rest));
+            let _ = std::io::Write::write_all(
+                &mut std::io::stderr(),
+                format!(
+                    "{b:?}: ask (claim + TPE over all trials): median {:.2} ms, p90 {:.2} ms, mean {:.2} ms; \
+                     10 reports + tell: median {:.2} ms, mean {:.2} ms ({T} trials)\n",
+                    a.0, a.1, a.2, r.0, r.2
+                )
+                .as_bytes(),
+            );
+        }
+    }
+
     on_both_backends!(
         status_lists_every_study_without_opening_it,
         trials_survive_reopen_and_numbering_continues,
