@@ -177,7 +177,7 @@ impl PgTx<'_> {
         }
         e
     }
-    fn args<'v>(args: &'v [Val]) -> Vec<&'v (dyn ToSql + Sync)> {
+    fn args(args: &[Val]) -> Vec<&(dyn ToSql + Sync)> {
         args.iter().map(|v| v as &(dyn ToSql + Sync)).collect()
     }
 }
