@@ -240,3 +240,37 @@ fn a_key_fixed_by_set_is_not_searched_and_the_command_says_so() {
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
     assert!(stderr(&o).contains("model.hidden is fixed by --set/--config and searched by --hidden"), "{}", stderr(&o));
 }
+
+/// `--sampler` picks the TPE variant: both share the random start-up trials (the first 10),
+/// then propose differently; an unknown variant is a usage error (exit 2).
+#[test]
+fn sampler_flag_selects_the_tpe_variant() {
+    let d = tempfile::tempdir().unwrap();
+    let data = write_dataset(&d.path().join("data"), false);
+    let params = |study: &Path| -> Vec<(i64, String, String)> {
+        let conn = rusqlite::Connection::open(study).unwrap();
+        let mut q =
+            conn.prepare("SELECT number, name, CAST(value AS TEXT) FROM trial_params ORDER BY number, name").unwrap();
+        q.query_map([], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?))).unwrap().map(|r| r.unwrap()).collect()
+    };
+    let run = |sampler: &str| {
+        let study = d.path().join(format!("{sampler}.db"));
+        let mut a = strings(&["tune", "--data", &data.display().to_string(), "--study", &study.display().to_string()]);
+        a.extend(strings(&["--trials", "13", "--window", "4,6", "--hidden", "8,16", "--seed", "5", "-q"]));
+        a.extend(strings(&["--sampler", sampler, "--heartbeat-timeout", "0"]));
+        a.extend(tiny_sets_except(&["model.window", "model.hidden", "train.max_epochs", "train.threads"]));
+        for s in ["train.max_epochs=1", "train.threads=1", "model.ensemble=1"] {
+            a.push("--set".into());
+            a.push(s.into());
+        }
+        finish(spawn(&a));
+        params(&study)
+    };
+    let multi = run("multivariate");
+    let uni = run("univariate");
+    let upto = |p: &[(i64, String, String)], n: i64| p.iter().filter(|r| r.0 < n).cloned().collect::<Vec<_>>();
+    assert_eq!(upto(&multi, 10), upto(&uni, 10), "start-up trials differ");
+    assert_ne!(multi, uni, "both variants proposed the same trials 10-12");
+    let o = Command::new(env!("CARGO_BIN_EXE_checkup")).args(["tune", "--sampler", "bogus"]).output().unwrap();
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+}

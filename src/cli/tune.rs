@@ -55,6 +55,22 @@ impl SpaceArgs {
     }
 }
 
+/// The TPE variant `--sampler` selects.
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Sampler {
+    Multivariate,
+    Univariate,
+}
+
+impl Sampler {
+    fn settings(self, seed: u64) -> TpeSettings {
+        match self {
+            Sampler::Multivariate => TpeSettings::with_seed(seed),
+            Sampler::Univariate => TpeSettings::univariate(seed),
+        }
+    }
+}
+
 #[derive(clap::Args, Debug)]
 pub struct Args {
     /// The data set (not needed with --status).
@@ -90,6 +106,11 @@ pub struct Args {
     /// Seed of the sampler (default: train.seed).
     #[arg(long)]
     pub seed: Option<u64>,
+    /// TPE variant: `multivariate` (one joint estimator over all parameters, with the constant
+    /// liar: Optuna 5's default) or `univariate` (one estimator per parameter, no liar:
+    /// Optuna's old default).
+    #[arg(long, value_enum, default_value_t = Sampler::Multivariate)]
+    pub sampler: Sampler,
     /// Prune hopeless trials with a median pruner on per-epoch val AUROC (off in the paper).
     #[arg(long)]
     pub prune: bool,
@@ -140,7 +161,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     eprintln!("{}", experiment::objective_line(&base));
     let ds = Dataset::load(data, &LoadOptions { read: base.read_options(), splits: None })?;
     let seed = a.seed.unwrap_or(base.train.seed);
-    let study = Study::open_at(&a.study, &name, &space, Direction::Maximize, TpeSettings::with_seed(seed), options)?;
+    let study = Study::open_at(&a.study, &name, &space, Direction::Maximize, a.sampler.settings(seed), options)?;
     let c = study.counts()?;
     if c.finished() + c.failed > 0 {
         eprintln!(
