@@ -91,55 +91,33 @@ pub fn gemm(dst: &mut [f32], ld: usize, a: Mat, b: Mat, accumulate: bool, par: P
     // gemm-f32's kernels prefer a column-major destination, so a row-major product
     // C = A·B (row stride ld > 1) is computed as Cᵀ = Bᵀ·Aᵀ: swap the operands and each view's
     // strides, as the `gemm` facade crate does before it dispatches to these kernels.
-    let gemm_f32 = gemm_f32::gemm::f32::get_gemm_fn();
+    let (rows, cols, dst_cs, dst_rs, lhs, rhs) = if ld > 1 { (n, m, ld, 1, &b, &a) } else { (m, n, 1, ld, &a, &b) };
+    let (lhs_cs, lhs_rs, rhs_cs, rhs_rs) =
+        if ld > 1 { (lhs.rs, lhs.cs, rhs.rs, rhs.cs) } else { (lhs.cs, lhs.rs, rhs.cs, rhs.rs) };
     // SAFETY: all three views were bounds-checked above; dst does not alias a or b (it is a
     // distinct &mut borrow); every stride is non-negative.
     unsafe {
-        if ld > 1 {
-            gemm_f32(
-                n,
-                m,
-                k,
-                dst.as_mut_ptr(),
-                ld as isize,
-                1,
-                accumulate,
-                b.data.as_ptr(),
-                b.rs as isize,
-                b.cs as isize,
-                a.data.as_ptr(),
-                a.rs as isize,
-                a.cs as isize,
-                1.0,
-                1.0,
-                false,
-                false,
-                false,
-                par.to_gemm(),
-            );
-        } else {
-            gemm_f32(
-                m,
-                n,
-                k,
-                dst.as_mut_ptr(),
-                1,
-                ld as isize,
-                accumulate,
-                a.data.as_ptr(),
-                a.cs as isize,
-                a.rs as isize,
-                b.data.as_ptr(),
-                b.cs as isize,
-                b.rs as isize,
-                1.0,
-                1.0,
-                false,
-                false,
-                false,
-                par.to_gemm(),
-            );
-        }
+        gemm_f32::gemm::f32::get_gemm_fn()(
+            rows,
+            cols,
+            k,
+            dst.as_mut_ptr(),
+            dst_cs as isize,
+            dst_rs as isize,
+            accumulate,
+            lhs.data.as_ptr(),
+            lhs_cs as isize,
+            lhs_rs as isize,
+            rhs.data.as_ptr(),
+            rhs_cs as isize,
+            rhs_rs as isize,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            par.to_gemm(),
+        );
     }
 }
 
