@@ -220,3 +220,48 @@ fn early_warning_steps_limit_and_history() {
     assert_eq!(runs[0].run.channels.len(), 3);
     assert_eq!(runs[0].run.anomalous, Some(true));
 }
+
+/// Ctrl-C (SIGINT) while the run is still arriving: the watch stops at the next poll, prints
+/// the verdict of what it has scored so far as an incomplete run (`ended: interrupted`), and
+/// exits with its usual status rather than dying of the signal.
+#[test]
+fn interrupt_reports_the_score_so_far_and_exits_cleanly() {
+    let d = tempfile::tempdir().unwrap();
+    let data = write_dataset(&d.path().join("data"), false);
+    let model = d.path().join("m.checkup");
+    train(&data, &model, &[]);
+    let text = run_csv(9, false, 160);
+    let lines: Vec<&str> = text.split_inclusive('\n').collect();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_checkup"))
+        .args(["watch", "--model", model.to_str().unwrap(), "-", "--json", "--every", "0.05"])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut stdin = child.stdin.take().unwrap();
+    // The header and 100 data rows; the pipe stays open, as a logger's would.
+    stdin.write_all(lines[..101].concat().as_bytes()).unwrap();
+    stdin.flush().unwrap();
+    std::thread::sleep(Duration::from_millis(1500));
+    let pid = i32::try_from(child.id()).unwrap();
+    // SAFETY: kill(2) on the pid of a child this test spawned and has not reaped yet.
+    assert_eq!(unsafe { libc::kill(pid, libc::SIGINT) }, 0);
+    let waiter = std::thread::spawn(move || child.wait_with_output().unwrap());
+    let deadline = std::time::Instant::now() + Duration::from_secs(30);
+    while !waiter.is_finished() {
+        assert!(std::time::Instant::now() < deadline, "watch did not stop after SIGINT");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let o = waiter.join().unwrap();
+    drop(stdin);
+    let last = json_lines(&stdout(&o)).pop().unwrap_or_else(|| panic!("no output: {}", stderr(&o)));
+    assert_eq!(last["event"], "final", "{last}");
+    assert_eq!(last["ended"], "interrupted", "{last}");
+    assert_eq!(last["complete"], false);
+    assert_eq!(last["step"], 100, "every row that arrived was read: {last}");
+    assert!(last["score"].as_f64().is_some_and(f64::is_finite), "{last}");
+    let code = o.status.code();
+    assert!(code == Some(0) || code == Some(1), "exit {code:?}: {}", stderr(&o));
+    assert!(stderr(&o).contains("interrupt"), "{}", stderr(&o));
+}
