@@ -122,6 +122,54 @@ pub(crate) struct ParzenSettings {
     pub consider_endpoints: bool,
 }
 
+/// Optuna's neighbour-gap bandwidths for the ascending points `sorted` `[k]` inside
+/// `[low, high]`: each point's larger gap to its neighbours, the bounds acting as outer
+/// neighbours; unless `consider_endpoints`, the outermost two take their inner gap only. `[k]`
+fn gap_bandwidths(sorted: &[f64], low: f64, high: f64, consider_endpoints: bool) -> Vec<f64> {
+    let k = sorted.len();
+    // 0 = low, 1..=k the sorted points, k + 1 = high.
+    let point = |i: usize| -> f64 {
+        if i == 0 {
+            low
+        } else if i == k + 1 {
+            high
+        } else {
+            sorted[i - 1]
+        }
+    };
+    let mut sigmas: Vec<f64> = (1..=k).map(|i| (point(i) - point(i - 1)).max(point(i + 1) - point(i))).collect();
+    if !consider_endpoints && k >= 2 {
+        sigmas[0] = point(2) - point(1);
+        sigmas[k - 1] = point(k) - point(k - 1);
+    }
+    sigmas
+}
+
+/// Bandwidth bounds for `n` observations: `[range / min(100, n + 2), range]` with the magic
+/// clip, else `[1e-12, range]`.
+fn sigma_bounds(range: f64, n: usize, magic_clip: bool) -> (f64, f64) {
+    if magic_clip { (range / (n as f64 + 2.0).min(100.0), range) } else { (1e-12, range) }
+}
+
+/// ln of each kernel's mass inside `[low, high]`. `[K]`
+fn log_norms(mus: &[f64], sigmas: &[f64], low: f64, high: f64) -> Vec<f64> {
+    mus.iter().zip(sigmas).map(|(&m, &sg)| log_diff_ndtr((low - m) / sg, (high - m) / sg)).collect()
+}
+
+/// A draw from the normal (`mu`, `sigma`) truncated to `[low, high]`, by rejection. Every mean
+/// lies inside the bounds and sigma <= range, so at least a third of the normal's mass is
+/// inside: rejection needs about 3 draws at worst (`mu` after 200 misses, never reached).
+fn sample_truncated<R: Rng + ?Sized>(mu: f64, sigma: f64, low: f64, high: f64, rng: &mut R) -> f64 {
+    for _ in 0..200 {
+        let z: f64 = StandardNormal.sample(rng);
+        let x = mu + sigma * z;
+        if (low..=high).contains(&x) {
+            return x;
+        }
+    }
+    mu
+}
+
 /// A mixture of normals truncated to `[low, high]` on the transformed axis.
 ///
 /// With `discrete`, the axis is an integer axis stretched by half a unit on each side
@@ -154,25 +202,9 @@ impl NumericParzen {
         let mut with_prior: Vec<(f64, usize)> = obs.iter().copied().zip(0..).collect();
         with_prior.push((prior_mu, n));
         with_prior.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-        let k = with_prior.len();
-        let point = |i: usize| -> f64 {
-            // 0 = low, 1..=k the sorted means, k + 1 = high.
-            if i == 0 {
-                low
-            } else if i == k + 1 {
-                high
-            } else {
-                with_prior[i - 1].0
-            }
-        };
-        let mut sorted_sigmas: Vec<f64> =
-            (1..=k).map(|i| (point(i) - point(i - 1)).max(point(i + 1) - point(i))).collect();
-        if !s.consider_endpoints && k >= 2 {
-            sorted_sigmas[0] = point(2) - point(1);
-            sorted_sigmas[k - 1] = point(k) - point(k - 1);
-        }
-        let (min_sigma, max_sigma) =
-            if s.consider_magic_clip { (range / (1.0 + n as f64 + 1.0).min(100.0), range) } else { (1e-12, range) };
+        let sorted: Vec<f64> = with_prior.iter().map(|p| p.0).collect();
+        let sorted_sigmas = gap_bandwidths(&sorted, low, high, s.consider_endpoints);
+        let (min_sigma, max_sigma) = sigma_bounds(range, n, s.consider_magic_clip);
         let mut sigmas = vec![0.0; n];
         for (rank, &(_, idx)) in with_prior.iter().enumerate() {
             if idx < n {
@@ -190,8 +222,7 @@ impl NumericParzen {
             *w /= total;
         }
         let log_weights = weights.iter().map(|w| w.ln()).collect();
-        let log_norms =
-            mus.iter().zip(&sigmas).map(|(&m, &sg)| log_diff_ndtr((low - m) / sg, (high - m) / sg)).collect();
+        let log_norms = log_norms(&mus, &sigmas, low, high);
         Self { low, high, discrete, log_weights, weights, mus, sigmas, log_norms }
     }
 
@@ -199,17 +230,7 @@ impl NumericParzen {
     /// the caller rounds).
     pub fn sample<R: Rng + ?Sized>(&self, rng: &mut R) -> f64 {
         let k = weighted_index(&self.weights, rng);
-        let (mu, sigma) = (self.mus[k], self.sigmas[k]);
-        // Every mean lies inside the bounds and sigma <= range, so at least a third of the
-        // normal's mass is inside: rejection needs about 3 draws at worst.
-        for _ in 0..200 {
-            let z: f64 = StandardNormal.sample(rng);
-            let x = mu + sigma * z;
-            if (self.low..=self.high).contains(&x) {
-                return x;
-            }
-        }
-        mu
+        sample_truncated(self.mus[k], self.sigmas[k], self.low, self.high, rng)
     }
 
     /// ln density (continuous) or ln mass (discrete) of the mixture at `x`.
@@ -294,32 +315,17 @@ impl DimKernels {
         let range = high - low;
         let mut order: Vec<usize> = (0..n).collect();
         order.sort_by(|&a, &b| obs[a].total_cmp(&obs[b]).then(a.cmp(&b)));
-        // 0 = low, 1..=n the sorted observations, n + 1 = high.
-        let point = |i: usize| -> f64 {
-            if i == 0 {
-                low
-            } else if i == n + 1 {
-                high
-            } else {
-                obs[order[i - 1]]
-            }
-        };
-        let mut sorted: Vec<f64> = (1..=n).map(|i| (point(i) - point(i - 1)).max(point(i + 1) - point(i))).collect();
-        if !s.consider_endpoints && n >= 2 {
-            sorted[0] = point(2) - point(1);
-            sorted[n - 1] = point(n) - point(n - 1);
-        }
-        let (min_sigma, max_sigma) =
-            if s.consider_magic_clip { (range / (n as f64 + 2.0).min(100.0), range) } else { (1e-12, range) };
+        let sorted: Vec<f64> = order.iter().map(|&i| obs[i]).collect();
+        let sorted_sigmas = gap_bandwidths(&sorted, low, high, s.consider_endpoints);
+        let (min_sigma, max_sigma) = sigma_bounds(range, n, s.consider_magic_clip);
         let mut sigmas = vec![0.0; n];
         for (rank, &idx) in order.iter().enumerate() {
-            sigmas[idx] = sorted[rank].clamp(min_sigma, max_sigma);
+            sigmas[idx] = sorted_sigmas[rank].clamp(min_sigma, max_sigma);
         }
         let mut mus: Vec<f64> = obs.iter().map(|&m| m.clamp(low, high)).collect();
         mus.push(0.5 * (low + high));
         sigmas.push(range);
-        let log_norms =
-            mus.iter().zip(&sigmas).map(|(&m, &sg)| log_diff_ndtr((low - m) / sg, (high - m) / sg)).collect();
+        let log_norms = log_norms(&mus, &sigmas, low, high);
         DimKernels::Numeric { low, high, discrete, mus, sigmas, log_norms }
     }
 
@@ -369,18 +375,7 @@ impl DimKernels {
     /// ones) or a choice index.
     fn sample<R: Rng + ?Sized>(&self, k: usize, rng: &mut R) -> f64 {
         match self {
-            DimKernels::Numeric { low, high, mus, sigmas, .. } => {
-                let (mu, sigma) = (mus[k], sigmas[k]);
-                // As in NumericParzen::sample: at least a third of the mass is inside.
-                for _ in 0..200 {
-                    let z: f64 = StandardNormal.sample(rng);
-                    let x = mu + sigma * z;
-                    if (*low..=*high).contains(&x) {
-                        return x;
-                    }
-                }
-                mu
-            }
+            DimKernels::Numeric { low, high, mus, sigmas, .. } => sample_truncated(mus[k], sigmas[k], *low, *high, rng),
             DimKernels::Categorical { probs } => weighted_index(&probs[k], rng) as f64,
         }
     }

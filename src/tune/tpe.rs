@@ -772,7 +772,6 @@ pub(crate) mod tests {
     fn joint_estimator_keeps_which_values_were_seen_together() {
         // Observations on the diagonal of [0, 1]^2: the joint density is high on the diagonal
         // and low off it, while per-parameter densities cannot tell (0.2, 0.2) from (0.2, 0.8).
-        let space = square_unit_space();
         let obs: Vec<f64> = (0..10).map(|i| 0.05 + 0.1 * i as f64).collect();
         let s = ParzenSettings { prior_weight: 1.0, consider_magic_clip: true, consider_endpoints: false };
         let dims = vec![DimKernels::numeric(&obs, 0.0, 1.0, false, s), DimKernels::numeric(&obs, 0.0, 1.0, false, s)];
@@ -794,11 +793,6 @@ pub(crate) mod tests {
         assert!(pts.iter().all(|p| p.iter().all(|x| (0.0..=1.0).contains(x))));
         let near = pts.iter().filter(|p| (p[0] - p[1]).abs() < 0.25).count();
         assert!(near > 1400, "{near}/2000 near the diagonal");
-        let _ = space;
-    }
-
-    fn square_unit_space() -> SearchSpace {
-        SearchSpace::new().float("x1", 0.0, 1.0, false).unwrap().float("x2", 0.0, 1.0, false).unwrap()
     }
 
     #[test]
