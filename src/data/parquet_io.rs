@@ -45,8 +45,14 @@ fn kind_of(c: &ColumnDescriptor) -> Result<Kind, String> {
     };
     let unsigned = match (logical, converted) {
         (Some(LogicalType::Integer(t)), _) => Some(!t.is_signed),
-        (None, ConvertedType::NONE | ConvertedType::INT_8 | ConvertedType::INT_16) => Some(false),
-        (None, ConvertedType::INT_32 | ConvertedType::INT_64) => Some(false),
+        (
+            None,
+            ConvertedType::NONE
+            | ConvertedType::INT_8
+            | ConvertedType::INT_16
+            | ConvertedType::INT_32
+            | ConvertedType::INT_64,
+        ) => Some(false),
         (None, ConvertedType::UINT_8 | ConvertedType::UINT_16 | ConvertedType::UINT_32 | ConvertedType::UINT_64) => {
             Some(true)
         }

@@ -91,9 +91,11 @@ pub fn gemm(dst: &mut [f32], ld: usize, a: Mat, b: Mat, accumulate: bool, par: P
     // gemm-f32's kernels prefer a column-major destination, so a row-major product
     // C = A·B (row stride ld > 1) is computed as Cᵀ = Bᵀ·Aᵀ: swap the operands and each view's
     // strides, as the `gemm` facade crate does before it dispatches to these kernels.
-    let (rows, cols, dst_cs, dst_rs, lhs, rhs) = if ld > 1 { (n, m, ld, 1, &b, &a) } else { (m, n, 1, ld, &a, &b) };
-    let (lhs_cs, lhs_rs, rhs_cs, rhs_rs) =
-        if ld > 1 { (lhs.rs, lhs.cs, rhs.rs, rhs.cs) } else { (lhs.cs, lhs.rs, rhs.cs, rhs.rs) };
+    let (rows, cols, dst_cs, dst_rs, lhs, lhs_cs, lhs_rs, rhs, rhs_cs, rhs_rs) = if ld > 1 {
+        (n, m, ld, 1, b.data, b.rs, b.cs, a.data, a.rs, a.cs)
+    } else {
+        (m, n, 1, ld, a.data, a.cs, a.rs, b.data, b.cs, b.rs)
+    };
     // SAFETY: all three views were bounds-checked above; dst does not alias a or b (it is a
     // distinct &mut borrow); every stride is non-negative.
     unsafe {
@@ -105,10 +107,10 @@ pub fn gemm(dst: &mut [f32], ld: usize, a: Mat, b: Mat, accumulate: bool, par: P
             dst_cs as isize,
             dst_rs as isize,
             accumulate,
-            lhs.data.as_ptr(),
+            lhs.as_ptr(),
             lhs_cs as isize,
             lhs_rs as isize,
-            rhs.data.as_ptr(),
+            rhs.as_ptr(),
             rhs_cs as isize,
             rhs_rs as isize,
             1.0,
