@@ -119,16 +119,21 @@ fn watch_stdin(model: &Path, input: &str, extra: &[&str]) -> std::process::Outpu
     watch_stdin_paced(model, input, extra, usize::MAX)
 }
 
-/// Pipes `input` into `watch -`, `lines` lines at a time with 20 ms pauses.
-fn watch_stdin_paced(model: &Path, input: &str, extra: &[&str], lines: usize) -> std::process::Output {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_checkup"))
+/// Starts `watch -` reading its run from a pipe, with stdout and stderr captured.
+fn spawn_watch_stdin(model: &Path, extra: &[&str]) -> std::process::Child {
+    Command::new(env!("CARGO_BIN_EXE_checkup"))
         .args(["watch", "--model", model.to_str().unwrap(), "-"])
         .args(extra)
         .stdin(Stdio::piped())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
-        .unwrap();
+        .unwrap()
+}
+
+/// Pipes `input` into `watch -`, `lines` lines at a time with 20 ms pauses.
+fn watch_stdin_paced(model: &Path, input: &str, extra: &[&str], lines: usize) -> std::process::Output {
+    let mut child = spawn_watch_stdin(model, extra);
     let mut stdin = child.stdin.take().unwrap();
     let all: Vec<&str> = input.split_inclusive('\n').collect();
     for piece in all.chunks(lines.min(all.len()).max(1)) {
@@ -232,13 +237,7 @@ fn interrupt_reports_the_score_so_far_and_exits_cleanly() {
     train(&data, &model, &[]);
     let text = run_csv(9, false, 160);
     let lines: Vec<&str> = text.split_inclusive('\n').collect();
-    let mut child = Command::new(env!("CARGO_BIN_EXE_checkup"))
-        .args(["watch", "--model", model.to_str().unwrap(), "-", "--json", "--every", "0.05"])
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let mut child = spawn_watch_stdin(&model, &["--json", "--every", "0.05"]);
     let mut stdin = child.stdin.take().unwrap();
     // The header and 100 data rows; the pipe stays open, as a logger's would.
     stdin.write_all(lines[..101].concat().as_bytes()).unwrap();
