@@ -270,21 +270,30 @@ def stats_knn_baseline(ctx, k=5):
     return ctx._cache[key]
 
 
+def baseline_features(ctx):
+    """The stats-kNN baseline's run features: per channel mean, sd, min and max of the values
+    standardised on the train + knn runs, [n_runs, F*4]; and the mask of those runs."""
+    key = "baseline_features"
+    if key not in ctx._cache:
+        refm = ctx.is_knn | ctx.is_train
+        ref_vals = np.concatenate([ctx.runs[i].values for i in np.nonzero(refm)[0]])
+        mean = ref_vals.mean(axis=0)
+        var = np.maximum((ref_vals**2).mean(axis=0) - mean**2, 0.0)
+        sd = np.sqrt(var)
+        sd = np.where(sd > 1e-9, sd, 1.0)
+
+        def feat(v):
+            z = (v - mean) / sd
+            m = z.mean(axis=0)
+            s = np.sqrt(np.maximum((z**2).mean(axis=0) - m**2, 0.0))
+            return np.stack([m, s, z.min(axis=0), z.max(axis=0)], axis=1).ravel()
+
+        ctx._cache[key] = (np.array([feat(r.values) for r in ctx.runs]), refm)
+    return ctx._cache[key]
+
+
 def _stats_knn_baseline(ctx, k):
-    refm = ctx.is_knn | ctx.is_train
-    ref_vals = np.concatenate([ctx.runs[i].values for i in np.nonzero(refm)[0]])
-    mean = ref_vals.mean(axis=0)
-    var = np.maximum((ref_vals**2).mean(axis=0) - mean**2, 0.0)
-    sd = np.sqrt(var)
-    sd = np.where(sd > 1e-9, sd, 1.0)
-
-    def feat(v):
-        z = (v - mean) / sd
-        m = z.mean(axis=0)
-        s = np.sqrt(np.maximum((z**2).mean(axis=0) - m**2, 0.0))
-        return np.stack([m, s, z.min(axis=0), z.max(axis=0)], axis=1).ravel()
-
-    fs = np.array([feat(r.values) for r in ctx.runs])
+    fs, refm = baseline_features(ctx)
     rf = fs[refm]
     out = np.zeros(len(fs))
     for i in range(len(fs)):
@@ -300,16 +309,7 @@ def knn_dist(feat, ref, k=5):
     med = np.median(fr, axis=0)
     sd = 1.4826 * np.median(np.abs(fr - med), axis=0)
     sd = np.maximum(sd, 0.05 * max(np.median(sd), 1e-12))
-    z = (feat - med) / sd
-    zr = z[ref]
-    ridx = np.nonzero(ref)[0]
-    out = np.zeros(len(z))
-    for i in range(len(z)):
-        d = np.sqrt(((zr - z[i]) ** 2).sum(axis=1))
-        d = d[ridx != i]
-        d = np.sort(d)
-        out[i] = d[: min(k, len(d))].mean()
-    return out
+    return knn_loo((feat - med) / sd, ref, k)
 
 
 def latent_stats(c):
@@ -457,14 +457,8 @@ def variants():
     def hybrid_parts(c):
         key = "hybrid"
         if key not in c._cache:
-            allm = c.is_knn | c.is_train
+            bf, allm = baseline_features(c)
             ho = c.refmask("knn+ho")
-            ref_vals = np.concatenate([c.runs[i].values for i in np.nonzero(allm)[0]])
-            mean, sd = ref_vals.mean(0), ref_vals.std(0)
-            sd = np.where(sd > 1e-9, sd, 1.0)
-            bf = np.array(
-                [np.concatenate([z.mean(0), z.std(0), z.min(0), z.max(0)]) for z in ((r.values - mean) / sd for r in c.runs)]
-            )
             lsf = np.log(np.maximum(c.sf("none"), 1e-12))
             sz = lsf - np.median(lsf[ho], 0)
             c._cache[key] = (allm, ho, bf, sz, knn_loo(bf, allm), top_mean(np.abs(sz), 3))
