@@ -69,6 +69,11 @@ pub struct Provenance {
     pub reference_split: String,
     /// Threads used in training (bit-identical results need the same count).
     pub threads: usize,
+    /// The arithmetic stateless inference ran with when the reference set, the calibration and
+    /// the threshold were computed (`model.precision` resolved on the training machine); absent
+    /// in bundles written before the setting existed, which were fp32.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub inference_arithmetic: Option<crate::model::precision::Arithmetic>,
 }
 
 /// One phase of training (pre-training or the final training) for the report.
@@ -460,6 +465,7 @@ mod tests {
                 interrupted: false,
                 reference_split: "knn".into(),
                 threads: 2,
+                inference_arithmetic: Some(crate::model::precision::Arithmetic::Bf16),
             },
             channel_info: ChannelTable::default(),
             calibration: crate::calibration::ReferenceScores::new(

@@ -39,6 +39,7 @@ use crate::fsutil::write_bytes_atomic;
 use crate::model::{GruVaeConfig, MAX_HIDDEN, MAX_LATENT, MAX_LAYERS};
 
 pub use crate::calibration::Calibration;
+pub use crate::model::precision::Precision;
 pub use crate::scaler::ScalerFit;
 pub use crate::score::{ExpectedError, ScoreParams};
 pub use crate::threshold::ThresholdRule;
@@ -233,7 +234,7 @@ macro_rules! spelled_setting {
         }
     )+};
 }
-spelled_setting!(Mode, Strategy, ScalerFit, ExpectedError, ThresholdRule, Calibration);
+spelled_setting!(Mode, Strategy, ScalerFit, ExpectedError, ThresholdRule, Calibration, Precision);
 
 /// A non-negative integer of the field's type.
 fn count<T: TryFrom<i64>>(v: &Value) -> Result<T, Problem> {
@@ -452,6 +453,11 @@ settings! {
         /// mean validation AUROC for its cost (README, "Detection quality"); each adds a model's
         /// training and scoring time.
         ensemble: usize = 3; check within(1, crate::model::MAX_MEMBERS); tune "ensemble",
+        /// Arithmetic of stateless inference's per-step products: "fp32"; "bf16" (bf16 operands,
+        /// fp32 sums, on CPUs with AMX-BF16; fp32 with a warning elsewhere); "auto" (bf16 where
+        /// the CPU has AMX-BF16, else fp32). Training and the stateful pass are always fp32
+        /// (README, "bf16 on AMX").
+        precision: Precision = Precision::Fp32,
     }
 
     /// `[train]`: optimisation and early stopping (paper section 5).

@@ -132,7 +132,7 @@ fn model_outputs(model: &GruVae, x: &[f32], config: &Config) -> Result<Outputs, 
                     "the run has {t_len} time steps, shorter than the window of {window}"
                 )));
             }
-            infer::stateless(model, x, window, threads)
+            infer::stateless(model, x, window, threads, config.model.precision.resolve())
         }
         Mode::Stateful => infer::stateful(model, x, threads),
     };
@@ -152,6 +152,9 @@ impl Detector {
     /// Wraps a bundle; its embedded configuration is checked exactly like a configuration file.
     pub fn from_bundle(bundle: Bundle) -> Result<Detector, DetectorError> {
         let checked = bundle.header.config.clone().check()?;
+        if let Some(note) = checked.model.precision.fallback_note() {
+            tracing::warn!("{note}");
+        }
         let h = &bundle.header;
         if h.members.len() != bundle.more.len() || h.members.len() >= crate::bundle::MAX_MEMBERS {
             return Err(DetectorError::Invalid(format!(
@@ -202,19 +205,23 @@ impl Detector {
     }
 
     /// Applies `--set score.key=value` overrides (k, fractions, expected error) without
-    /// retraining; only `[score]` keys may change. The stored threshold belongs to the old
-    /// settings: [`Detector::evaluate`] re-chooses it on val.
+    /// retraining; only `[score]` keys and `model.precision` (the arithmetic of inference, not
+    /// the model) may change. The stored threshold belongs to the old settings:
+    /// [`Detector::evaluate`] re-chooses it on val.
     pub fn set_score_overrides<S: AsRef<str>>(&mut self, sets: &[S]) -> Result<(), DetectorError> {
         if let Some(bad) = sets
             .iter()
             .map(AsRef::as_ref)
-            .find(|s| crate::config::override_key(s).is_ok_and(|k| !k.starts_with("score.")))
+            .find(|s| crate::config::override_key(s).is_ok_and(|k| !k.starts_with("score.") && k != "model.precision"))
         {
             return Err(DetectorError::Invalid(format!(
-                "--set {bad}: only [score] keys can change after training (retrain for the others)"
+                "--set {bad}: only [score] keys and model.precision can change after training (retrain for the others)"
             )));
         }
         let checked = self.config().clone().with_overrides(sets)?;
+        if let Some(note) = checked.model.precision.fallback_note() {
+            tracing::warn!("{note}");
+        }
         self.params = checked.score_params();
         self.calibration = checked.score.calibration;
         self.bundle.header.config = checked.into_inner();
@@ -588,6 +595,7 @@ impl Detector {
                     interrupted: false,
                     reference_split: ref_split.to_string(),
                     threads: config.train.threads,
+                    inference_arithmetic: Some(config.model.precision.resolve()),
                 },
                 channel_info: ds.channel_info.clone(),
                 calibration: None,

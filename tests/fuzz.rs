@@ -210,6 +210,7 @@ fn base_bundle() -> &'static [u8] {
                 interrupted: false,
                 reference_split: "knn".into(),
                 threads: 1,
+                inference_arithmetic: None,
             },
             channel_info: ChannelTable::default(),
             calibration: ReferenceScores::new(vec!["r".into()], &[vec![0.5, 1.0, 2.0]], &[vec![0.1, 0.2, 0.3]]),

@@ -16,9 +16,11 @@
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use super::GruVae;
+use super::amx::{self, PackedBf16};
 use super::gru::GruParams;
 use super::kernels::{self, Mat, Par};
 use super::packed::{PackedB, gemm_packed};
+use super::precision::Arithmetic;
 
 /// Reconstruction and latent mean of the scored steps.
 #[derive(Debug, Clone, PartialEq)]
@@ -53,18 +55,41 @@ struct PackedWeights {
     wih: Vec<PackedB>,
     /// `[mu | logvar] weightᵀ [H, 2L]`.
     head: PackedB,
+    /// With bf16 arithmetic: `W_hhᵀ` per layer, and `W_ihᵀ` of the layers whose input is a
+    /// hidden state (encoder layers after the first, decoder layers after the first), in AMX
+    /// tile order; empty with fp32.
+    bf16: Vec<Bf16Layer>,
+}
+
+/// One layer's weights for the bf16 products.
+struct Bf16Layer {
+    whh: PackedBf16,
+    /// `None` for the two layers whose input is not a hidden state (encoder 0: precomputed;
+    /// decoder 0: z, `L` wide, stays fp32).
+    wih: Option<PackedBf16>,
 }
 
 impl PackedWeights {
-    fn new(m: &GruVae) -> Self {
+    fn new(m: &GruVae, arith: Arithmetic) -> Self {
         let lay = &m.layout;
-        let h = m.config.hidden;
-        let l = m.config.latent;
+        let (h, l, layers) = (m.config.hidden, m.config.latent, m.config.layers);
         let all: Vec<GruParams> = lay.enc.iter().chain(&lay.dec).map(|g| GruParams::from_flat(&m.params, g)).collect();
+        let bf16 = match arith {
+            Arithmetic::Fp32 => Vec::new(),
+            Arithmetic::Bf16 => all
+                .iter()
+                .enumerate()
+                .map(|(k, p)| Bf16Layer {
+                    whh: PackedBf16::new(p.w_hh, h, 3 * h, 1, h),
+                    wih: (k != 0 && k != layers).then(|| PackedBf16::new(p.w_ih, p.input, 3 * h, 1, p.input)),
+                })
+                .collect(),
+        };
         PackedWeights {
             whh: all.iter().map(|p| PackedB::new(Mat::dense(p.w_hh, 3 * h, h).t())).collect(),
             wih: all.iter().map(|p| PackedB::new(Mat::dense(p.w_ih, 3 * h, p.input).t())).collect(),
             head: PackedB::new(Mat::dense(&m.params[lay.head_w..lay.head_w + 2 * l * h], 2 * l, h).t()),
+            bf16,
         }
     }
 }
@@ -77,16 +102,50 @@ struct ChunkScratch {
     gi: Vec<f32>,
     gh: Vec<f32>,
     ml: Vec<f32>,
+    /// bf16 arithmetic only: each layer's state rounded to bf16, `[rows_pad, k_pad]` with zero
+    /// padding, the next step's tile operand.
+    hb: Vec<Vec<u16>>,
+    /// bf16 arithmetic only: one row block's tile product `[32, n_pad]`, compacted to
+    /// `[32, 3H]` in `gh` when `n_pad != 3H`.
+    tile_out: Vec<f32>,
+}
+
+impl ChunkScratch {
+    fn new(chunk: usize, h: usize, l: usize, layers: usize, pw: &PackedWeights) -> Self {
+        let rows_pad = chunk.div_ceil(amx::BLOCK) * amx::BLOCK;
+        let (k_pad, n_pad) = pw.bf16.first().map(|b| (b.whh.k_pad, b.whh.n_pad)).unwrap_or((0, 0));
+        let bf16 = !pw.bf16.is_empty();
+        ChunkScratch {
+            apack: Vec::new(),
+            h: vec![vec![0f32; chunk * h]; 2 * layers],
+            h2: vec![0f32; chunk * h],
+            gi: vec![0f32; if bf16 { rows_pad * n_pad } else { chunk * 3 * h }],
+            gh: vec![0f32; chunk * 3 * h],
+            ml: vec![0f32; chunk * 2 * l],
+            hb: if bf16 { vec![vec![0u16; rows_pad * k_pad]; 2 * layers] } else { Vec::new() },
+            tile_out: if bf16 { vec![0f32; amx::BLOCK * n_pad] } else { Vec::new() },
+        }
+    }
 }
 
 /// Stateless inference over a scaled run `x [T, F]` with windows of length `window` (hop 1).
-/// Returns `T - W + 1` scored steps. `threads` 0 = all cores.
-pub fn stateless(m: &GruVae, x: &[f32], window: usize, threads: usize) -> Inference {
-    stateless_chunked(m, x, window, threads, DEFAULT_CHUNK)
+/// Returns `T - W + 1` scored steps. `threads` 0 = all cores. `arith` is the arithmetic of the
+/// per-step products ([`super::precision`]); [`Arithmetic::Bf16`] needs
+/// [`amx::available`] (callers get it from [`super::precision::Precision::resolve`]).
+pub fn stateless(m: &GruVae, x: &[f32], window: usize, threads: usize, arith: Arithmetic) -> Inference {
+    stateless_chunked(m, x, window, threads, DEFAULT_CHUNK, arith)
 }
 
 /// [`stateless`] with an explicit chunk size (for benchmarks).
-pub fn stateless_chunked(m: &GruVae, x: &[f32], window: usize, threads: usize, chunk: usize) -> Inference {
+pub fn stateless_chunked(
+    m: &GruVae,
+    x: &[f32],
+    window: usize,
+    threads: usize,
+    chunk: usize,
+    arith: Arithmetic,
+) -> Inference {
+    assert!(arith == Arithmetic::Fp32 || amx::available(), "bf16 inference without AMX");
     let c = m.config;
     let (f, h, l, layers) = (c.features, c.hidden, c.latent, c.layers);
     assert_eq!(x.len() % f, 0);
@@ -112,16 +171,9 @@ pub fn stateless_chunked(m: &GruVae, x: &[f32], window: usize, threads: usize, c
     let n_chunks = n_win.div_ceil(chunk);
     let next = AtomicUsize::new(0);
     let results = std::sync::Mutex::new(Vec::with_capacity(n_chunks));
-    let pw = PackedWeights::new(m);
+    let pw = PackedWeights::new(m, arith);
     let work = || {
-        let mut s = ChunkScratch {
-            apack: Vec::new(),
-            h: vec![vec![0f32; chunk * h]; 2 * layers],
-            h2: vec![0f32; chunk * h],
-            gi: vec![0f32; chunk * 3 * h],
-            gh: vec![0f32; chunk * 3 * h],
-            ml: vec![0f32; chunk * 2 * l],
-        };
+        let mut s = ChunkScratch::new(chunk, h, l, layers, &pw);
         loop {
             let k = next.fetch_add(1, Ordering::Relaxed);
             if k >= n_chunks {
@@ -195,24 +247,75 @@ fn run_chunk(
     for v in s.h.iter_mut() {
         v[..cn * h].fill(0.0);
     }
+    for v in s.hb.iter_mut() {
+        v.fill(0);
+    }
     let all: Vec<GruParams> = lay.enc.iter().chain(&lay.dec).map(|g| GruParams::from_flat(&m.params, g)).collect();
     let head_b = &m.params[lay.head_b..lay.head_b + 2 * l];
+    let bf16 = !pw.bf16.is_empty();
+    let rows_pad = cn.div_ceil(amx::BLOCK) * amx::BLOCK;
     for t in 0..window {
         for (k, p) in all.iter().enumerate() {
+            let mut gi_ld = 3 * h;
             let gi: &[f32] = if k == 0 {
                 // Encoder layer 0 reads its rows straight from the shared projection.
                 &gi0[(s0 + t) * 3 * h..(s0 + t + cn) * 3 * h]
+            } else if k == layers {
+                // Decoder input z = mu: the first L columns of each head row (fp32: L is tiny).
+                project(&mut s.gi[..cn * 3 * h], Mat::new(&s.ml, cn, l, 2 * l), &pw.wih[k], p.b_ih, &mut s.apack);
+                &s.gi
+            } else if let Some(w) = pw.bf16.get(k).and_then(|b| b.wih.as_ref()) {
+                // A deeper layer's input, the layer below's state: one more tile product.
+                gi_ld = w.n_pad;
+                for i in 0..rows_pad {
+                    s.gi[i * gi_ld..i * gi_ld + 3 * h].copy_from_slice(p.b_ih);
+                }
+                amx::gemm_bf16(&mut s.gi, gi_ld, &s.hb[k - 1], w.k_pad, cn, w, true);
+                &s.gi
             } else {
-                let x = if k == layers {
-                    // Decoder input z = mu: the first L columns of each head row.
-                    Mat::new(&s.ml, cn, l, 2 * l)
-                } else {
-                    Mat::dense(&s.h[k - 1][..cn * h], cn, h)
-                };
-                project(&mut s.gi[..cn * 3 * h], x, &pw.wih[k], p.b_ih, &mut s.apack);
+                project(
+                    &mut s.gi[..cn * 3 * h],
+                    Mat::dense(&s.h[k - 1][..cn * h], cn, h),
+                    &pw.wih[k],
+                    p.b_ih,
+                    &mut s.apack,
+                );
                 &s.gi
             };
-            step(p, &pw.whh[k], gi, 3 * h, &s.h[k], &mut s.h2, &mut s.gh, cn, &mut s.apack);
+            if bf16 {
+                // One block of rows at a time, product then gates, so the block's `[32, 3H]`
+                // product is still in L2 when the gates read it. Each block's product reads only
+                // its own rows of the bf16 state, so its new state can replace them at once.
+                let w = &pw.bf16[k].whh;
+                for r0 in (0..cn).step_by(amx::BLOCK) {
+                    let rows = amx::BLOCK.min(cn - r0);
+                    amx::gemm_bf16(&mut s.tile_out, w.n_pad, &s.hb[k][r0 * w.k_pad..], w.k_pad, rows, w, false);
+                    let gh: &[f32] = if w.n_pad == 3 * h {
+                        &s.tile_out
+                    } else {
+                        for i in 0..rows {
+                            s.gh[i * 3 * h..(i + 1) * 3 * h]
+                                .copy_from_slice(&s.tile_out[i * w.n_pad..i * w.n_pad + 3 * h]);
+                        }
+                        &s.gh
+                    };
+                    let span = r0 * h..(r0 + rows) * h;
+                    kernels::gates_fwd(
+                        rows,
+                        h,
+                        &gi[r0 * gi_ld..],
+                        gi_ld,
+                        gh,
+                        p.b_hh,
+                        &s.h[k][span.clone()],
+                        &mut s.h2[span.clone()],
+                        None,
+                    );
+                    amx::to_bf16_rows(&s.h2[span], h, rows, h, &mut s.hb[k][r0 * w.k_pad..], w.k_pad);
+                }
+            } else {
+                step(p, &pw.whh[k], gi, gi_ld, &s.h[k], &mut s.h2, &mut s.gh, cn, &mut s.apack);
+            }
             std::mem::swap(&mut s.h[k], &mut s.h2);
             if k == layers - 1 {
                 project(&mut s.ml[..cn * 2 * l], Mat::dense(&s.h[k][..cn * h], cn, h), &pw.head, head_b, &mut s.apack);
@@ -444,16 +547,43 @@ mod tests {
                 let (mu, _) = ws.mu_logvar(1, w, l);
                 want_m.extend_from_slice(&mu[(w - 1) * l..]);
             }
-            let base = stateless_chunked(&m, &x, w, 1, 7);
+            let base = stateless_chunked(&m, &x, w, 1, 7, Arithmetic::Fp32);
             assert_eq!(base.first, w - 1);
             assert!(max_diff(&base.recon, &want_r) < 1e-5, "layers {layers}: {}", max_diff(&base.recon, &want_r));
             assert!(max_diff(&base.mu, &want_m) < 1e-5);
             for (threads, chunk) in [(2, 7), (3, 5), (2, 64)] {
-                let o = stateless_chunked(&m, &x, w, threads, chunk);
+                let o = stateless_chunked(&m, &x, w, threads, chunk, Arithmetic::Fp32);
                 if chunk == 7 {
                     assert_eq!(o, base, "thread count must not change results");
                 }
                 assert!(max_diff(&o.recon, &want_r) < 1e-5);
+            }
+        }
+    }
+
+    /// bf16 inference (AMX) against fp32 on the same model: every output within bf16's rounding
+    /// (operands rounded to 8 significant bits, sums in fp32), for one and two layers, a hidden
+    /// size that is not a multiple of the tiles (40: padded K, and N = 120 compacted) and one
+    /// that is (64); and, like fp32, independent of chunk size and thread count. Skipped (with
+    /// a note) where the CPU has no AMX-BF16.
+    #[test]
+    fn bf16_stateless_tracks_fp32_and_ignores_chunking() {
+        if !amx::available() {
+            eprintln!("SKIPPED: this CPU (or CHECKUP_NO_AMX) has no AMX-BF16");
+            return;
+        }
+        for (layers, hidden) in [(1, 40), (2, 40), (1, 64), (2, 64)] {
+            let m = GruVae::new(GruVaeConfig { features: 4, hidden, latent: 3, layers }, 9).unwrap();
+            let (t, w, f) = (70, 12, 4);
+            let x = run(t, f);
+            let want = stateless_chunked(&m, &x, w, 1, 7, Arithmetic::Fp32);
+            let got = stateless_chunked(&m, &x, w, 1, 7, Arithmetic::Bf16);
+            let scale = want.recon.iter().fold(0f32, |a, v| a.max(v.abs()));
+            let (dr, dm) = (max_diff(&got.recon, &want.recon), max_diff(&got.mu, &want.mu));
+            assert!(dr < 0.02 * scale && dm < 0.02, "layers {layers} H {hidden}: recon {dr} (scale {scale}), mu {dm}");
+            assert!(dr > 0.0, "bf16 must differ from fp32 somewhere (else the fp32 path ran)");
+            for (threads, chunk) in [(2, 7), (3, 33), (2, 64)] {
+                assert_eq!(stateless_chunked(&m, &x, w, threads, chunk, Arithmetic::Bf16), got, "{threads} {chunk}");
             }
         }
     }

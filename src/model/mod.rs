@@ -18,10 +18,12 @@
 //! [`Layout`] maps names to ranges. `mu.weight` and `logvar.weight` are adjacent, forming one
 //! `[2L, H]` head matrix that a single GEMM applies.
 
+pub mod amx;
 pub mod gru;
 pub mod infer;
 pub mod kernels;
 pub mod packed;
+pub mod precision;
 pub mod stream;
 pub mod vae;
 

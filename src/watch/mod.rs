@@ -35,6 +35,7 @@ use sha2::{Digest, Sha256};
 use crate::data::{CsvRows, DataError};
 use crate::detector::{Detector, DetectorError};
 use crate::model::infer;
+use crate::model::precision::Arithmetic;
 use crate::model::stream::StatefulStream;
 use crate::score::RunScore;
 use crate::windows::Mode;
@@ -59,6 +60,7 @@ pub struct IncrementalScore<'d> {
     f: usize,
     window: usize,
     threads: usize,
+    arith: Arithmetic,
     /// Scaled rows received so far, `[T, F]`.
     x: Vec<f32>,
     /// First step that has a score (stateless: `W - 1`).
@@ -87,6 +89,7 @@ impl<'d> IncrementalScore<'d> {
             f: det.channels().len(),
             window: c.model.window,
             threads: c.train.threads,
+            arith: c.model.precision.resolve(),
             x: Vec::new(),
             first: if mode == Mode::Stateless { c.model.window - 1 } else { 0 },
             members: det
@@ -149,7 +152,14 @@ impl<'d> IncrementalScore<'d> {
                         n => n,
                     };
                     let chunk = n_win.div_ceil(threads).clamp(1, infer::DEFAULT_CHUNK);
-                    infer::stateless_chunked(m.model, &self.x[next * f..t_len * f], self.window, threads, chunk)
+                    infer::stateless_chunked(
+                        m.model,
+                        &self.x[next * f..t_len * f],
+                        self.window,
+                        threads,
+                        chunk,
+                        self.arith,
+                    )
                 }
             };
             let n = out.n_steps(f);
