@@ -18,6 +18,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 use serde::Serialize;
 
+use crate::model::precision::{Arithmetic, Precision};
 use crate::model::vae::Engine;
 use crate::model::{GruVae, GruVaeConfig, infer, kernels};
 use crate::train::adam::Adam;
@@ -60,11 +61,13 @@ pub struct BenchOptions {
     /// Workload names to run (`infer_stateless_small`, `infer_stateless`, `infer_stateful`,
     /// `train_step`); empty = all.
     pub only: Vec<String>,
+    /// Arithmetic of the stateless inference workloads (resolved on this CPU).
+    pub precision: Precision,
 }
 
 impl Default for BenchOptions {
     fn default() -> Self {
-        BenchOptions { reps: 5, threads: 0, only: Vec::new() }
+        BenchOptions { reps: 5, threads: 0, only: Vec::new(), precision: Precision::Fp32 }
     }
 }
 
@@ -81,10 +84,20 @@ fn time<F: FnMut()>(reps: usize, mut f: F) -> (f64, f64, f64) {
     (ts[ts.len() / 2], ts[0], ts[ts.len() - 1])
 }
 
-/// A header line: engine, SIMD level, threads.
-pub fn header(threads: usize) -> String {
+/// A header line: engine, SIMD level, threads, and the stateless workloads' arithmetic.
+pub fn header(opts: &BenchOptions) -> String {
+    let threads = opts.threads;
     let t = if threads == 0 { std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1) } else { threads };
-    format!("checkup {} threads {} simd {}", env!("CARGO_PKG_VERSION"), t, kernels::simd_level())
+    format!(
+        "checkup {} threads {} simd {} stateless {}",
+        env!("CARGO_PKG_VERSION"),
+        t,
+        kernels::simd_level(),
+        match opts.precision.resolve() {
+            Arithmetic::Fp32 => "fp32",
+            Arithmetic::Bf16 => "bf16 (AMX)",
+        }
+    )
 }
 
 /// Runs the selected workloads, calling `report` after each (so the CLI prints as it goes).
@@ -99,6 +112,7 @@ pub fn run(opts: &BenchOptions, mut report: impl FnMut(&BenchResult)) -> Vec<Ben
         report(&r);
         out.push(r);
     };
+    let arith = opts.precision.resolve();
     let model =
         |h: usize| GruVae::new(GruVaeConfig { features: F, hidden: h, latent: 3, layers: 1 }, 0).expect("valid shape");
     for (name, w, h) in [("infer_stateless_small", 50, 256), ("infer_stateless", 100, 512)] {
@@ -107,7 +121,7 @@ pub fn run(opts: &BenchOptions, mut report: impl FnMut(&BenchResult)) -> Vec<Ben
         }
         let m = model(h);
         let (med, lo, hi) = time(opts.reps, || {
-            std::hint::black_box(infer::stateless(&m, &run, w, opts.threads));
+            std::hint::black_box(infer::stateless(&m, &run, w, opts.threads, arith));
         });
         let label = format!("infer_stateless W={w} H={h} windows={}", T - w + 1);
         push(BenchResult { name: name.into(), label, median_s: med, min_s: lo, max_s: hi, reps: opts.reps }, &mut out);

@@ -4,6 +4,11 @@ use std::process::ExitCode;
 
 use anyhow::Result;
 use checkup::bench::{self, BenchOptions};
+use checkup::model::precision::Precision;
+
+fn parse_precision(s: &str) -> Result<Precision, String> {
+    s.parse()
+}
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -16,6 +21,10 @@ pub struct Args {
     /// Only these workloads (comma-separated): infer_stateless_small, infer_stateless, infer_stateful, train_step.
     #[arg(long, value_delimiter = ',')]
     pub only: Vec<String>,
+    /// Arithmetic of the stateless inference workloads: fp32, bf16 (AMX tiles; fp32 with a
+    /// warning where the CPU has none) or auto. The stateful pass and the training step are fp32.
+    #[arg(long, default_value = "fp32", value_parser = parse_precision)]
+    pub precision: Precision,
     /// Print the results as JSON instead of lines.
     #[arg(long)]
     pub json: bool,
@@ -26,9 +35,12 @@ pub fn run(a: Args) -> Result<ExitCode> {
     if let Some(bad) = a.only.iter().find(|o| !KNOWN.contains(&o.as_str())) {
         anyhow::bail!("unknown workload `{bad}` (known: {})", KNOWN.join(", "));
     }
-    let opts = BenchOptions { reps: a.reps, threads: a.threads, only: a.only };
+    if let Some(note) = a.precision.fallback_note() {
+        eprintln!("warning: {note}");
+    }
+    let opts = BenchOptions { reps: a.reps, threads: a.threads, only: a.only, precision: a.precision };
     if !a.json {
-        println!("{}", bench::header(opts.threads));
+        println!("{}", bench::header(&opts));
     }
     let results = bench::run(&opts, |r| {
         if !a.json {
@@ -36,7 +48,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         }
     });
     if a.json {
-        let v = serde_json::json!({ "engine": bench::header(opts.threads), "results": results });
+        let v = serde_json::json!({ "engine": bench::header(&opts), "results": results });
         println!("{}", serde_json::to_string_pretty(&v)?);
     }
     Ok(ExitCode::SUCCESS)
