@@ -457,7 +457,7 @@ settings! {
         /// fp32 sums, on CPUs with AMX-BF16; fp32 with a warning elsewhere); "auto" (bf16 where
         /// the CPU has AMX-BF16, else fp32). Training and the stateful pass are always fp32
         /// (README, "bf16 on AMX").
-        precision: Precision = Precision::Fp32,
+        precision: Precision = Precision::Auto,
     }
 
     /// `[train]`: optimisation and early stopping (paper section 5).

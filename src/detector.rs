@@ -150,7 +150,12 @@ fn model_outputs(model: &GruVae, x: &[f32], config: &Config) -> Result<Outputs, 
 
 impl Detector {
     /// Wraps a bundle; its embedded configuration is checked exactly like a configuration file.
-    pub fn from_bundle(bundle: Bundle) -> Result<Detector, DetectorError> {
+    /// A bundle written before `model.precision` existed (no recorded inference arithmetic)
+    /// was calibrated in fp32 and is scored in fp32, whatever today's default.
+    pub fn from_bundle(mut bundle: Bundle) -> Result<Detector, DetectorError> {
+        if bundle.header.provenance.inference_arithmetic.is_none() {
+            bundle.header.config.model.precision = crate::model::precision::Precision::Fp32;
+        }
         let checked = bundle.header.config.clone().check()?;
         if let Some(note) = checked.model.precision.fallback_note() {
             tracing::warn!("{note}");

@@ -43,8 +43,9 @@ pub struct Args {
     /// without it, see checkup.toml). Same as --set score.expected_error=knn.
     #[arg(long)]
     pub knn: bool,
-    /// Override a [score] key without retraining (e.g. score.k=20); the threshold is then
-    /// re-chosen on val.
+    /// Override a [score] key or model.precision without retraining (e.g. score.k=20,
+    /// model.precision=bf16); the calibration and the threshold are then re-chosen on the
+    /// reference runs and val.
     #[arg(long = "set", value_name = "score.KEY=VALUE")]
     pub set: Vec<String>,
     /// Write the score-distribution and ROC report (HTML) into this folder.
