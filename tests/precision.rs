@@ -88,3 +88,22 @@ fn bf16_scores_stay_close_to_fp32() {
         assert!((x - y).abs() <= 0.02 * (x.abs() + 1.0), "{x} vs {y}");
     }
 }
+
+/// A bundle from before `model.precision` (no recorded arithmetic) was calibrated in fp32 and
+/// keeps scoring in fp32, though today's default is `auto`.
+#[test]
+fn bundles_without_a_recorded_arithmetic_score_in_fp32() {
+    let d = tempfile::tempdir().unwrap();
+    let data = write_dataset(&d.path().join("data"), false);
+    let model = d.path().join("m.checkup");
+    train(&data, &model, &[]);
+    let mut b = Bundle::load(&model).unwrap();
+    assert_eq!(b.header.config.model.precision.to_string(), "auto");
+    b.header.provenance.inference_arithmetic = None;
+    let old = d.path().join("old.checkup");
+    b.save(&old).unwrap();
+    let det = checkup::detector::Detector::load(&old).unwrap();
+    assert_eq!(det.config().model.precision.to_string(), "fp32");
+    let det = checkup::detector::Detector::load(&model).unwrap();
+    assert_eq!(det.config().model.precision.to_string(), "auto");
+}
