@@ -49,9 +49,10 @@ fn threads_or_all(threads: usize) -> usize {
 
 /// The weights of the per-step products, packed once per call and shared by all threads.
 struct PackedWeights {
-    /// `W_hhᵀ [H, 3H]` per layer: encoder layers, then decoder layers.
+    /// `W_hhᵀ [H, 3H]` per layer: encoder layers, then decoder layers (empty with bf16).
     whh: Vec<PackedB>,
-    /// `W_ihᵀ` per layer (index 0 of the encoder unused: its projection is precomputed).
+    /// `W_ihᵀ` per layer (index 0 of the encoder unused: its projection is precomputed; with
+    /// bf16 only the decoder's first layer, whose input z stays fp32).
     wih: Vec<PackedB>,
     /// `[mu | logvar] weightᵀ [H, 2L]`.
     head: PackedB,
@@ -85,9 +86,25 @@ impl PackedWeights {
                 })
                 .collect(),
         };
+        // Only what the arithmetic uses is packed: packing is per call, and `watch` calls once
+        // per new batch of rows, often a single window.
+        let fp32 = arith == Arithmetic::Fp32;
         PackedWeights {
-            whh: all.iter().map(|p| PackedB::new(Mat::dense(p.w_hh, 3 * h, h).t())).collect(),
-            wih: all.iter().map(|p| PackedB::new(Mat::dense(p.w_ih, 3 * h, p.input).t())).collect(),
+            whh: all
+                .iter()
+                .map(|p| if fp32 { PackedB::new(Mat::dense(p.w_hh, 3 * h, h).t()) } else { PackedB::default() })
+                .collect(),
+            wih: all
+                .iter()
+                .enumerate()
+                .map(|(k, p)| {
+                    if fp32 || k == layers {
+                        PackedB::new(Mat::dense(p.w_ih, 3 * h, p.input).t())
+                    } else {
+                        PackedB::default()
+                    }
+                })
+                .collect(),
             head: PackedB::new(Mat::dense(&m.params[lay.head_w..lay.head_w + 2 * l * h], 2 * l, h).t()),
             bf16,
         }
