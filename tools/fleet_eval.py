@@ -1,19 +1,82 @@
 #!/usr/bin/env python3
 """Measures `checkup history` on simulated fleets (`checkup simulate --preset fleet`).
 
-    python3 tools/fleet_eval.py CHECKUP DB... [--window N] [--alpha A] [--sick robot-3]
+    python3 tools/fleet_eval.py CHECKUP DB... [--window N] [--alpha A] [--min-runs M]
+                                [--baseline B] [--sick robot-3]
 
-For each history DB: the run at which the degrading robot was first flagged rising (replayed run
-by run, as `checkup history` shows it), the first run above the model's threshold, the first run
-above a fleet threshold (the highest score of any robot before the defect's onset date,
-2024-02-26 for the default fleet), how many runs the flag came before each crossing, and which
-healthy robots were ever flagged. Standard library only.
+For each history DB (the fleet's `test` runs scored by a model trained on its commissioning
+split, README "Walk-through on a simulated fleet"): the degrading robot's first run with the
+defect (from `fleet.csv` beside the run files, else week 8 of the default fleet), the run at
+which it was first flagged rising (replayed run by run, as `checkup history` shows it), the
+play in mm there, its first run above the model's threshold, N = how many runs the flag came
+before that crossing, and which healthy robots were ever flagged rising or crossed the
+threshold.
+
+`--baseline B` measures a per-robot baseline instead of `checkup history`'s own flag: each
+channel's ln s_f is compared with its median over the robot's own first B recorded runs,
+z = |ln s_f - median|, the run's value is the mean of its 3 largest z (the calibrated score's
+rule, with the robot's level in place of the model's reference runs), and the same Theil-Sen /
+Mann-Kendall flag is computed on it (`src/history/trend.rs`, written again here). Standard
+library only.
 """
 import argparse
+import csv
 import json
+import math
+import os
+import statistics
 import subprocess
 
 ONSET = 1708905600.0  # 2024-02-26, week 8 of the default fleet
+DAY = 86400.0
+
+
+def mann_kendall(x, y):
+    """Theil-Sen slope and one-sided p(rising) of the Mann-Kendall test (ties in y corrected)."""
+    n = len(x)
+    slopes, s = [], 0
+    sign = lambda v: (v > 0) - (v < 0)
+    for i in range(n):
+        for j in range(i + 1, n):
+            if x[j] != x[i]:
+                slopes.append((y[j] - y[i]) / (x[j] - x[i]))
+            s += sign(x[j] - x[i]) * sign(y[j] - y[i])
+    counts = {}
+    for v in y:
+        counts[v] = counts.get(v, 0) + 1
+    ties = sum(t * (t - 1) * (2 * t + 5) for t in counts.values())
+    var = (n * (n - 1) * (2 * n + 5) - ties) / 18
+    z = (s - sign(s)) / math.sqrt(var) if var > 0 else 0.0
+    return statistics.median(slopes), 0.5 * math.erfc(z / math.sqrt(2))
+
+
+def replay_flags(t, y, window, alpha, min_runs):
+    out = []
+    for k in range(len(y)):
+        lo = max(0, k + 1 - max(window, 3))
+        if k + 1 < min_runs or k + 1 - lo < 3:
+            out.append(False)
+            continue
+        slope, p = mann_kendall(t[lo:k + 1], y[lo:k + 1])
+        out.append(slope > 0 and p < alpha)
+    return out
+
+
+def robot_baseline_values(runs, base):
+    logs = [[math.log(max(c["s_f"], 1e-30)) for c in r["channels"]] for r in runs]
+    med = [statistics.median(col) for col in zip(*logs[:base])]
+    return [statistics.fmean(sorted((abs(v - m) for v, m in zip(row, med)), reverse=True)[:3]) for row in logs]
+
+
+def fleet_rows(runs):
+    """fleet.csv of the folder the runs came from: path -> row."""
+    for r in runs:
+        folder = os.path.dirname(os.path.dirname(r["file"]))
+        path = os.path.join(folder, "fleet.csv")
+        if os.path.isfile(path):
+            with open(path, newline="") as f:
+                return {os.path.normpath(os.path.join(folder, row["path"])): row for row in csv.DictReader(f)}
+    return {}
 
 
 def main():
@@ -22,37 +85,53 @@ def main():
     ap.add_argument("dbs", nargs="+")
     ap.add_argument("--window", type=int, default=20)
     ap.add_argument("--alpha", type=float, default=0.01)
+    ap.add_argument("--min-runs", type=int, default=10)
+    ap.add_argument("--baseline", type=int, default=0)
     ap.add_argument("--sick", default="robot-3")
     a = ap.parse_args()
-    false_flags, healthy = 0, 0
+    false_flags, crossed, healthy, ahead = 0, 0, 0, []
     for db in a.dbs:
-        cmd = [a.checkup, "history", db, "--json", "--window", str(a.window), "--alpha", str(a.alpha)]
-        out = subprocess.run(cmd, capture_output=True, text=True)
-        robots = json.loads(out.stdout)["robots"]
-        fleet_thr = max(r["run"]["score"] if "run" in r else r["score"]
-                        for rob in robots for r in rob["runs"] if r["started_unix"] < ONSET)
+        cmd = [a.checkup, "history", db, "--json", "--window", str(a.window), "--alpha", str(a.alpha),
+               "--min-runs", str(a.min_runs)]
+        robots = json.loads(subprocess.run(cmd, capture_output=True, text=True).stdout)["robots"]
         line = [db]
         for rob in robots:
-            runs, flags = rob["runs"], rob["flags"]
-            first_flag = rob["first_flag"]
+            runs = rob["runs"]
+            if a.baseline > 0:
+                t = [r["started_unix"] / DAY for r in runs]
+                flags = replay_flags(t, robot_baseline_values(runs, a.baseline), a.window, a.alpha, a.min_runs)
+                first_flag = next((i for i, f in enumerate(flags) if f), None)
+            else:
+                first_flag = rob["first_flag"]
+            first_model = next((i for i, r in enumerate(runs) if r["anomalous"]), None)
+            fmt = lambda i: "-" if i is None else str(i + 1)
             if rob["robot"] == a.sick:
-                first_model = next((i for i, r in enumerate(runs) if r["anomalous"]), None)
-                first_fleet = next((i for i, r in enumerate(runs) if r["score"] > fleet_thr), None)
-                onset = next(i for i, r in enumerate(runs) if r["started_unix"] >= ONSET)
-                fmt = lambda i: "-" if i is None else str(i + 1)
-                ahead = "-" if first_flag is None or first_fleet is None else str(first_fleet - first_flag)
+                rows = fleet_rows(runs)
+                row = lambda i: rows.get(os.path.normpath(runs[i]["file"]), {})
+                onset = next((i for i in range(len(runs)) if row(i).get("defect")), None)
+                if onset is None:
+                    onset = next(i for i, r in enumerate(runs) if r["started_unix"] >= ONSET)
+                play = "" if first_flag is None else row(first_flag).get("severity") or "0"
+                n = None if first_flag is None or first_model is None else first_model - first_flag
+                ahead.append(n)
                 line.append(
-                    f"{a.sick}: onset run {onset + 1}, flagged run {fmt(first_flag)}, first above model "
-                    f"threshold run {fmt(first_model)}, first above fleet threshold {fleet_thr:.3f} run "
-                    f"{fmt(first_fleet)} (flag {ahead} runs ahead)"
+                    f"{a.sick}: onset run {onset + 1}, flagged run {fmt(first_flag)}"
+                    f"{f' ({play} mm)' if play else ''}, first above the threshold run {fmt(first_model)}, "
+                    f"N = {'-' if n is None else n}"
                 )
             else:
                 healthy += 1
                 if first_flag is not None:
                     false_flags += 1
                     line.append(f"false flag {rob['robot']} at run {first_flag + 1}")
+                if first_model is not None:
+                    crossed += 1
+                    line.append(f"{rob['robot']} above the threshold at run {first_model + 1}")
         print("; ".join(line))
-    print(f"healthy robots ever flagged: {false_flags} of {healthy} (window {a.window}, alpha {a.alpha})")
+    setting = f"window {a.window}, alpha {a.alpha}, min runs {a.min_runs}" + (
+        f", per-robot baseline of the first {a.baseline} runs" if a.baseline else "")
+    print(f"N per history: {ahead}; healthy robots ever flagged rising: {false_flags} of {healthy}, "
+          f"ever above the threshold: {crossed} of {healthy} ({setting})")
 
 
 if __name__ == "__main__":

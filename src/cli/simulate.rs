@@ -15,7 +15,8 @@ pub enum PresetArg {
     /// The same structure scaled down (tests and the demo).
     Small,
     /// Half a year of checkup runs of five robots, one developing steering play gradually (for
-    /// `checkup history`; `fleet.csv` names each run's robot and start).
+    /// `checkup history`; the first weeks are the training splits, the rest `test`; `fleet.csv`
+    /// names each run's robot and start).
     Fleet,
 }
 
@@ -32,6 +33,11 @@ pub struct Args {
     /// rates: 100, 50, 10 and 1 Hz; not for the fleet preset).
     #[arg(long, value_enum, default_value_t = FormatArg::Csv)]
     pub format: FormatArg,
+    /// Fleet preset: the first this many weeks are the commissioning period, written as the
+    /// `train`, `knn` and `val` splits (the later runs are `test`); 1 to the onset week, 8.
+    /// Default: 4.
+    #[arg(long, value_name = "WEEKS")]
+    pub commissioning_weeks: Option<usize>,
 }
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
@@ -70,6 +76,10 @@ pub fn run(a: Args) -> Result<ExitCode> {
         FormatArg::Mf4 => sim::RunFormat::Mf4,
     };
     let s = match a.preset {
+        PresetArg::Paper | PresetArg::Small if a.commissioning_weeks.is_some() => {
+            eprintln!("error: --commissioning-weeks applies only to --preset fleet");
+            return Ok(ExitCode::from(2));
+        }
         PresetArg::Paper => simulate_as(Preset::Paper, a.seed, &a.out, format, false)?,
         PresetArg::Small => simulate_as(Preset::Small, a.seed, &a.out, format, false)?,
         PresetArg::Fleet if format != sim::RunFormat::Csv => {
@@ -78,7 +88,12 @@ pub fn run(a: Args) -> Result<ExitCode> {
         }
         PresetArg::Fleet => {
             let pb = common::bar(0, "simulating [{bar:30}] {pos}/{len} runs ({elapsed}, eta {eta})");
-            let s = sim::fleet::write_fleet(&sim::fleet::FleetOptions::default(), a.seed, &a.out, &|d, t| {
+            let defaults = sim::fleet::FleetOptions::default();
+            let opts = sim::fleet::FleetOptions {
+                commissioning_weeks: a.commissioning_weeks.unwrap_or(defaults.commissioning_weeks),
+                ..defaults
+            };
+            let s = sim::fleet::write_fleet(&opts, a.seed, &a.out, &|d, t| {
                 pb.set_length(t as u64);
                 pb.set_position(d as u64);
             })?;

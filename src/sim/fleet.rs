@@ -9,12 +9,18 @@
 //!   winter), one of the site's three checkup tracks (those of the presets' training runs), and
 //!   the wear of a robot just maintained (0-0.05): a checkup run follows maintenance.
 //! * The degrading robot: from `onset_week` on, steering play `max_severity * (w - onset) /
-//!   (weeks - onset)` mm in week `w`; its runs are labelled anomalous from the onset.
+//!   (weeks - 1 - onset)` mm in week `w`; its runs are labelled anomalous from the onset.
+//! * Commissioning: every robot's runs of the first [`FleetOptions::commissioning_weeks`] weeks
+//!   (all before the onset, so all normal) form the training data a fleet operator has when the
+//!   robots go into service: of each robot's commissioning runs, in time order, two of every
+//!   four are `train`, one `knn` (the reference runs) and one `val` (the threshold). Every later
+//!   run is `test`: what is scored into the history. `checkup train --data FLEET` therefore
+//!   trains on the fleet's own commissioning period and nothing after it.
 //!
 //! Written with [`super::write_runs`] (`manifest.csv` with the `instance`, `defect` and
-//! `severity` columns, split `test`) plus `fleet.csv`: `path,robot,started,defect,severity`, the
-//! manifest that `checkup score --history DB --manifest fleet.csv` reads robots and start times
-//! from.
+//! `severity` columns) plus `fleet.csv`: `path,robot,started,split,defect,severity` for every
+//! run, the manifest that `checkup score --history DB --manifest fleet.csv` reads robots and
+//! start times from.
 
 use std::path::Path;
 
@@ -22,7 +28,8 @@ use rand::Rng;
 
 use super::noise::{mix64, stream, uniform};
 use super::spec::{CHECKUP_DURATION_S, Corner, Defect, DefectKind, Label, RunSpec, Season, Split};
-use super::{SimError, Summary, Trajectory, Weather, write_runs};
+use super::write::run_names;
+use super::{RunFormat, SimError, Summary, Trajectory, Weather, write_runs};
 use crate::fsutil::write_atomic;
 use crate::history::date::{civil_from_days, format_datetime};
 
@@ -46,7 +53,16 @@ pub struct FleetOptions {
     pub onset_week: usize,
     /// Severity in the last week.
     pub max_severity: f64,
+    /// Weeks 0..this are the commissioning period: the `train`, `knn` and `val` runs (at most
+    /// `onset_week`, at least 1).
+    pub commissioning_weeks: usize,
+    /// The maker's reference runs shipped with the robots ([`maker_specs`]): `train` runs of
+    /// instance [`MAKER_INSTANCE`] spread over every season and dry and wet roads.
+    pub maker_runs: usize,
 }
+
+/// The maker's own robot, not one of the fleet's (at most 5 robots then).
+pub const MAKER_INSTANCE: u8 = 6;
 
 impl Default for FleetOptions {
     fn default() -> Self {
@@ -60,6 +76,8 @@ impl Default for FleetOptions {
             defect: DefectKind::Steering,
             onset_week: 8,
             max_severity: 2.0,
+            commissioning_weeks: 4,
+            maker_runs: 16,
         }
     }
 }
@@ -84,16 +102,31 @@ fn season_of(unix: f64) -> Season {
 
 /// The fleet's runs in time order (by start, then robot). Deterministic in `seed`.
 pub fn fleet_runs(opts: &FleetOptions, seed: u64) -> Result<Vec<FleetRun>, SimError> {
-    if !(1..=6).contains(&opts.robots) || !(1..=opts.robots).contains(&opts.degrading) {
+    let most = if opts.maker_runs > 0 { MAKER_INSTANCE - 1 } else { 6 };
+    if !(1..=most).contains(&opts.robots) || !(1..=opts.robots).contains(&opts.degrading) {
         return Err(SimError::InvalidSpec {
             field: "fleet",
-            reason: format!("{} robots (1..=6), degrading robot {} must be one of them", opts.robots, opts.degrading),
+            reason: format!(
+                "{} robots (1..={most}{}), degrading robot {} must be one of them",
+                opts.robots,
+                if opts.maker_runs > 0 { "; instance 6 is the maker's" } else { "" },
+                opts.degrading
+            ),
         });
     }
     if opts.weeks == 0 || opts.runs_per_week == 0 || opts.onset_week >= opts.weeks {
         return Err(SimError::InvalidSpec {
             field: "fleet",
             reason: format!("{} weeks, {} runs a week, onset week {}", opts.weeks, opts.runs_per_week, opts.onset_week),
+        });
+    }
+    if opts.commissioning_weeks == 0 || opts.commissioning_weeks > opts.onset_week {
+        return Err(SimError::InvalidSpec {
+            field: "fleet",
+            reason: format!(
+                "{} commissioning weeks: must be 1..={} (the onset week), the commissioning runs are the normal training data",
+                opts.commissioning_weeks, opts.onset_week
+            ),
         });
     }
     let mut out = Vec::new();
@@ -119,9 +152,14 @@ pub fn fleet_runs(opts: &FleetOptions, seed: u64) -> Result<Vec<FleetRun>, SimEr
                     corner,
                 });
                 let n = out.len() as u64;
+                let split = if week < opts.commissioning_weeks {
+                    commissioning_split(week * opts.runs_per_week + k)
+                } else {
+                    Split::Test
+                };
                 out.push(FleetRun {
                     spec: RunSpec {
-                        split: Split::Test,
+                        split,
                         label: if defect.is_some() { Label::Anomalous } else { Label::Normal },
                         instance: robot,
                         trajectory: Trajectory::Checkup,
@@ -145,6 +183,45 @@ pub fn fleet_runs(opts: &FleetOptions, seed: u64) -> Result<Vec<FleetRun>, SimEr
     Ok(out)
 }
 
+/// The split of a robot's `j`-th commissioning run (0-based, time order): two of every four
+/// `train`, then one `knn`, one `val`, so each split spans the whole commissioning period.
+fn commissioning_split(j: usize) -> Split {
+    match j % 4 {
+        0 | 1 => Split::Train,
+        2 => Split::Knn,
+        _ => Split::Val,
+    }
+}
+
+/// The maker's reference runs: `n` normal checkup runs of instance [`MAKER_INSTANCE`], the
+/// seasons and dry/wet roads in turn, on the fleet's tracks, wear of a robot just maintained;
+/// split `train`, group `maker`. A fleet commissioned in winter has seen no summer: these runs
+/// are what tells the model that a warm battery and grippier tires are normal.
+pub fn maker_specs(n: usize, seed: u64) -> Vec<RunSpec> {
+    let mut rng = stream(seed, 0x3A6E_0000);
+    (0..n)
+        .map(|i| {
+            let season = Season::ALL[i % Season::ALL.len()];
+            let weather = if (i / Season::ALL.len()) % 2 == 0 { Weather::Dry } else { Weather::Wet };
+            RunSpec {
+                split: Split::Train,
+                label: Label::Normal,
+                instance: MAKER_INSTANCE,
+                trajectory: Trajectory::Checkup,
+                duration_s: CHECKUP_DURATION_S,
+                weather,
+                season,
+                target: true,
+                wear: uniform(&mut rng, 0.0, 0.05),
+                track: rng.random_range(0..HOME_TRACKS),
+                defect: None,
+                group: "maker".into(),
+                seed: mix64(seed ^ mix64(0x3A6E_0000 + i as u64)),
+            }
+        })
+        .collect()
+}
+
 /// Simulates the fleet and writes it to `out` (see the module docs for the files).
 pub fn write_fleet(
     opts: &FleetOptions,
@@ -153,15 +230,17 @@ pub fn write_fleet(
     progress: &dyn Fn(usize, usize),
 ) -> Result<Summary, SimError> {
     let runs = fleet_runs(opts, seed)?;
-    let specs: Vec<RunSpec> = runs.iter().map(|r| r.spec.clone()).collect();
+    let mut specs = maker_specs(opts.maker_runs, seed);
+    let maker = specs.len();
+    specs.extend(runs.iter().map(|r| r.spec.clone()));
     let summary = write_runs(&specs, out, progress)?;
-    let mut text = String::from("path,robot,started,defect,severity\n");
-    for (i, r) in runs.iter().enumerate() {
+    let mut text = String::from("path,robot,started,split,defect,severity\n");
+    for (r, name) in runs.iter().zip(run_names(&specs, RunFormat::Csv).into_iter().skip(maker)) {
         let (d, s) = match &r.spec.defect {
             Some(d) => (d.kind.as_str(), format!("{:.3}", d.severity)),
             None => ("", String::new()),
         };
-        text += &format!("runs/test_{i:03}.csv,{},{},{d},{s}\n", r.robot, format_datetime(r.started_unix));
+        text += &format!("{name},{},{},{},{d},{s}\n", r.robot, format_datetime(r.started_unix), r.spec.split);
     }
     let path = out.join("fleet.csv");
     write_atomic(&path, |w| std::io::Write::write_all(w, text.as_bytes()))
@@ -193,6 +272,57 @@ mod tests {
             r.spec.validate().unwrap();
         }
         assert_eq!(fleet_runs(&o, 0).unwrap().len(), runs.len());
-        assert!(fleet_runs(&FleetOptions { degrading: 9, ..o }, 0).is_err());
+        assert!(fleet_runs(&FleetOptions { degrading: 9, ..o.clone() }, 0).is_err());
+        assert!(fleet_runs(&FleetOptions { commissioning_weeks: 0, ..o.clone() }, 0).is_err());
+        assert!(fleet_runs(&FleetOptions { commissioning_weeks: 9, ..o }, 0).is_err(), "past the onset");
+    }
+
+    /// The commissioning period is the fleet's training data: every robot in train, knn and
+    /// val, none of them defective, all before the onset and before every test run.
+    #[test]
+    fn commissioning_splits_are_normal_and_precede_the_scored_runs() {
+        let o = FleetOptions::default();
+        let runs = fleet_runs(&o, 3).unwrap();
+        let onset = o.start_unix + (o.onset_week * 7 * 86_400) as f64;
+        let commissioning_end = o.start_unix + (o.commissioning_weeks * 7 * 86_400) as f64;
+        let (fit, test): (Vec<&FleetRun>, Vec<&FleetRun>) = runs.iter().partition(|r| r.spec.split != Split::Test);
+        assert_eq!(fit.len(), o.robots as usize * o.commissioning_weeks * o.runs_per_week);
+        for r in &fit {
+            assert!(r.spec.defect.is_none() && r.spec.label == Label::Normal, "{r:?}");
+            assert!(r.started_unix < commissioning_end && r.started_unix < onset);
+        }
+        assert!(test.iter().all(|r| r.started_unix >= commissioning_end));
+        for split in [Split::Train, Split::Knn, Split::Val] {
+            for robot in 1..=o.robots {
+                let n = fit.iter().filter(|r| r.spec.split == split && r.spec.instance == robot).count();
+                assert!(n >= 1, "robot {robot} has no {split} run");
+            }
+        }
+        assert!(test.iter().any(|r| r.spec.defect.is_some()), "the defect is in the scored runs");
+    }
+
+    /// On disk: `manifest.csv` has the splits `train` needs, and `fleet.csv` names every run of
+    /// the manifest with its robot and split.
+    #[test]
+    fn written_fleet_is_a_training_set_and_a_history_manifest() {
+        let o = FleetOptions { robots: 2, weeks: 3, onset_week: 2, commissioning_weeks: 2, degrading: 2, ..Default::default() };
+        let d = tempfile::tempdir().unwrap();
+        write_fleet(&o, 1, d.path(), &|_, _| {}).unwrap();
+        let m = crate::dataset::Manifest::read(d.path()).unwrap();
+        for s in [Split::Train, Split::Knn, Split::Val, Split::Test] {
+            assert!(m.has_split(s), "{s}");
+        }
+        assert!(m.entries.iter().filter(|e| e.split != Split::Test).all(|e| e.label == Label::Normal));
+        let fleet = std::fs::read_to_string(d.path().join("fleet.csv")).unwrap();
+        let mut lines = fleet.lines();
+        assert_eq!(lines.next(), Some("path,robot,started,split,defect,severity"));
+        let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+        assert_eq!(rows.len(), m.entries.len());
+        for row in &rows {
+            let e = m.entries.iter().find(|e| e.path == row[0]).unwrap_or_else(|| panic!("{row:?} not in the manifest"));
+            assert_eq!(e.split.as_str(), row[3]);
+            assert_eq!(Some(row[1]), e.meta("group"), "robot = the manifest's group");
+            assert!(d.path().join(row[0]).is_file());
+        }
     }
 }

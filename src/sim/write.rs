@@ -82,6 +82,21 @@ pub fn write_dataset_as(
     write_runs_as(&preset_specs(preset, seed), out, format, progress)
 }
 
+/// The file names [`write_runs_as`] gives `specs`, relative to the dataset folder:
+/// `runs/<split>_<nnn>.<ext>`, numbered per split in list order.
+pub fn run_names(specs: &[RunSpec], format: RunFormat) -> Vec<String> {
+    let mut counters = [0usize; 5];
+    specs
+        .iter()
+        .map(|s| {
+            let i = Split::ALL.iter().position(|x| *x == s.split).unwrap_or(0);
+            let n = counters[i];
+            counters[i] += 1;
+            format!("runs/{}_{n:03}.{}", s.split, format.extension())
+        })
+        .collect()
+}
+
 /// Writes an arbitrary spec list as a CSV dataset (file names `runs/<split>_<nnn>.csv`,
 /// numbered per split in list order).
 pub fn write_runs(specs: &[RunSpec], out: &Path, progress: &dyn Fn(usize, usize)) -> Result<Summary, SimError> {
@@ -101,16 +116,7 @@ pub fn write_runs_as(
     prepare_dir(out)?;
     let runs_dir = out.join("runs");
     std::fs::create_dir_all(&runs_dir).map_err(|e| io_err(&runs_dir, e))?;
-    let mut counters = [0usize; 5];
-    let names: Vec<String> = specs
-        .iter()
-        .map(|s| {
-            let i = Split::ALL.iter().position(|x| *x == s.split).unwrap_or(0);
-            let n = counters[i];
-            counters[i] += 1;
-            format!("runs/{}_{n:03}.{}", s.split, format.extension())
-        })
-        .collect();
+    let names = run_names(specs, format);
     let total = specs.len();
     let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1).min(total.max(1));
     let next = AtomicUsize::new(0);
