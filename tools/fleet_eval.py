@@ -12,6 +12,12 @@ play in mm there, its first run above the model's threshold, N = how many runs t
 before that crossing, and which healthy robots were ever flagged rising or crossed the
 threshold.
 
+`--fleet-days D` is passed to `checkup history` (its fleet baseline: the trend on each run's
+score minus the median score of the other robots' runs of the D days up to it).
+
+A flag on the degrading robot while its play is still 0 mm is counted as a false flag (it is
+not the defect), and N is taken from its first flag on a run with play.
+
 `--baseline B` measures a per-robot baseline instead of `checkup history`'s own flag: each
 channel's ln s_f is compared with its median over the robot's own first B recorded runs,
 z = |ln s_f - median|, the run's value is the mean of its 3 largest z (the calibrated score's
@@ -87,12 +93,13 @@ def main():
     ap.add_argument("--alpha", type=float, default=0.01)
     ap.add_argument("--min-runs", type=int, default=10)
     ap.add_argument("--baseline", type=int, default=0)
+    ap.add_argument("--fleet-days", type=float, default=0.0)
     ap.add_argument("--sick", default="robot-3")
     a = ap.parse_args()
     false_flags, crossed, healthy, ahead = 0, 0, 0, []
     for db in a.dbs:
         cmd = [a.checkup, "history", db, "--json", "--window", str(a.window), "--alpha", str(a.alpha),
-               "--min-runs", str(a.min_runs)]
+               "--min-runs", str(a.min_runs)] + (["--fleet-days", str(a.fleet_days)] if a.fleet_days else [])
         robots = json.loads(subprocess.run(cmd, capture_output=True, text=True).stdout)["robots"]
         line = [db]
         for rob in robots:
@@ -100,9 +107,9 @@ def main():
             if a.baseline > 0:
                 t = [r["started_unix"] / DAY for r in runs]
                 flags = replay_flags(t, robot_baseline_values(runs, a.baseline), a.window, a.alpha, a.min_runs)
-                first_flag = next((i for i, f in enumerate(flags) if f), None)
             else:
-                first_flag = rob["first_flag"]
+                flags = rob["flags"]
+            first_flag = next((i for i, f in enumerate(flags) if f), None)
             first_model = next((i for i, r in enumerate(runs) if r["anomalous"]), None)
             fmt = lambda i: "-" if i is None else str(i + 1)
             if rob["robot"] == a.sick:
@@ -111,13 +118,19 @@ def main():
                 onset = next((i for i in range(len(runs)) if row(i).get("defect")), None)
                 if onset is None:
                     onset = next(i for i, r in enumerate(runs) if r["started_unix"] >= ONSET)
-                play = "" if first_flag is None else row(first_flag).get("severity") or "0"
-                n = None if first_flag is None or first_model is None else first_model - first_flag
+                play = lambda i: float(row(i).get("severity") or 0)
+                early = next((i for i, f in enumerate(flags) if f and play(i) == 0), None)
+                flag = next((i for i, f in enumerate(flags) if f and play(i) > 0), None)
+                n = None if flag is None or first_model is None else first_model - flag
                 ahead.append(n)
+                if early is not None:
+                    false_flags += 1
                 line.append(
-                    f"{a.sick}: onset run {onset + 1}, flagged run {fmt(first_flag)}"
-                    f"{f' ({play} mm)' if play else ''}, first above the threshold run {fmt(first_model)}, "
-                    f"N = {'-' if n is None else n}"
+                    f"{a.sick}: onset run {onset + 1}, "
+                    + (f"flagged before the defect at run {early + 1}, " if early is not None else "")
+                    + f"flagged run {fmt(flag)}{'' if flag is None else f' ({play(flag):.2f} mm)'}, "
+                    f"first above the threshold run {fmt(first_model)}"
+                    f"{'' if first_model is None else f' ({play(first_model):.2f} mm)'}, N = {'-' if n is None else n}"
                 )
             else:
                 healthy += 1
@@ -129,9 +142,11 @@ def main():
                     line.append(f"{rob['robot']} above the threshold at run {first_model + 1}")
         print("; ".join(line))
     setting = f"window {a.window}, alpha {a.alpha}, min runs {a.min_runs}" + (
-        f", per-robot baseline of the first {a.baseline} runs" if a.baseline else "")
-    print(f"N per history: {ahead}; healthy robots ever flagged rising: {false_flags} of {healthy}, "
-          f"ever above the threshold: {crossed} of {healthy} ({setting})")
+        f", per-robot baseline of the first {a.baseline} runs" if a.baseline else "") + (
+        f", fleet baseline of {a.fleet_days:g} days" if a.fleet_days else "")
+    print(f"N per history: {ahead}; false rising flags (healthy robots, or the degrading one before its "
+          f"defect): {false_flags} of {healthy + len(a.dbs)} robots; healthy robots ever above the threshold: "
+          f"{crossed} of {healthy} ({setting})")
 
 
 if __name__ == "__main__":

@@ -41,6 +41,11 @@ pub struct Args {
     /// No "rising" flag on fewer runs than this.
     #[arg(long, default_value_t = TrendOptions::default().min_runs)]
     pub min_runs: usize,
+    /// Fleet baseline: the trend is taken on each run's score minus the median score of the
+    /// other robots' runs of the DAYS days up to it, so a change all robots share (the season)
+    /// cancels.
+    #[arg(long, value_name = "DAYS")]
+    pub fleet_days: Option<f64>,
     /// Print every run, not only each robot's summary.
     #[arg(long)]
     pub runs: bool,
@@ -61,8 +66,14 @@ struct Out<'a> {
 }
 
 fn method(o: &TrendOptions) -> String {
+    let of = match o.fleet_days {
+        Some(d) => format!(
+            "each robot's score minus the fleet's level (the median score of the other robots' runs of the {d} days up to each run; a change all robots share cancels)"
+        ),
+        None => "each robot's score".to_string(),
+    };
     format!(
-        "Trend of each robot's score over its last {} runs against time: Theil–Sen slope (the median of all pairwise slopes) and the one-sided Mann–Kendall test; \"rising\" = positive slope with p < {} over at least {} runs. A flag on a run means the robot was rising on the history up to that run. Channels driving the rise: channels whose own evidence rises at the same level.",
+        "Trend of {of} over its last {} runs against time: Theil–Sen slope (the median of all pairwise slopes) and the one-sided Mann–Kendall test; \"rising\" = positive slope with p < {} over at least {} runs. A flag on a run means the robot was rising on the history up to that run. Channels driving the rise: channels whose own evidence rises at the same level.",
         o.window, o.alpha, o.min_runs
     )
 }
@@ -77,7 +88,10 @@ pub fn run(a: Args) -> Result<ExitCode> {
         Some(s) => Some(date::parse_datetime(s).with_context(|| format!("--since {s:?}: expected YYYY-MM-DD"))?),
         None => None,
     };
-    let opts = TrendOptions { window: a.window, alpha: a.alpha, min_runs: a.min_runs };
+    if let Some(d) = a.fleet_days {
+        anyhow::ensure!(d.is_finite() && d > 0.0 && d <= 3650.0, "--fleet-days must be in (0, 3650], got {d}");
+    }
+    let opts = TrendOptions { window: a.window, alpha: a.alpha, min_runs: a.min_runs, fleet_days: a.fleet_days };
     let db = History::open_at(&a.db, RetryPolicy::default())?;
     let summaries = history::summarize(db.runs(a.robot.as_deref(), since)?, &opts);
     if let Some(dir) = &a.report {
@@ -114,8 +128,12 @@ pub fn run(a: Args) -> Result<ExitCode> {
 fn trend_text(s: &RobotSummary, opts: &TrendOptions) -> String {
     match &s.trend {
         Some(t) => format!(
-            "slope {:+.4} per day over the last {} runs (Mann–Kendall S = {}, p(rising) = {:.2e})",
-            t.slope, t.n, t.s, t.p_rising
+            "slope {:+.4} per day{} over the last {} runs (Mann–Kendall S = {}, p(rising) = {:.2e})",
+            t.slope,
+            if opts.fleet_days.is_some() { " above the fleet" } else { "" },
+            t.n,
+            t.s,
+            t.p_rising
         ),
         None => format!("too few runs for a trend ({}; at least {} for a flag)", s.runs.len(), opts.min_runs),
     }
@@ -192,7 +210,8 @@ fn robot_page(s: &RobotSummary, opts: &TrendOptions) -> RobotHistory {
             flagged,
         })
         .collect();
-    let trend_line = s.trend.as_ref().and_then(|t| {
+    // The chart shows scores; a fleet-relative trend is on another scale, so it has no line.
+    let trend_line = s.trend.as_ref().filter(|_| opts.fleet_days.is_none()).and_then(|t| {
         let from = s.runs.len().checked_sub(t.n)?;
         let (x0, x1) = (s.runs[from].run.started_unix, s.runs.last()?.run.started_unix);
         let at = |x: f64| t.intercept + t.slope * x / 86_400.0;

@@ -10,6 +10,13 @@
 //! first run at which a developing defect was flagged can be compared with the first run whose
 //! score crossed the threshold.
 //!
+//! With a **fleet baseline** ([`TrendOptions::fleet_days`]) the trend is taken on each run's
+//! value minus the fleet's level at that time: the median value of the *other* robots' runs
+//! that started in the `fleet_days` days up to the run's start (only earlier data, so the replay
+//! stays honest). A change every robot shares, such as the season's, cancels; one robot's own
+//! rise remains. A run with no other robot's run in that period has no fleet level and is left
+//! out of the trend.
+//!
 //! The channels that drive a rise are those whose own trend (calibrated evidence `z_f` where the
 //! score is calibrated, else `ln s_f`) is rising at the same level, steepest first; a subsystem's
 //! value per run is its highest channel value.
@@ -35,11 +42,14 @@ pub struct TrendOptions {
     pub alpha: f64,
     /// No flag on fewer runs than this.
     pub min_runs: usize,
+    /// Fleet baseline: trend on the value minus the other robots' median over this many days
+    /// up to each run (module docs); `None`: on the robot's own values.
+    pub fleet_days: Option<f64>,
 }
 
 impl Default for TrendOptions {
     fn default() -> Self {
-        TrendOptions { window: 20, alpha: 0.01, min_runs: 10 }
+        TrendOptions { window: 20, alpha: 0.01, min_runs: 10, fleet_days: None }
     }
 }
 
@@ -109,11 +119,45 @@ impl RobotSummary {
     }
 }
 
-/// The trend of `values` over the runs' start times (days), over the last `window` runs.
+/// The trend of `values` over the runs' start times (days), over the last `window` runs
+/// (a value that is not finite, a run without a fleet level, is left out).
 fn window_trend(runs: &[StoredRun], values: &[f64], opts: &TrendOptions) -> Option<Trend> {
     let from = runs.len().saturating_sub(opts.window.max(3));
-    let x: Vec<f64> = runs[from..].iter().map(|r| r.run.started_unix / DAY).collect();
-    trend(&x, &values[from..])
+    let (x, y): (Vec<f64>, Vec<f64>) = runs[from..]
+        .iter()
+        .zip(&values[from..])
+        .filter(|(_, v)| v.is_finite())
+        .map(|(r, v)| (r.run.started_unix / DAY, *v))
+        .unzip();
+    trend(&x, &y)
+}
+
+/// Every run of the history, for the fleet level: (robot, start, run).
+struct Fleet<'a> {
+    runs: Vec<&'a StoredRun>,
+    days: f64,
+}
+
+impl Fleet<'_> {
+    /// `value(run)` minus the median of `value` over the other robots' runs that started in the
+    /// `days` days up to `run`'s start; NaN when there are none.
+    fn relative(&self, run: &StoredRun, value: &dyn Fn(&StoredRun) -> f64) -> f64 {
+        let (t, from) = (run.run.started_unix, run.run.started_unix - self.days * DAY);
+        let mut peers: Vec<f64> = self
+            .runs
+            .iter()
+            .filter(|p| p.run.robot != run.run.robot && (from..=t).contains(&p.run.started_unix))
+            .map(|p| value(p))
+            .filter(|v| v.is_finite())
+            .collect();
+        if peers.is_empty() {
+            return f64::NAN;
+        }
+        peers.sort_by(f64::total_cmp);
+        let n = peers.len();
+        let median = if n % 2 == 1 { peers[n / 2] } else { 0.5 * (peers[n / 2 - 1] + peers[n / 2]) };
+        value(run) - median
+    }
 }
 
 fn is_rising(t: Option<&Trend>, n_runs: usize, opts: &TrendOptions) -> bool {
@@ -128,16 +172,28 @@ fn channel_value(c: &ChannelRecord) -> f64 {
 /// Groups `runs` by robot (sorted by robot, each oldest first) and computes each robot's trend,
 /// replayed flags, drivers and subsystem trends.
 pub fn summarize(runs: Vec<StoredRun>, opts: &TrendOptions) -> Vec<RobotSummary> {
+    let all = runs.clone();
+    let fleet = opts.fleet_days.map(|days| Fleet { runs: all.iter().collect(), days });
     let mut by_robot: BTreeMap<String, Vec<StoredRun>> = BTreeMap::new();
     for r in runs {
         by_robot.entry(r.run.robot.clone()).or_default().push(r);
     }
-    by_robot.into_iter().map(|(robot, mut runs)| robot_summary(robot, std::mem::take(&mut runs), opts)).collect()
+    by_robot
+        .into_iter()
+        .map(|(robot, mut runs)| robot_summary(robot, std::mem::take(&mut runs), opts, fleet.as_ref()))
+        .collect()
 }
 
-fn robot_summary(robot: String, mut runs: Vec<StoredRun>, opts: &TrendOptions) -> RobotSummary {
+fn robot_summary(robot: String, mut runs: Vec<StoredRun>, opts: &TrendOptions, fleet: Option<&Fleet>) -> RobotSummary {
     runs.sort_by(|a, b| a.run.started_unix.total_cmp(&b.run.started_unix).then(a.id.cmp(&b.id)));
-    let scores: Vec<f64> = runs.iter().map(|r| r.run.score).collect();
+    // A run's value for the trend: its own, or relative to the fleet's level then.
+    let series = |value: &dyn Fn(&StoredRun) -> f64| -> Vec<f64> {
+        match fleet {
+            Some(f) => runs.iter().map(|r| f.relative(r, value)).collect(),
+            None => runs.iter().map(value).collect(),
+        }
+    };
+    let scores = series(&|r| r.run.score);
     let flags: Vec<bool> = (0..runs.len())
         .map(|k| is_rising(window_trend(&runs[..=k], &scores[..=k], opts).as_ref(), k + 1, opts))
         .collect();
@@ -151,10 +207,13 @@ fn robot_summary(robot: String, mut runs: Vec<StoredRun>, opts: &TrendOptions) -
     let value_of = |run: &StoredRun, name: &str| {
         run.run.channels.iter().find(|c| c.channel == name).map(channel_value).unwrap_or(f64::NAN)
     };
+    // A channel missing from some run has no trend of its own values (fleet-relative values
+    // without a level are left out point by point).
+    let usable = |v: &[f64]| fleet.is_some() || v.iter().all(|x| x.is_finite());
     let mut channel_trends = Vec::new();
     for (name, subsystem) in &names {
-        let v: Vec<f64> = runs.iter().map(|r| value_of(r, name)).collect();
-        if v.iter().all(|x| x.is_finite())
+        let v = series(&|r| value_of(r, name));
+        if usable(&v)
             && let Some(t) = window_trend(&runs, &v, opts)
         {
             channel_trends.push(NamedTrend { name: name.clone(), subsystem: subsystem.clone(), trend: t });
@@ -167,9 +226,8 @@ fn robot_summary(robot: String, mut runs: Vec<StoredRun>, opts: &TrendOptions) -
         .into_iter()
         .filter_map(|s| {
             let members: Vec<&String> = names.iter().filter(|(_, sub)| sub == s).map(|(n, _)| n).collect();
-            let v: Vec<f64> =
-                runs.iter().map(|r| members.iter().map(|m| value_of(r, m)).fold(f64::NEG_INFINITY, f64::max)).collect();
-            if !v.iter().all(|x| x.is_finite()) {
+            let v = series(&|r| members.iter().map(|m| value_of(r, m)).fold(f64::NEG_INFINITY, f64::max));
+            if !usable(&v) {
                 return None;
             }
             window_trend(&runs, &v, opts).map(|t| NamedTrend { name: s.clone(), subsystem: String::new(), trend: t })
@@ -330,5 +388,36 @@ mod tests {
         assert_eq!(well.first_flag, None, "{:?}", well.trend);
         assert!(!well.rising && well.drivers.is_empty());
         assert_eq!(well.status(&TrendOptions::default()), "stable");
+    }
+
+    /// A rise every robot shares (the season) flags every robot on its own values; against the
+    /// fleet baseline only the robot whose score rises beyond the others' is flagged.
+    #[test]
+    fn fleet_baseline_cancels_a_shared_rise_and_keeps_one_robots_own() {
+        let noise = |i: usize| ((i * 7919) % 13) as f64 / 13.0 - 0.5;
+        let mut runs = Vec::new();
+        for i in 0..40 {
+            let season = 0.03 * i as f64;
+            for (k, robot) in ["a", "b", "c", "sick"].iter().enumerate() {
+                let d = i as f64 * 3.0 + k as f64 * 0.5;
+                let own = if *robot == "sick" && i >= 15 { 0.05 * (i - 15) as f64 } else { 0.0 };
+                let id = (k * 100 + i) as i64;
+                runs.push(stored(id, robot, d, 0.8 + season + own + 0.1 * noise(i + 5 * k), [0.5 + own, 0.3]));
+            }
+        }
+        let own = summarize(runs.clone(), &TrendOptions::default());
+        assert!(own.iter().all(|s| s.first_flag.is_some()), "the shared rise flags every robot on its own values");
+        let opts = TrendOptions { fleet_days: Some(7.0), ..TrendOptions::default() };
+        let s = summarize(runs, &opts);
+        for r in &s {
+            assert_eq!(r.first_flag.is_some(), r.robot == "sick", "{}: {:?}", r.robot, r.trend);
+        }
+        let sick = s.iter().find(|r| r.robot == "sick").unwrap();
+        assert!(sick.first_flag.unwrap() > 15, "not before its own rise: {:?}", sick.first_flag);
+        assert_eq!(sick.drivers.first().map(|d| d.name.as_str()), Some("a"));
+        // A robot alone has no fleet level: no trend, no flag.
+        let alone: Vec<StoredRun> = (0..20).map(|i| stored(i, "solo", i as f64, 0.1 * i as f64, [0.0, 0.0])).collect();
+        let s = summarize(alone, &opts);
+        assert!(s[0].trend.is_none() && s[0].first_flag.is_none());
     }
 }
