@@ -131,4 +131,19 @@ fn history_command_lists_robots_trends_and_writes_the_page() {
     let o = checkup(&["history", dbs, "--since", "yesterday"]);
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("--since"), "{}", stderr(&o));
+
+    // Against the fleet baseline: robot b's runs (February) are no level for robot a's
+    // (January), so a has no trend; the page draws no trend line on the score chart.
+    let o = checkup(&["history", dbs, "--json", "--fleet-days", "14", "--report", rep.to_str().unwrap()]);
+    assert!(o.status.code().is_some_and(|c| c < 2), "{}", stderr(&o));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(j["options"]["fleet_days"], 14.0);
+    assert!(j["robots"][0]["trend"].is_null() && j["robots"][0]["first_flag"].is_null(), "{}", j["robots"][0]);
+    let html = std::fs::read_to_string(rep.join("history_report.html")).unwrap();
+    assert!(html.contains("minus the fleet"), "the page says what the trend is on");
+    for bad in ["0", "-3", "nan", "1e9"] {
+        let o = checkup(&["history", dbs, "--fleet-days", bad]);
+        assert_eq!(o.status.code(), Some(2), "--fleet-days {bad}");
+        assert!(stderr(&o).contains("--fleet-days"), "{}", stderr(&o));
+    }
 }

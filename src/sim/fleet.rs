@@ -15,11 +15,15 @@
 //!   robots go into service: of each robot's commissioning runs, in time order, two of every
 //!   four are `train`, one `knn` (the reference runs) and one `val` (the threshold). Every later
 //!   run is `test`: what is scored into the history. `checkup train --data FLEET` therefore
-//!   trains on the fleet's own commissioning period and nothing after it.
+//!   trains on the fleet's own commissioning period (and the maker's runs), nothing after it.
+//! * The maker's reference runs ([`maker_specs`], [`FleetOptions::maker_runs`]): `train` runs
+//!   of instance [`MAKER_INSTANCE`] over every season, written first. A fleet commissioned in
+//!   winter has no summer run of its own (measured: without them, every healthy robot's score
+//!   rose with the season and was flagged).
 //!
 //! Written with [`super::write_runs`] (`manifest.csv` with the `instance`, `defect` and
 //! `severity` columns) plus `fleet.csv`: `path,robot,started,split,defect,severity` for every
-//! run, the manifest that `checkup score --history DB --manifest fleet.csv` reads robots and
+//! fleet run, the manifest that `checkup score --history DB --manifest fleet.csv` reads robots and
 //! start times from.
 
 use std::path::Path;
@@ -301,11 +305,19 @@ mod tests {
         assert!(test.iter().any(|r| r.spec.defect.is_some()), "the defect is in the scored runs");
     }
 
-    /// On disk: `manifest.csv` has the splits `train` needs, and `fleet.csv` names every run of
-    /// the manifest with its robot and split.
+    /// On disk: `manifest.csv` has the splits `train` needs (the maker's runs among `train`),
+    /// and `fleet.csv` names every fleet run of the manifest with its robot and split.
     #[test]
     fn written_fleet_is_a_training_set_and_a_history_manifest() {
-        let o = FleetOptions { robots: 2, weeks: 3, onset_week: 2, commissioning_weeks: 2, degrading: 2, ..Default::default() };
+        let o = FleetOptions {
+            robots: 2,
+            weeks: 3,
+            onset_week: 2,
+            commissioning_weeks: 2,
+            degrading: 2,
+            maker_runs: 2,
+            ..Default::default()
+        };
         let d = tempfile::tempdir().unwrap();
         write_fleet(&o, 1, d.path(), &|_, _| {}).unwrap();
         let m = crate::dataset::Manifest::read(d.path()).unwrap();
@@ -313,13 +325,17 @@ mod tests {
             assert!(m.has_split(s), "{s}");
         }
         assert!(m.entries.iter().filter(|e| e.split != Split::Test).all(|e| e.label == Label::Normal));
+        let maker: Vec<_> = m.entries.iter().filter(|e| e.meta("group") == Some("maker")).collect();
+        assert_eq!(maker.len(), 2);
+        assert!(maker.iter().all(|e| e.split == Split::Train && e.meta("instance") == Some("6")));
         let fleet = std::fs::read_to_string(d.path().join("fleet.csv")).unwrap();
         let mut lines = fleet.lines();
         assert_eq!(lines.next(), Some("path,robot,started,split,defect,severity"));
         let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
-        assert_eq!(rows.len(), m.entries.len());
+        assert_eq!(rows.len(), m.entries.len() - maker.len());
         for row in &rows {
-            let e = m.entries.iter().find(|e| e.path == row[0]).unwrap_or_else(|| panic!("{row:?} not in the manifest"));
+            let e =
+                m.entries.iter().find(|e| e.path == row[0]).unwrap_or_else(|| panic!("{row:?} not in the manifest"));
             assert_eq!(e.split.as_str(), row[3]);
             assert_eq!(Some(row[1]), e.meta("group"), "robot = the manifest's group");
             assert!(d.path().join(row[0]).is_file());
