@@ -142,7 +142,7 @@ fn history_command_lists_robots_trends_and_writes_the_page() {
     let html = std::fs::read_to_string(rep.join("history_report.html")).unwrap();
     assert!(html.contains("minus the fleet"), "the page says what the trend is on");
     for bad in ["0", "-3", "nan", "1e9"] {
-        let o = checkup(&["history", dbs, "--fleet-days", bad]);
+        let o = checkup(&["history", dbs, &format!("--fleet-days={bad}")]);
         assert_eq!(o.status.code(), Some(2), "--fleet-days {bad}");
         assert!(stderr(&o).contains("--fleet-days"), "{}", stderr(&o));
     }
