@@ -206,7 +206,7 @@ pub fn maker_specs(n: usize, seed: u64) -> Vec<RunSpec> {
     (0..n)
         .map(|i| {
             let season = Season::ALL[i % Season::ALL.len()];
-            let weather = if (i / Season::ALL.len()) % 2 == 0 { Weather::Dry } else { Weather::Wet };
+            let weather = if (i / Season::ALL.len()).is_multiple_of(2) { Weather::Dry } else { Weather::Wet };
             RunSpec {
                 split: Split::Train,
                 label: Label::Normal,
