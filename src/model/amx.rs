@@ -191,14 +191,16 @@ unsafe fn to_bf16_avx512(src: &[f32], dst: &mut [u16]) {
 }
 
 /// `dst [m_pad, N] = (accumulate ? dst : 0) + a [m_pad, k_pad] · B`, where `m_pad` is `m`
-/// rounded up to a multiple of [`BLOCK`]: `a` is bf16, row stride `lda >= b.k_pad`, with rows
+/// rounded up to a multiple of [`TILE_ROWS`] (32-row blocks, and a 16-row one for a remainder
+/// of at most 16 rows: a single stateless window, as `watch` evaluates, fills half the work of
+/// a 32-row block; every row's result is the same whichever block it is in): `a` is bf16, row stride `lda >= b.k_pad`, with rows
 /// `m..m_pad` and columns `k..k_pad` zero (or any finite values: they only reach the padding of
 /// `dst`); `dst` is fp32 with row stride `ld >= b.n_pad` and `m_pad` rows. Columns `n..n_pad`
 /// and rows `m..m_pad` of `dst` receive padding values. Panics if [`available`] is false or a
 /// buffer is too small.
 pub fn gemm_bf16(dst: &mut [f32], ld: usize, a: &[u16], lda: usize, m: usize, b: &PackedBf16, accumulate: bool) {
     assert!(available(), "gemm_bf16 without AMX");
-    let m_pad = m.div_ceil(BLOCK) * BLOCK;
+    let m_pad = m.div_ceil(TILE_ROWS) * TILE_ROWS;
     if m_pad == 0 || b.n_pad == 0 {
         return;
     }
@@ -210,7 +212,7 @@ pub fn gemm_bf16(dst: &mut [f32], ld: usize, a: &[u16], lda: usize, m: usize, b:
     // SAFETY: `available` confirmed AMX-BF16 with the kernel's permission; the asserts above
     // bound every tile load and store `tile_kernel` makes (see its doc).
     unsafe {
-        tile_kernel(dst.as_mut_ptr(), ld, a.as_ptr(), lda, m_pad / BLOCK, b, accumulate)
+        tile_kernel(dst.as_mut_ptr(), ld, a.as_ptr(), lda, m_pad / BLOCK, !m_pad.is_multiple_of(BLOCK), b, accumulate)
     };
 }
 
@@ -234,15 +236,29 @@ const CONFIG: TileConfig = TileConfig {
 };
 
 /// The tile loop: for each 32-row block of `a` (kept in L1 while `B` streams past) and each
-/// 32-column panel of `B`, four accumulator tiles over the `k` tiles, then four stores. (Rows
-/// outer measured 7 % faster than panels outer at 192 x 512 x 1536.)
+/// 32-column panel of `B`, four accumulator tiles over the `k` tiles, then four stores; with
+/// `half`, one more 16-row block after the `mb` full ones, on two accumulators. (Rows outer
+/// measured 7 % faster than panels outer at 192 x 512 x 1536.) Each accumulator element sums
+/// the same products in the same order (k tiles in order, one `TDPBF16PS` each) in either kind
+/// of block.
 ///
 /// # Safety
-/// AMX must be usable ([`available`]). `a` must hold `mb * 32` rows of stride `lda >= b.k_pad`
-/// bf16 values, `dst` `mb * 32` rows of stride `ld >= b.n_pad` fp32 values: every tile load
-/// reads 16 rows of 64 bytes at those strides, every store writes 16 rows of 64 bytes.
+/// AMX must be usable ([`available`]). With `r = mb * 32 + (half ? 16 : 0)`, `a` must hold `r`
+/// rows of stride `lda >= b.k_pad` bf16 values and `dst` `r` rows of stride `ld >= b.n_pad`
+/// fp32 values: every tile load reads 16 rows of 64 bytes at those strides, every store writes
+/// 16 rows of 64 bytes.
+#[allow(clippy::too_many_arguments)]
 #[cfg(target_arch = "x86_64")]
-unsafe fn tile_kernel(dst: *mut f32, ld: usize, a: *const u16, lda: usize, mb: usize, b: &PackedBf16, acc: bool) {
+unsafe fn tile_kernel(
+    dst: *mut f32,
+    ld: usize,
+    a: *const u16,
+    lda: usize,
+    mb: usize,
+    half: bool,
+    b: &PackedBf16,
+    acc: bool,
+) {
     use std::arch::asm;
     let kt = b.k_tiles();
     let panels = b.n_pad / BLOCK;
@@ -303,6 +319,43 @@ unsafe fn tile_kernel(dst: *mut f32, ld: usize, a: *const u16, lda: usize, mb: u
                 );
             }
         }
+        if half {
+            let a0 = a.add(mb * BLOCK * lda);
+            for p in 0..panels {
+                let b0 = b.data.as_ptr().add((2 * p) * kt * tile);
+                let b1 = b.data.as_ptr().add((2 * p + 1) * kt * tile);
+                let c = dst.add(mb * BLOCK * ld + p * BLOCK);
+                if acc {
+                    asm!(
+                        "tileloadd tmm0, [{c} + {s}*1]",
+                        "tileloadd tmm1, [{c1} + {s}*1]",
+                        c = in(reg) c, c1 = in(reg) c.add(TILE_ROWS), s = in(reg) ld_b,
+                        options(nostack, readonly),
+                    );
+                } else {
+                    asm!("tilezero tmm0", "tilezero tmm1", options(nostack, nomem));
+                }
+                for q in 0..kt {
+                    asm!(
+                        "tileloadd tmm4, [{a0} + {sa}*1]",
+                        "tileloadd tmm6, [{b0} + {sb}*1]",
+                        "tdpbf16ps tmm0, tmm4, tmm6",
+                        "tileloadd tmm7, [{b1} + {sb}*1]",
+                        "tdpbf16ps tmm1, tmm4, tmm7",
+                        a0 = in(reg) a0.add(q * TILE_K),
+                        b0 = in(reg) b0.add(q * tile), b1 = in(reg) b1.add(q * tile),
+                        sa = in(reg) lda_b, sb = in(reg) 64usize,
+                        options(nostack, readonly),
+                    );
+                }
+                asm!(
+                    "tilestored [{c} + {s}*1], tmm0",
+                    "tilestored [{c1} + {s}*1], tmm1",
+                    c = in(reg) c, c1 = in(reg) c.add(TILE_ROWS), s = in(reg) ld_b,
+                    options(nostack),
+                );
+            }
+        }
         asm!("tilerelease", options(nostack, nomem));
     }
 }
@@ -349,12 +402,12 @@ mod tests {
             eprintln!("SKIPPED: this CPU (or CHECKUP_NO_AMX) has no AMX-BF16");
             return;
         }
-        for (m, k, n) in [(1, 1, 1), (37, 70, 45), (64, 512, 96), (33, 33, 130)] {
+        for (m, k, n) in [(1, 1, 1), (37, 70, 45), (64, 512, 96), (33, 33, 130), (20, 64, 32)] {
             let a: Vec<f32> = (0..m * k).map(|i| ((i as f32) * 0.37).sin()).collect();
             // B given transposed (as W_hh is stored): b[j * k + kk].
             let bt: Vec<f32> = (0..n * k).map(|i| ((i as f32) * 0.11).cos()).collect();
             let packed = PackedBf16::new(&bt, k, n, 1, k);
-            let m_pad = m.div_ceil(BLOCK) * BLOCK;
+            let m_pad = m.div_ceil(TILE_ROWS) * TILE_ROWS;
             let mut ab = vec![0u16; m_pad * packed.k_pad];
             to_bf16_rows(&a, k, m, k, &mut ab, packed.k_pad);
             let ld = packed.n_pad + 3;
@@ -377,6 +430,17 @@ mod tests {
                         );
                     }
                 }
+            }
+            // Every row alone (a 16-row block) gives that row of the whole product bit for bit,
+            // as `watch` (one window at a time) and `score` (whole chunks) rely on.
+            let mut whole = vec![0f32; m_pad * ld];
+            gemm_bf16(&mut whole, ld, &ab, packed.k_pad, m, &packed, false);
+            for i in 0..m {
+                let mut one = vec![0u16; TILE_ROWS * packed.k_pad];
+                one[..packed.k_pad].copy_from_slice(&ab[i * packed.k_pad..(i + 1) * packed.k_pad]);
+                let mut out = vec![0f32; TILE_ROWS * ld];
+                gemm_bf16(&mut out, ld, &one, packed.k_pad, 1, &packed, false);
+                assert_eq!(out[..n], whole[i * ld..i * ld + n], "{m}x{k}x{n} row {i}");
             }
         }
     }

@@ -47,8 +47,14 @@ fn threads_or_all(threads: usize) -> usize {
     if threads == 0 { std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1) } else { threads }
 }
 
-/// The weights of the per-step products, packed once per call and shared by all threads.
-struct PackedWeights {
+/// The weights of the per-step products of one model in one arithmetic, packed once and shared
+/// by all threads: by [`stateless_chunked`] per call, or kept by a caller that scores the same
+/// model many times in small pieces (`watch`: one window per new row, where packing a
+/// W = 100, H = 512 model's weights cost more than evaluating the window).
+pub struct PackedWeights {
+    arith: Arithmetic,
+    /// The shape of the model packed (checked against the model it is used with).
+    shape: super::GruVaeConfig,
     /// `W_hhᵀ [H, 3H]` per layer: encoder layers, then decoder layers (empty with bf16).
     whh: Vec<PackedB>,
     /// `W_ihᵀ` per layer (index 0 of the encoder unused: its projection is precomputed; with
@@ -71,7 +77,9 @@ struct Bf16Layer {
 }
 
 impl PackedWeights {
-    fn new(m: &GruVae, arith: Arithmetic) -> Self {
+    /// Packs `m`'s weights for `arith` ([`Arithmetic::Bf16`] needs [`amx::available`]).
+    pub fn new(m: &GruVae, arith: Arithmetic) -> Self {
+        assert!(arith == Arithmetic::Fp32 || amx::available(), "bf16 inference without AMX");
         let lay = &m.layout;
         let (h, l, layers) = (m.config.hidden, m.config.latent, m.config.layers);
         let all: Vec<GruParams> = lay.enc.iter().chain(&lay.dec).map(|g| GruParams::from_flat(&m.params, g)).collect();
@@ -90,6 +98,8 @@ impl PackedWeights {
         // per new batch of rows, often a single window.
         let fp32 = arith == Arithmetic::Fp32;
         PackedWeights {
+            arith,
+            shape: m.config,
             whh: all
                 .iter()
                 .map(|p| if fp32 { PackedB::new(Mat::dense(p.w_hh, 3 * h, h).t()) } else { PackedB::default() })
@@ -131,7 +141,7 @@ impl ChunkScratch {
     fn new(chunk: usize, h: usize, l: usize, layers: usize, pw: &PackedWeights) -> Self {
         let rows_pad = chunk.div_ceil(amx::BLOCK) * amx::BLOCK;
         let (k_pad, n_pad) = pw.bf16.first().map(|b| (b.whh.k_pad, b.whh.n_pad)).unwrap_or((0, 0));
-        let bf16 = !pw.bf16.is_empty();
+        let bf16 = pw.arith == Arithmetic::Bf16;
         ChunkScratch {
             apack: Vec::new(),
             h: vec![vec![0f32; chunk * h]; 2 * layers],
@@ -162,7 +172,19 @@ pub fn stateless_chunked(
     chunk: usize,
     arith: Arithmetic,
 ) -> Inference {
-    assert!(arith == Arithmetic::Fp32 || amx::available(), "bf16 inference without AMX");
+    stateless_packed(m, &PackedWeights::new(m, arith), x, window, threads, chunk)
+}
+
+/// [`stateless_chunked`] with weights packed by the caller ([`PackedWeights::new`] of the same
+/// model), in the arithmetic they were packed for.
+pub fn stateless_packed(
+    m: &GruVae,
+    pw: &PackedWeights,
+    x: &[f32],
+    window: usize,
+    threads: usize,
+    chunk: usize,
+) -> Inference {
     let c = m.config;
     let (f, h, l, layers) = (c.features, c.hidden, c.latent, c.layers);
     assert_eq!(x.len() % f, 0);
@@ -188,9 +210,9 @@ pub fn stateless_chunked(
     let n_chunks = n_win.div_ceil(chunk);
     let next = AtomicUsize::new(0);
     let results = std::sync::Mutex::new(Vec::with_capacity(n_chunks));
-    let pw = PackedWeights::new(m, arith);
+    assert_eq!(pw.shape, c, "weights packed for a model of another shape");
     let work = || {
-        let mut s = ChunkScratch::new(chunk, h, l, layers, &pw);
+        let mut s = ChunkScratch::new(chunk, h, l, layers, pw);
         loop {
             let k = next.fetch_add(1, Ordering::Relaxed);
             if k >= n_chunks {
@@ -198,7 +220,7 @@ pub fn stateless_chunked(
             }
             let s0 = k * chunk;
             let cn = chunk.min(n_win - s0);
-            let (rc, mc) = run_chunk(m, &pw, &gi0, s0, cn, window, &mut s);
+            let (rc, mc) = run_chunk(m, pw, &gi0, s0, cn, window, &mut s);
             results.lock().unwrap_or_else(|p| p.into_inner()).push((s0, rc, mc));
         }
     };
@@ -269,7 +291,7 @@ fn run_chunk(
     }
     let all: Vec<GruParams> = lay.enc.iter().chain(&lay.dec).map(|g| GruParams::from_flat(&m.params, g)).collect();
     let head_b = &m.params[lay.head_b..lay.head_b + 2 * l];
-    let bf16 = !pw.bf16.is_empty();
+    let bf16 = pw.arith == Arithmetic::Bf16;
     let rows_pad = cn.div_ceil(amx::BLOCK) * amx::BLOCK;
     for t in 0..window {
         for (k, p) in all.iter().enumerate() {

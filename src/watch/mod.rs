@@ -34,7 +34,7 @@ use sha2::{Digest, Sha256};
 
 use crate::data::{CsvRows, DataError};
 use crate::detector::{Detector, DetectorError};
-use crate::model::infer;
+use crate::model::infer::{self, PackedWeights};
 use crate::model::precision::Arithmetic;
 use crate::model::stream::StatefulStream;
 use crate::score::RunScore;
@@ -73,6 +73,9 @@ pub struct IncrementalScore<'d> {
 /// One ensemble member's part of an [`IncrementalScore`].
 struct MemberWork {
     state: Option<StatefulStream>,
+    /// Stateless: the member's weights, packed at the first window and kept (packing a large
+    /// model's weights costs more than evaluating the one window a new row completes).
+    packed: Option<PackedWeights>,
     /// Squared reconstruction errors of the scored steps, `[n, F]`.
     e_rec: Vec<f32>,
     /// Expected errors of the scored steps, `[n, F]` (`None` without an expected error).
@@ -98,6 +101,7 @@ impl<'d> IncrementalScore<'d> {
                 .iter()
                 .map(|m| MemberWork {
                     state: (mode == Mode::Stateful).then(|| StatefulStream::new(m.model)),
+                    packed: None,
                     e_rec: Vec::new(),
                     e_exp: None,
                 })
@@ -152,14 +156,8 @@ impl<'d> IncrementalScore<'d> {
                         n => n,
                     };
                     let chunk = n_win.div_ceil(threads).clamp(1, infer::DEFAULT_CHUNK);
-                    infer::stateless_chunked(
-                        m.model,
-                        &self.x[next * f..t_len * f],
-                        self.window,
-                        threads,
-                        chunk,
-                        self.arith,
-                    )
+                    let pw = work.packed.get_or_insert_with(|| PackedWeights::new(m.model, self.arith));
+                    infer::stateless_packed(m.model, pw, &self.x[next * f..t_len * f], self.window, threads, chunk)
                 }
             };
             let n = out.n_steps(f);
