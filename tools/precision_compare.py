@@ -11,6 +11,7 @@ prints per pair: val and test AUROC for each precision, and the relative differe
 run's verdict changed. Writes every figure to OUT.json. Standard library only.
 """
 import json
+import os
 import statistics
 import subprocess
 import sys
@@ -53,7 +54,6 @@ def main():
               f"  verdicts changed {flips} of {len(rel)}  ({t_fp:.1f} s / {t_bf:.1f} s)", flush=True)
     with open(out_path + ".tmp", "w") as fh:
         json.dump(rows, fh, indent=1)
-    import os
     os.replace(out_path + ".tmp", out_path)
 
 

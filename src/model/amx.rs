@@ -8,11 +8,11 @@
 //! is accumulated in fp32, and the gate nonlinearities and the recurrent state stay fp32
 //! ([`super::infer`]).
 //!
-//! * [`available`] says whether this process may use the tiles: the CPU reports AMX-BF16,
-//!   AMX-TILE and AVX512-BF16 (CPUID leaf 7), the OS has enabled the tile state (XCR0 bits 17
-//!   and 18), and Linux has granted it (`arch_prctl(ARCH_REQ_XCOMP_PERM, XTILEDATA)`, asked once
-//!   per process). Setting `CHECKUP_NO_AMX=1` in the environment makes it say no, so the fp32
-//!   fall-back can be forced and tested on any machine.
+//! * [`available`] says whether this process may use the tiles: the CPU reports AMX-BF16 and
+//!   AMX-TILE (CPUID leaf 7) and AVX512-BF16 with AVX512-VL, the OS has enabled the tile state
+//!   (XCR0 bits 17 and 18), and Linux has granted it (`arch_prctl(ARCH_REQ_XCOMP_PERM,
+//!   XTILEDATA)`, asked once per process). Setting `CHECKUP_NO_AMX=1` in the environment makes
+//!   it say no, so the fp32 fall-back can be forced and tested on any machine.
 //! * [`PackedBf16`] holds a weight `B [K, N]` once, in the tile layout `TDPBF16PS` reads (pairs
 //!   of consecutive `k` interleaved, "VNNI" order), zero-padded to `K` a multiple of 32 and `N` a
 //!   multiple of 32.
@@ -54,9 +54,11 @@ fn detect() -> bool {
     let osxsave = leaf1.ecx & (1 << 27) != 0;
     let amx_bf16 = leaf7.edx & (1 << 22) != 0;
     let amx_tile = leaf7.edx & (1 << 24) != 0;
-    // AVX512-BF16 is CPUID.(7,1):EAX bit 5; the conversion to bf16 uses it.
-    let avx512_bf16 = __cpuid_count(7, 1).eax & (1 << 5) != 0;
-    if !(osxsave && amx_bf16 && amx_tile && avx512_bf16 && std::arch::is_x86_feature_detected!("avx512f")) {
+    // The conversion to bf16 uses AVX512-BF16 (std detects it; its AMX detection is unstable).
+    let avx512 = std::arch::is_x86_feature_detected!("avx512f")
+        && std::arch::is_x86_feature_detected!("avx512bf16")
+        && std::arch::is_x86_feature_detected!("avx512vl");
+    if !(osxsave && amx_bf16 && amx_tile && avx512) {
         return false;
     }
     // SAFETY: OSXSAVE is set, so XGETBV is enabled.
