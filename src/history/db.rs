@@ -223,6 +223,9 @@ impl std::fmt::Debug for History {
     }
 }
 
+/// How long a writer waits for another's lock on a SQLite history.
+const BUSY_TIMEOUT: Duration = Duration::from_secs(30);
+
 impl History {
     /// Opens (creating it when missing) and migrates the history file at `path`.
     pub fn open(path: &Path) -> Result<History, HistoryError> {
@@ -238,10 +241,22 @@ impl History {
             return Err(HistoryError::Invalid(format!("history {at}: ?study= names a tuning study, not a history")));
         }
         let db = |source| HistoryError::Db { at: at.clone(), source };
-        let store = store::open(location, Duration::from_secs(30), retry).map_err(db)?;
+        let store = store::open(location, BUSY_TIMEOUT, retry).map_err(db)?;
         if let Some(conn) = store.sqlite_connection() {
-            let mode: String =
-                conn.pragma_update_and_check(None, "journal_mode", "wal", |r| r.get(0)).map_err(|e| db(e.into()))?;
+            // Switching a fresh file to WAL needs its exclusive lock, and SQLite answers BUSY at
+            // once, without the busy handler (a deadlock guard), while another writer opening
+            // the same new file holds its shared lock: retry for as long as the busy timeout.
+            let started = std::time::Instant::now();
+            let mode: String = loop {
+                match conn.pragma_update_and_check(None, "journal_mode", "wal", |r| r.get(0)) {
+                    Err(rusqlite::Error::SqliteFailure(e, _))
+                        if e.code == rusqlite::ErrorCode::DatabaseBusy && started.elapsed() < BUSY_TIMEOUT =>
+                    {
+                        std::thread::sleep(Duration::from_millis(5));
+                    }
+                    r => break r.map_err(|e| db(e.into()))?,
+                }
+            };
             if !mode.eq_ignore_ascii_case("wal") {
                 tracing::warn!("history {at}: journal mode {mode}, not WAL");
             }
