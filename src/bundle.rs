@@ -105,6 +105,11 @@ pub struct BundleHeader {
     /// absent in bundles written before it existed, which then score uncalibrated.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub calibration: Option<crate::calibration::ReferenceScores>,
+    /// The train and knn runs' whole-run statistics for `score.statistics_weight`, shared by
+    /// every member; absent in bundles written before it existed, which then score the
+    /// sequence model alone.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub statistics: Option<crate::statistics::StatisticsReference>,
     /// The ensemble's members after the first (`model.ensemble` - 1 of them); the first member is
     /// the model, reference set, calibration and phases above.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
@@ -389,6 +394,20 @@ impl BundleHeader {
                 return Err(format!("{which} has a value that is not finite"));
             }
         }
+        if let Some(st) = &self.statistics
+            && !st.is_consistent(f)
+        {
+            return Err(format!(
+                "statistics of {} runs has {} means, {} scales, {} centres and {} spreads, not all finite \
+                 (scales and spreads > 0); the model has {f} channels ({} statistics each)",
+                st.runs,
+                st.mean.len(),
+                st.scale.len(),
+                st.centre.len(),
+                st.spread.len(),
+                crate::statistics::N_STATS
+            ));
+        }
         Ok(())
     }
 }
@@ -473,6 +492,10 @@ mod tests {
                 &[vec![0.5, 1.0, 2.0], vec![0.25, 3.0, 1e-3]],
                 &[vec![0.1, 0.2, 0.3], vec![0.05, 1.0, 1e-4]],
             ),
+            statistics: crate::statistics::StatisticsReference::fit(&[
+                crate::statistics::RunMoments::of(&[0.5, 1.0, 2.0, 0.25, 3.0, 1e-3], 3),
+                crate::statistics::RunMoments::of(&[0.1, 0.2, 0.3, 0.05, 1.0, 1e-4, 7.0, 8.0, 9.0], 3),
+            ]),
             members: vec![],
         };
         Bundle { header, model, reference, more: vec![] }
@@ -633,6 +656,12 @@ mod tests {
             h["calibration"]["s_f"].as_array_mut().unwrap().pop();
         });
         assert!(e.contains("calibration has 3 centres, 5 scores and 6 low-side scores of 2 runs"), "{e}");
+        let e = crafted(|h| {
+            h["statistics"]["spread"].as_array_mut().unwrap().pop();
+        });
+        assert!(e.contains("statistics of 2 runs has 3 means, 3 scales, 12 centres and 11 spreads"), "{e}");
+        let e = crafted(|h| h["statistics"]["scale"][0] = (-1.0).into());
+        assert!(e.contains("statistics of 2 runs") && e.contains("scales and spreads > 0"), "{e}");
         let e = crafted(|h| h["sample_rate_hz"] = 0.0.into());
         assert!(e.contains("sample_rate_hz must be finite and > 0"), "{e}");
         let e = crafted(|h| h["channels"][2] = "a".into());

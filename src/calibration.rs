@@ -193,7 +193,15 @@ mod tests {
     }
 
     fn score(s_f: Vec<f64>) -> RunScore {
-        RunScore { s_sample: 0.0, s_f, s_low: vec![], top_channels: vec![], evidence: None, ratio: vec![] }
+        RunScore {
+            s_sample: 0.0,
+            s_f,
+            s_low: vec![],
+            top_channels: vec![],
+            evidence: None,
+            statistics: None,
+            ratio: vec![],
+        }
     }
 
     #[test]

@@ -516,6 +516,10 @@ settings! {
         /// of the lowest half of the steps' ratios; "none": the paper's raw s_f (README,
         /// "Detection quality").
         calibration: Calibration = Calibration::Reference,
+        /// Weight w of the whole-run statistics (each channel's mean, spread, minimum and maximum
+        /// against the train and knn runs') in the run score s = s_seq * s_stat^w, in [0, 10]; 0 =
+        /// the sequence model's score alone, as in the paper (README, "Detection quality").
+        statistics_weight: f64 = 0.15; check float_rule(|v| (0.0..=10.0).contains(&v), "in [0, 10]"),
     }
 }
 

@@ -29,6 +29,7 @@ use crate::model::{GruVae, infer};
 use crate::progress::{Event, Phase, Sink, Stop};
 use crate::scaler::{ScalerFit, StandardScaler};
 use crate::score::{ExpectedError, RunScore, ScoreParams, score_run, top_mean};
+use crate::statistics::{RunMoments, StatisticsReference, combine};
 use crate::threshold::{Threshold, ThresholdError, choose_on_val};
 use crate::train::{self, Strategy};
 use crate::windows::Mode;
@@ -81,6 +82,8 @@ pub struct Detector {
     /// The `[score]` parameters of the bundle's (checked) configuration.
     params: ScoreParams,
     calibration: Calibration,
+    /// `score.statistics_weight`: the power of the whole-run statistics score in the run score.
+    statistics_weight: f64,
 }
 
 /// The analysis of one run: scores and the pieces a report draws.
@@ -184,7 +187,20 @@ impl Detector {
                 )));
             }
         }
-        Ok(Detector { params: checked.score_params(), calibration: checked.score.calibration, bundle })
+        if let Some(st) = &h.statistics
+            && !st.is_consistent(h.channels.len())
+        {
+            return Err(DetectorError::Invalid(format!(
+                "the whole-run statistics do not fit the model's {} channels",
+                h.channels.len()
+            )));
+        }
+        Ok(Detector {
+            params: checked.score_params(),
+            calibration: checked.score.calibration,
+            statistics_weight: checked.score.statistics_weight,
+            bundle,
+        })
     }
 
     pub fn load(path: &Path) -> Result<Detector, DetectorError> {
@@ -229,6 +245,7 @@ impl Detector {
         }
         self.params = checked.score_params();
         self.calibration = checked.score.calibration;
+        self.statistics_weight = checked.score.statistics_weight;
         self.bundle.header.config = checked.into_inner();
         Ok(())
     }
@@ -280,13 +297,34 @@ impl Detector {
     /// reconstruction and the errors are member means, and the top channels are ranked by the
     /// mean evidence (the mean `s_f` uncalibrated). The latents are the first member's (each
     /// member has its own latent space).
+    ///
+    /// With `score.statistics_weight = w > 0` and the bundle's whole-run statistics, `s_sample`
+    /// is that mean times the run's statistics score to the power `w` ([`crate::statistics`]),
+    /// and [`RunScore::statistics`] holds the statistics score.
     pub fn analyze_values(&self, values: &[f32]) -> Result<RunAnalysis, DetectorError> {
-        self.analyze_with(values, self.calibration)
+        let mut a = self.analyze_with(values, self.calibration)?;
+        a.score = self.with_statistics(a.score, &RunMoments::of(values, self.channels().len()));
+        Ok(a)
     }
 
-    /// [`Detector::analyze_values`] with the paper's uncalibrated score (eq. 5 on raw `s_f`).
+    /// [`Detector::analyze_values`] with the paper's score: eq. 5 on raw `s_f`, without the
+    /// whole-run statistics.
     pub fn analyze_raw(&self, values: &[f32]) -> Result<RunAnalysis, DetectorError> {
         self.analyze_with(values, Calibration::None)
+    }
+
+    /// `score` (the members' mean) combined with the whole-run statistics of the run whose
+    /// moments are `moments`, where `score.statistics_weight > 0` and the bundle has them.
+    fn with_statistics(&self, mut score: RunScore, moments: &RunMoments) -> RunScore {
+        let w = self.statistics_weight;
+        if w > 0.0
+            && let Some(st) = &self.bundle.header.statistics
+            && let Some(s) = st.score(moments, self.params.top_channels)
+        {
+            score.s_sample = combine(score.s_sample, s, w);
+            score.statistics = Some(s);
+        }
+        score
     }
 
     fn analyze_with(&self, values: &[f32], calibration: Calibration) -> Result<RunAnalysis, DetectorError> {
@@ -336,8 +374,14 @@ impl Detector {
     /// The run score of every member's scored steps' squared errors `e_rec[m]` `[n, F]` and
     /// expected errors `e_exp[m]` (from [`Detector::expected_error_of`]), calibrated and averaged
     /// over the members as [`Detector::analyze_values`] does: the reduction over time, channels
-    /// and members alone, without the model.
-    pub fn score_errors(&self, e_rec: &[&[f32]], e_exp: &[Option<&[f32]>]) -> Result<RunScore, DetectorError> {
+    /// and members alone, without the model. `moments` are the run's raw values' moments for the
+    /// whole-run statistics (`None`: the sequence score alone).
+    pub fn score_errors(
+        &self,
+        e_rec: &[&[f32]],
+        e_exp: &[Option<&[f32]>],
+        moments: Option<&RunMoments>,
+    ) -> Result<RunScore, DetectorError> {
         let members = self.bundle.members();
         if e_rec.len() != members.len() || e_exp.len() != members.len() {
             return Err(DetectorError::Invalid(format!(
@@ -354,7 +398,11 @@ impl Detector {
             }
             scores.push(score);
         }
-        Ok(mean_score(scores, self.params.top_channels))
+        let score = mean_score(scores, self.params.top_channels);
+        Ok(match moments {
+            Some(m) => self.with_statistics(score, m),
+            None => score,
+        })
     }
 
     pub fn analyze(&self, run: &Run) -> Result<RunAnalysis, DetectorError> {
@@ -396,7 +444,7 @@ impl Detector {
         progress: &dyn Fn(usize, usize),
     ) -> Result<(Evaluation, Vec<String>), DetectorError> {
         let mut notes = Vec::new();
-        if rechoose_threshold && self.calibration != Calibration::None {
+        if rechoose_threshold && (self.calibration != Calibration::None || self.statistics_weight > 0.0) {
             notes.extend(self.calibrate(ds)?);
         }
         let runs = self.score_dataset(ds, &[Split::Val, Split::Test], progress)?;
@@ -415,8 +463,14 @@ impl Detector {
     /// Rebuilds the calibration ([`crate::calibration`]) of every member from `ds`'s reference
     /// runs: the `knn` split and the training runs the member held out for early stopping (the
     /// same runs its training held out: same seed, fraction and window). Returns a note when there
-    /// are none (scores then stay uncalibrated).
+    /// are none (scores then stay uncalibrated). Also rebuilds the whole-run statistics
+    /// ([`crate::statistics`]) from the `train` and `knn` runs.
     pub fn calibrate(&mut self, ds: &Dataset) -> Result<Option<String>, DetectorError> {
+        let f = self.channels().len();
+        let mut stat_idx = ds.indices(Split::Train);
+        stat_idx.extend(ds.indices(Split::Knn));
+        let moments: Vec<RunMoments> = stat_idx.iter().map(|&i| RunMoments::of(&ds.runs[i].values, f)).collect();
+        self.bundle.header.statistics = StatisticsReference::fit(&moments);
         let mut built = Vec::new();
         for m in self.bundle.members() {
             let mut idx = ds.indices(Split::Knn);
@@ -604,6 +658,7 @@ impl Detector {
                 },
                 channel_info: ds.channel_info.clone(),
                 calibration: None,
+                statistics: None,
                 members: (1..=more.len())
                     .map(|i| MemberHeader { seed: member_seed(config, i), phases: Vec::new(), calibration: None })
                     .collect(),

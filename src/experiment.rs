@@ -32,8 +32,10 @@ use crate::tune::{
 use crate::windows::Mode;
 
 /// The keys of the paper's full model that `checkup experiment` sets unless the user fixed them:
-/// the KNN expected error (eq. 2), the uncalibrated score, one model (the `paper` preset's values).
-pub const PAPER_SCORE_KEYS: &[&str] = &["score.expected_error", "score.calibration", "model.ensemble"];
+/// the KNN expected error (eq. 2), the uncalibrated score without whole-run statistics, one model
+/// (the `paper` preset's values).
+pub const PAPER_SCORE_KEYS: &[&str] =
+    &["score.expected_error", "score.calibration", "score.statistics_weight", "model.ensemble"];
 
 /// Sets [`PAPER_SCORE_KEYS`] to the paper preset's values where `fixed` (the keys the user set)
 /// does not name them; returns the keys set. Not checked: check the result.
@@ -64,9 +66,14 @@ pub fn objective_line(cfg: &Config) -> String {
         crate::calibration::Calibration::Reference => "calibrated z_f (checkup's own)",
         crate::calibration::Calibration::Both => "calibrated z_f, upper and low side (checkup's own)",
     };
+    let statistics = if s.statistics_weight == 0.0 {
+        "no whole-run statistics (as in the paper)".to_string()
+    } else {
+        format!("times the whole-run statistics score to the power {} (checkup's own)", s.statistics_weight)
+    };
     format!(
         "objective: validation AUROC of the score with {expected}, channels ranked by {ranking}, top {} % of steps, \
-         top {} channels, mean of {} model(s)",
+         top {} channels, mean of {} model(s), {statistics}",
         s.top_time_fraction * 100.0,
         s.top_channels,
         cfg.model.ensemble
@@ -571,18 +578,24 @@ mod tests {
         assert_eq!(c.score.expected_error, crate::score::ExpectedError::Knn);
         assert_eq!(c.score.calibration, crate::calibration::Calibration::None);
         assert_eq!(c.model.ensemble, 1);
+        assert_eq!(c.score.statistics_weight, 0.0);
         let line = objective_line(&c);
         assert!(
             line.contains("KNN expected error (eq. 2, k = 100)")
                 && line.contains("raw s_f")
-                && line.contains("1 model"),
+                && line.contains("1 model")
+                && line.contains("no whole-run statistics"),
             "{line}"
         );
         let mut d = Config::default();
         let fixed: BTreeSet<String> = ["score.calibration".to_string()].into();
-        assert_eq!(use_paper_score(&mut d, &fixed), ["score.expected_error", "model.ensemble"]);
+        assert_eq!(
+            use_paper_score(&mut d, &fixed),
+            ["score.expected_error", "score.statistics_weight", "model.ensemble"]
+        );
         assert_eq!(d.score.calibration, Config::default().score.calibration, "the user's choice stays");
-        assert!(objective_line(&Config::default()).contains("calibrated z_f"));
+        let line = objective_line(&Config::default());
+        assert!(line.contains("calibrated z_f") && line.contains("statistics score to the power 0.15"), "{line}");
     }
 
     #[test]

@@ -32,6 +32,7 @@ pub mod report;
 pub mod scaler;
 pub mod score;
 pub mod sim;
+pub mod statistics;
 pub mod store;
 pub mod threshold;
 pub mod train;

@@ -94,6 +94,10 @@ pub struct RunScore {
     /// `s_sample` is the mean of its `top_channels` largest values instead of `s_f`'s.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub evidence: Option<Vec<f64>>,
+    /// The whole-run statistics score `s_stat` ([`crate::statistics`]) when the run score
+    /// includes it: `s_sample` is then the sequence score times `s_stat^w`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub statistics: Option<f64>,
     /// Error ratios `r[t,f]`, `[T, F]` row-major.
     pub ratio: Vec<f32>,
 }
@@ -152,6 +156,7 @@ pub fn score_run(e_rec: &[f32], e_exp: Option<&[f32]>, f: usize, params: &ScoreP
         s_low,
         top_channels: order,
         evidence: None,
+        statistics: None,
         ratio: ratio64.iter().map(|&r| r as f32).collect(),
     })
 }

@@ -40,6 +40,7 @@ fn an_ensemble_is_its_members_and_scores_their_mean() {
         assert_eq!(m.model.params, s.model.params, "member of seed {} = the single model", m.seed);
         assert_eq!(m.reference.errors(), s.reference.errors());
         assert_eq!(m.calibration, s.header.calibration.as_ref());
+        assert_eq!(b.header.statistics, s.header.statistics, "one data set, one set of whole-run statistics");
     }
     assert!(b.header.members.iter().all(|m| !m.phases.is_empty()), "every member's training history is kept");
 

@@ -24,6 +24,7 @@ use checkup::detector::Detector;
 use checkup::knn::KnnReference;
 use checkup::model::{GruVae, GruVaeConfig};
 use checkup::scaler::StandardScaler;
+use checkup::statistics::{RunMoments, StatisticsReference};
 use proptest::prelude::*;
 use proptest::test_runner::{Config as PtConfig, RngSeed};
 use serde_json::Value;
@@ -214,6 +215,11 @@ fn base_bundle() -> &'static [u8] {
             },
             channel_info: ChannelTable::default(),
             calibration: ReferenceScores::new(vec!["r".into()], &[vec![0.5, 1.0, 2.0]], &[vec![0.1, 0.2, 0.3]]),
+            // Whole-run statistics, so the mutations reach them too.
+            statistics: StatisticsReference::fit(&[
+                RunMoments::of(&run.values, 3),
+                RunMoments::of(&run.values[..60], 3),
+            ]),
             // A second ensemble member, so the mutations reach the member sections too.
             members: vec![MemberHeader {
                 seed: 2,

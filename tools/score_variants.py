@@ -262,6 +262,31 @@ def calib_stats(ctx, ref="all", per_type_pool=True, **kw):
     return z.reshape(len(st), -1)
 
 
+def stats_std(ctx):
+    """[n_runs, F, 4] mean, ln(sd + 1e-3), min and max of each run's values standardised on the
+    train + knn runs (src/statistics.rs)."""
+    key = "stats_std"
+    if key not in ctx._cache:
+        refm = ctx.is_knn | ctx.is_train
+        rv = np.concatenate([ctx.runs[i].values for i in np.nonzero(refm)[0]])
+        mu, sd = rv.mean(0), rv.std(0)
+        sd = np.where(sd > 1e-9, sd, 1.0)
+        out = []
+        for r in ctx.runs:
+            z = (r.values - mu) / sd
+            out.append(np.stack([z.mean(0), np.log(z.std(0) + 1e-3), z.min(0), z.max(0)], 1))
+        ctx._cache[key] = np.array(out)
+    return ctx._cache[key]
+
+
+def calib_stats_std(ctx):
+    """[n_runs, F*4] evidence |x - median| / spread of the standardised statistics against the
+    train + knn runs, the spread pooled within each statistic (src/statistics.rs)."""
+    st = stats_std(ctx)
+    m = ctx.refmask("all")
+    return np.stack([robust_z(st[:, :, j], m) for j in range(4)], 2).reshape(len(st), -1)
+
+
 def stats_knn_baseline(ctx, k=5):
     """Python reimplementation of `checkup evaluate --baseline stats-knn`."""
     key = ("statsknn", k)
@@ -479,6 +504,17 @@ def variants():
         mad = np.maximum(mad, 0.05 * np.median(mad) + 1e-12)
         return knn_loo(np.concatenate([bf, w * sz / mad], 1), allm if ref == "all" else ho)
 
+    # The default since `score.statistics_weight` (src/statistics.rs): the calibrated sequence
+    # score times the standardised whole-run statistics score to the power w. Linear in the
+    # sequence score, so --ensemble's mean over members is the Rust ensemble's mean.
+    def fused(c, w):
+        seq = logratio(c)
+        st = top_mean(calib_stats_std(c), 3)
+        return seq if w == 0 else np.maximum(seq, 1e-6) * np.maximum(st, 1e-6) ** w
+
+    for w in [0.1, 0.15, 0.2, 0.25, 0.5, 1.0]:
+        V[f"fused w{w:g}"] = lambda c, w=w: fused(c, w)
+    V["stats std top3"] = lambda c: top_mean(calib_stats_std(c), 3)
     V["hybrid sum z (logratio2 + statsknn)"] = lambda c: hybrid(c, "sum")
     V["hybrid max z (logratio2 + statsknn)"] = lambda c: hybrid(c, "max")
     for w in [0.5, 1.0, 2.0]:

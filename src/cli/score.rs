@@ -55,6 +55,10 @@ pub(super) struct ChannelOut {
 struct RunOut {
     run: String,
     s_sample: f64,
+    /// The whole-run statistics score `s_stat` when the run score includes it
+    /// (`score.statistics_weight > 0`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    statistics: Option<f64>,
     threshold: Option<f64>,
     /// `null` without a threshold.
     anomalous: Option<bool>,
@@ -147,6 +151,7 @@ fn score_one(
         history,
         run: path.display().to_string(),
         s_sample: an.score.s_sample,
+        statistics: an.score.statistics,
         threshold: det.threshold().map(|t| t.value),
         anomalous: det.is_anomalous(an.score.s_sample),
         top_channels,

@@ -38,6 +38,7 @@ use crate::model::infer::{self, PackedWeights};
 use crate::model::precision::Arithmetic;
 use crate::model::stream::StatefulStream;
 use crate::score::RunScore;
+use crate::statistics::RunMoments;
 use crate::windows::Mode;
 use source::{Chunk, Source};
 
@@ -63,6 +64,8 @@ pub struct IncrementalScore<'d> {
     arith: Arithmetic,
     /// Scaled rows received so far, `[T, F]`.
     x: Vec<f32>,
+    /// Moments of the raw rows received so far, for the whole-run statistics.
+    moments: RunMoments,
     /// First step that has a score (stateless: `W - 1`).
     first: usize,
     /// Each ensemble member's work so far.
@@ -94,6 +97,7 @@ impl<'d> IncrementalScore<'d> {
             threads: c.train.threads,
             arith: c.model.precision.resolve(),
             x: Vec::new(),
+            moments: RunMoments::new(det.channels().len()),
             first: if mode == Mode::Stateless { c.model.window - 1 } else { 0 },
             members: det
                 .bundle
@@ -134,6 +138,7 @@ impl<'d> IncrementalScore<'d> {
         let t0 = Instant::now();
         let f = self.f;
         let scaled = self.det.bundle.header.scaler.transform(rows)?;
+        self.moments.push(rows);
         let from = self.steps();
         self.x.extend_from_slice(&scaled);
         let t_len = self.steps();
@@ -185,7 +190,7 @@ impl<'d> IncrementalScore<'d> {
         }
         let e_rec: Vec<&[f32]> = self.members.iter().map(|m| m.e_rec.as_slice()).collect();
         let e_exp: Vec<Option<&[f32]>> = self.members.iter().map(|m| m.e_exp.as_deref()).collect();
-        self.det.score_errors(&e_rec, &e_exp).map(Some)
+        self.det.score_errors(&e_rec, &e_exp, Some(&self.moments)).map(Some)
     }
 }
 

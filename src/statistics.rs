@@ -1,0 +1,381 @@
+//! Whole-run statistics as a second piece of evidence beside the sequence model's (checkup's own;
+//! the paper scores the reconstruction alone).
+//!
+//! Why: the GRU-VAE's evidence is how well it reconstructs a run; a run whose channels sit at an
+//! unusual level or spread for the whole run can still be reconstructed well (a calmer activity,
+//! an offset the model follows). Per-channel mean, spread, minimum and maximum see exactly that,
+//! and the stats-kNN baseline ([`crate::baseline`]) shows how much they carry on some data sets.
+//! Measured on the development data (README, "Detection quality"), the product of the sequence
+//! score and a small power of this one had the best family-averaged validation AUROC.
+//!
+//! How:
+//! - **Reference runs**: the `train` and `knn` splits, all known-normal. No model is fitted to
+//!   these statistics, so the training runs are as honest a reference as the knn runs here.
+//! - **Standardisation**: each channel by the mean and standard deviation of all the reference
+//!   runs' samples (a constant channel gets scale 1), as the baseline does.
+//! - **Statistics** `x[f, j]` of a run (`[F, 4]`): mean, `ln(sd + 1e-3)`, minimum and maximum of
+//!   each channel's standardised values (`sd` the population standard deviation).
+//! - **Centre and spread** of each `x[f, j]` over the `R` reference runs: the median `c` and
+//!   `d = 1.4826 · MAD`, shrunk towards the median `p_j` of `d` over the channels of the same
+//!   statistic with the weight of `3` pseudo-runs, `d' = sqrt((R d² + 3 p_j²) / (R + 3))`, and
+//!   floored at `0.05 · p_j` (with four reference runs a spread alone is mostly noise).
+//! - **Evidence** `z[f, j] = |x[f, j] - c| / d'` (two-sided), and the statistics score
+//!   `s_stat` = the mean of the `top_channels` largest `z` (eq. 5's reduction).
+//! - **Run score** `s = max(s_seq, 1e-6) · max(s_stat, 1e-6)^w`, `w = score.statistics_weight`
+//!   ([`combine`]); `w = 0` is the sequence model's score alone.
+//!
+//! The run's moments are accumulated row by row ([`RunMoments`], Welford's update), so
+//! [`crate::watch`] keeps them while the run is recorded and its final score equals the batch one.
+
+use serde::{Deserialize, Serialize};
+
+use crate::score::top_mean;
+
+/// Statistics per channel: mean, ln(sd + [`SD_OFFSET`]), minimum, maximum.
+pub const N_STATS: usize = 4;
+/// Added to a run's standardised standard deviation before the logarithm (a constant channel).
+pub const SD_OFFSET: f64 = 1e-3;
+/// Pseudo-runs of the pooled spread in each statistic's spread.
+pub const SHRINK_RUNS: f64 = 3.0;
+/// A spread is at least this fraction of its statistic's pooled spread.
+pub const SPREAD_FLOOR: f64 = 0.05;
+/// Both scores are clamped to at least this before [`combine`] multiplies them.
+pub const SCORE_FLOOR: f64 = 1e-6;
+/// Smallest spread at all (a statistic that no reference run varies in).
+const MIN_SPREAD: f64 = 1e-12;
+/// The MAD of a normal sample times this is its standard deviation.
+const MAD_TO_SD: f64 = 1.4826;
+
+/// The run score from the sequence model's score and the statistics score (module docs).
+pub fn combine(s_seq: f64, s_stat: f64, weight: f64) -> f64 {
+    if weight == 0.0 {
+        return s_seq;
+    }
+    s_seq.max(SCORE_FLOOR) * s_stat.max(SCORE_FLOOR).powf(weight)
+}
+
+/// Per-channel count, mean, sum of squared deviations, minimum and maximum of a run's raw
+/// values, updated row by row.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunMoments {
+    n: usize,
+    mean: Vec<f64>,
+    m2: Vec<f64>,
+    min: Vec<f64>,
+    max: Vec<f64>,
+}
+
+impl RunMoments {
+    /// No rows yet, `f` channels.
+    pub fn new(f: usize) -> RunMoments {
+        RunMoments {
+            n: 0,
+            mean: vec![0.0; f],
+            m2: vec![0.0; f],
+            min: vec![f64::INFINITY; f],
+            max: vec![f64::NEG_INFINITY; f],
+        }
+    }
+
+    /// The moments of `values` `[T, F]` (physical units), `f` channels.
+    pub fn of(values: &[f32], f: usize) -> RunMoments {
+        let mut m = RunMoments::new(f);
+        m.push(values);
+        m
+    }
+
+    /// Adds rows `[n, F]`; a trailing partial row is ignored.
+    pub fn push(&mut self, rows: &[f32]) {
+        let f = self.mean.len();
+        if f == 0 {
+            return;
+        }
+        for row in rows.chunks_exact(f) {
+            self.n += 1;
+            let n = self.n as f64;
+            for (c, &v) in row.iter().enumerate() {
+                let v = v as f64;
+                let d = v - self.mean[c];
+                self.mean[c] += d / n;
+                self.m2[c] += d * (v - self.mean[c]);
+                self.min[c] = self.min[c].min(v);
+                self.max[c] = self.max[c].max(v);
+            }
+        }
+    }
+
+    /// Rows added.
+    pub fn rows(&self) -> usize {
+        self.n
+    }
+
+    /// Channels.
+    pub fn channels(&self) -> usize {
+        self.mean.len()
+    }
+
+    /// Population standard deviation of channel `c`.
+    fn sd(&self, c: usize) -> f64 {
+        if self.n == 0 { 0.0 } else { (self.m2[c] / self.n as f64).max(0.0).sqrt() }
+    }
+
+    /// The moments of the rows of `self` and `other` together (Chan et al.'s pairwise update).
+    fn merge(&mut self, other: &RunMoments) {
+        if other.n == 0 {
+            return;
+        }
+        let (na, nb) = (self.n as f64, other.n as f64);
+        let n = na + nb;
+        for c in 0..self.mean.len() {
+            let d = other.mean[c] - self.mean[c];
+            self.mean[c] += d * nb / n;
+            self.m2[c] += other.m2[c] + d * d * na * nb / n;
+            self.min[c] = self.min[c].min(other.min[c]);
+            self.max[c] = self.max[c].max(other.max[c]);
+        }
+        self.n += other.n;
+    }
+}
+
+/// The reference runs' statistics: the standardisation and each statistic's centre and spread
+/// (module docs). Stored in the model bundle.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StatisticsReference {
+    /// Number of reference runs.
+    pub runs: usize,
+    /// `[F]` mean of the reference runs' samples.
+    pub mean: Vec<f64>,
+    /// `[F]` their standard deviation (1 for a constant channel).
+    pub scale: Vec<f64>,
+    /// `[F, 4]` median of each statistic over the reference runs, row-major.
+    pub centre: Vec<f64>,
+    /// `[F, 4]` shrunk, floored spread of each statistic, row-major.
+    pub spread: Vec<f64>,
+}
+
+impl StatisticsReference {
+    /// From the reference runs' moments (all with the same channel count). `None` without runs,
+    /// without channels, with a run without rows, or where a value comes out not finite.
+    pub fn fit(runs: &[RunMoments]) -> Option<StatisticsReference> {
+        let f = runs.first()?.channels();
+        if f == 0 || runs.iter().any(|m| m.channels() != f || m.rows() == 0) {
+            return None;
+        }
+        let mut all = RunMoments::new(f);
+        for m in runs {
+            all.merge(m);
+        }
+        let scale = (0..f).map(|c| all.sd(c)).map(|s| if s > 1e-9 { s } else { 1.0 }).collect();
+        let mut me = StatisticsReference {
+            runs: runs.len(),
+            mean: all.mean.clone(),
+            scale,
+            centre: vec![0.0; f * N_STATS],
+            spread: vec![0.0; f * N_STATS],
+        };
+        let x: Vec<Vec<f64>> = runs.iter().map(|m| me.features(m)).collect();
+        let r = runs.len() as f64;
+        for j in 0..N_STATS {
+            let mut mad = vec![0.0; f];
+            for c in 0..f {
+                let mut col: Vec<f64> = x.iter().map(|row| row[c * N_STATS + j]).collect();
+                let centre = median(&mut col);
+                let mut dev: Vec<f64> = col.iter().map(|v| (v - centre).abs()).collect();
+                mad[c] = MAD_TO_SD * median(&mut dev);
+                me.centre[c * N_STATS + j] = centre;
+            }
+            let pooled = median(&mut mad.clone());
+            for (c, d) in mad.iter().enumerate() {
+                let shrunk = ((r * d * d + SHRINK_RUNS * pooled * pooled) / (r + SHRINK_RUNS)).sqrt();
+                me.spread[c * N_STATS + j] = shrunk.max(SPREAD_FLOOR * pooled.max(MIN_SPREAD)).max(MIN_SPREAD);
+            }
+        }
+        me.is_consistent(f).then_some(me)
+    }
+
+    /// Whether every length agrees with `f` channels and every value is usable (a bundle's
+    /// statistics are outside input).
+    pub fn is_consistent(&self, f: usize) -> bool {
+        let cells = f.checked_mul(N_STATS);
+        f > 0
+            && self.runs > 0
+            && self.mean.len() == f
+            && self.scale.len() == f
+            && Some(self.centre.len()) == cells
+            && Some(self.spread.len()) == cells
+            && self.mean.iter().chain(&self.centre).all(|v| v.is_finite())
+            && self.scale.iter().chain(&self.spread).all(|v| v.is_finite() && *v > 0.0)
+    }
+
+    /// Channels.
+    pub fn channels(&self) -> usize {
+        self.mean.len()
+    }
+
+    /// The statistics `x` `[F, 4]` of a run's moments (module docs); zeros for a run without rows.
+    pub fn features(&self, m: &RunMoments) -> Vec<f64> {
+        let f = self.channels();
+        let mut x = vec![0.0; f * N_STATS];
+        if m.rows() == 0 || m.channels() != f {
+            return x;
+        }
+        for c in 0..f {
+            let (mu, s) = (self.mean[c], self.scale[c]);
+            x[c * N_STATS] = (m.mean[c] - mu) / s;
+            x[c * N_STATS + 1] = (m.sd(c) / s + SD_OFFSET).ln();
+            x[c * N_STATS + 2] = (m.min[c] - mu) / s;
+            x[c * N_STATS + 3] = (m.max[c] - mu) / s;
+        }
+        x
+    }
+
+    /// The evidence `z` `[F, 4]` of a run's moments.
+    pub fn evidence(&self, m: &RunMoments) -> Vec<f64> {
+        self.features(m).iter().zip(self.centre.iter().zip(&self.spread)).map(|(x, (c, d))| (x - c).abs() / d).collect()
+    }
+
+    /// The statistics score `s_stat`: the mean of the `top` largest evidence values; `None` for
+    /// a run without rows or of another channel count.
+    pub fn score(&self, m: &RunMoments, top: usize) -> Option<f64> {
+        (m.rows() > 0 && m.channels() == self.channels()).then(|| top_mean(&self.evidence(m), top).0)
+    }
+}
+
+/// The median (mean of the two middle values for an even count); `v` non-empty.
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_unstable_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const F: usize = 3;
+
+    /// The input of `tools/statistics_fixture.py`.
+    fn run(r: usize, t_len: usize) -> Vec<f32> {
+        let mut v = Vec::with_capacity(t_len * F);
+        for t in 0..t_len {
+            for c in 0..F {
+                let (t, r, c) = (t as f64, r as f64, c as f64);
+                v.push(((0.7 * t + 1.3 * r + c).sin() * (1.0 + 0.5 * c) + 0.1 * r * c + 10.0 * c) as f32);
+            }
+        }
+        v
+    }
+
+    fn reference() -> StatisticsReference {
+        let runs: Vec<RunMoments> = (0..6).map(|r| RunMoments::of(&run(r, 7 + r), F)).collect();
+        StatisticsReference::fit(&runs).unwrap()
+    }
+
+    fn query() -> RunMoments {
+        let mut q = run(9, 12);
+        for row in q.chunks_exact_mut(F) {
+            row[1] *= 3.0;
+            row[2] += 0.4;
+        }
+        RunMoments::of(&q, F)
+    }
+
+    #[test]
+    fn matches_the_numpy_reference() {
+        // `python3 tools/statistics_fixture.py`: numpy, two-pass moments in float64 on the same
+        // f32 inputs, against the one-pass update here (hence not bit equality).
+        let feats = [
+            -0.07532517475628125,
+            -0.053014028222517204,
+            -1.4457677957965234,
+            1.3100939525698971,
+            20.975163286858432,
+            1.0421008504567728,
+            16.45327759395912,
+            24.414102818925212,
+            1.3789578114139849,
+            -0.042570387781872714,
+            -0.23781134186009945,
+            2.4042175220303856,
+        ];
+        let z = [
+            0.0039152793178837625,
+            1.2594215211315667,
+            0.1892482986672363,
+            0.4232364225220733,
+            75.44342950955271,
+            15.333844621336217,
+            112.44423963836185,
+            119.51669180781887,
+            3.2568108082536966,
+            0.42630733060119924,
+            3.8441115852508756,
+            3.6014918387907744,
+        ];
+        let r = reference();
+        let q = query();
+        let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * b.abs().max(1e-2);
+        for (i, (a, b)) in r.features(&q).iter().zip(feats).enumerate() {
+            assert!(close(*a, b), "feature {i}: {a} vs numpy {b}");
+        }
+        for (i, (a, b)) in r.evidence(&q).iter().zip(z).enumerate() {
+            assert!(close(*a, b), "evidence {i}: {a} vs numpy {b}");
+        }
+        let s = r.score(&q, 3).unwrap();
+        assert!(close(s, 102.4681203185778), "score {s}");
+    }
+
+    #[test]
+    fn moments_row_by_row_equal_the_whole_run_and_merge_equals_concatenation() {
+        let v = run(2, 40);
+        let whole = RunMoments::of(&v, F);
+        let mut rows = RunMoments::new(F);
+        for chunk in v.chunks(F * 3) {
+            rows.push(chunk);
+        }
+        assert_eq!(rows, whole, "the same updates in the same order");
+        let (a, b) = v.split_at(F * 13);
+        let mut m = RunMoments::of(a, F);
+        m.merge(&RunMoments::of(b, F));
+        for c in 0..F {
+            assert!((m.mean[c] - whole.mean[c]).abs() < 1e-12 && (m.m2[c] - whole.m2[c]).abs() < 1e-9);
+            assert_eq!((m.min[c], m.max[c]), (whole.min[c], whole.max[c]));
+        }
+    }
+
+    #[test]
+    fn a_reference_run_scores_low_and_combine_weights_the_statistics() {
+        let r = reference();
+        let own = r.score(&RunMoments::of(&run(2, 9), F), 3).unwrap();
+        let far = r.score(&query(), 3).unwrap();
+        assert!(own < 3.0 && far > 30.0 * own, "{own} vs {far}");
+        assert_eq!(combine(2.0, far, 0.0), 2.0, "w = 0 is the sequence score, unchanged");
+        assert!((combine(2.0, 16.0, 0.5) - 8.0).abs() < 1e-12);
+        assert!((combine(0.0, 16.0, 0.5) - SCORE_FLOOR * 4.0).abs() < 1e-18, "both floored");
+        assert_eq!(r.score(&RunMoments::new(F), 3), None, "no rows, no score");
+        assert_eq!(r.score(&RunMoments::of(&[1.0, 2.0], 2), 3), None, "other channels");
+    }
+
+    #[test]
+    fn fit_refuses_what_it_cannot_use_and_consistency_guards_bundles() {
+        assert!(StatisticsReference::fit(&[]).is_none());
+        assert!(StatisticsReference::fit(&[RunMoments::new(F)]).is_none(), "a run without rows");
+        let two = [RunMoments::of(&run(0, 5), F), RunMoments::of(&[1.0, 2.0], 2)];
+        assert!(StatisticsReference::fit(&two).is_none(), "channel counts differ");
+        // One constant channel in every run: scale 1, a spread > 0, finite evidence.
+        let flat: Vec<RunMoments> = (0..4).map(|_| RunMoments::of(&[5.0; 12], F)).collect();
+        let r = StatisticsReference::fit(&flat).unwrap();
+        assert!(r.is_consistent(F) && r.scale == vec![1.0; F]);
+        assert!(r.evidence(&RunMoments::of(&[5.0, 5.0, 6.0], F)).iter().all(|z| z.is_finite()));
+        let mut bad = reference();
+        assert!(bad.is_consistent(F) && !bad.is_consistent(F + 1));
+        bad.spread[4] = 0.0;
+        assert!(!bad.is_consistent(F));
+        let mut bad = reference();
+        bad.centre[0] = f64::NAN;
+        assert!(!bad.is_consistent(F));
+        let mut bad = reference();
+        bad.runs = 0;
+        assert!(!bad.is_consistent(F));
+    }
+}

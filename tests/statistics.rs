@@ -1,0 +1,131 @@
+//! The whole-run statistics in the run score (`score.statistics_weight`, `src/statistics.rs`):
+//! stored in the bundle, combined as `s_seq * s_stat^w`, the same in `watch` as in batch
+//! scoring, and absent from bundles written before them.
+
+mod common;
+
+use checkup::bundle::Bundle;
+use checkup::dataset::{Dataset, LoadOptions, Split};
+use checkup::detector::Detector;
+use checkup::statistics::{RunMoments, StatisticsReference, combine};
+use checkup::watch::IncrementalScore;
+use common::*;
+
+fn trained() -> (tempfile::TempDir, std::path::PathBuf, std::path::PathBuf) {
+    let d = tempfile::tempdir().unwrap();
+    let data = write_dataset(&d.path().join("data"), false);
+    let model = d.path().join("m.checkup");
+    train(&data, &model, &["--set", "model.ensemble=2"]);
+    (d, data, model)
+}
+
+#[test]
+fn the_run_score_is_the_sequence_score_times_the_statistics_score_to_the_power_w() {
+    let (_d, data, model) = trained();
+    let det = Detector::load(&model).unwrap();
+    assert_eq!(det.config().score.statistics_weight, 0.15, "the default");
+    // The bundle's statistics are those of the train and knn runs.
+    let ds = Dataset::load(&data, &LoadOptions::default()).unwrap();
+    let mut idx = ds.indices(Split::Train);
+    idx.extend(ds.indices(Split::Knn));
+    let f = ds.channels.len();
+    let own = StatisticsReference::fit(&idx.iter().map(|&i| RunMoments::of(&ds.runs[i].values, f)).collect::<Vec<_>>());
+    assert_eq!(det.bundle.header.statistics, own);
+    assert_eq!(own.as_ref().map(|s| s.runs), Some(9));
+
+    let mut seq_only = Detector::load(&model).unwrap();
+    seq_only.set_score_overrides(&["score.statistics_weight=0"]).unwrap();
+    for i in ds.indices(Split::Test) {
+        let v = &ds.runs[i].values;
+        let a = det.analyze_values(v).unwrap().score;
+        let s_stat = a.statistics.expect("a statistics score");
+        let seq = seq_only.analyze_values(v).unwrap().score;
+        assert_eq!(seq.statistics, None);
+        assert_eq!(seq.top_channels, a.top_channels, "the top channels stay the sequence model's");
+        let want = combine(seq.s_sample, s_stat, 0.15);
+        assert!((a.s_sample - want).abs() <= 1e-12 * want, "{} vs {want}", a.s_sample);
+    }
+
+    // A run shifted by 20 of channel b's spreads for its whole length: its statistics score
+    // rises far above the normal runs'.
+    let normal = &ds.runs[ds.indices(Split::Test)[0]].values;
+    let sd = {
+        let b: Vec<f64> = normal.chunks_exact(f).map(|r| r[1] as f64).collect();
+        let m = b.iter().sum::<f64>() / b.len() as f64;
+        (b.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / b.len() as f64).sqrt()
+    };
+    let mut shifted = normal.clone();
+    shifted.chunks_exact_mut(f).for_each(|r| r[1] += (20.0 * sd) as f32);
+    let s_normal = det.analyze_values(normal).unwrap().score.statistics.unwrap();
+    let s_shift = det.analyze_values(&shifted).unwrap().score.statistics.unwrap();
+    assert!(s_shift > 5.0 * s_normal, "{s_shift} vs {s_normal}");
+}
+
+#[test]
+fn watch_keeps_the_statistics_and_ends_on_the_batch_score() {
+    let (_d, data, model) = trained();
+    let det = Detector::load(&model).unwrap();
+    let ds = Dataset::load(&data, &LoadOptions::default()).unwrap();
+    let v = &ds.runs[ds.indices(Split::Test)[4]].values;
+    let f = ds.channels.len();
+    let mut w = IncrementalScore::new(&det);
+    for rows in v.chunks(7 * f) {
+        w.push(rows).unwrap();
+    }
+    let live = w.score().unwrap().unwrap();
+    let batch = det.analyze_values(v).unwrap().score;
+    assert_eq!(live.statistics, batch.statistics, "the same moments, row by row");
+    assert!(live.statistics.is_some());
+    let rel = (live.s_sample - batch.s_sample).abs() / batch.s_sample;
+    assert!(rel < 1e-5, "watch {} vs batch {}", live.s_sample, batch.s_sample);
+}
+
+#[test]
+fn a_bundle_without_statistics_scores_the_sequence_model_alone_and_evaluate_adds_them() {
+    let (d, data, model) = trained();
+    let mut b = Bundle::load(&model).unwrap();
+    b.header.statistics = None; // as written before the statistics existed
+    let old = d.path().join("old.checkup");
+    b.save(&old).unwrap();
+    let det_old = Detector::load(&old).unwrap();
+    let mut seq_only = Detector::load(&model).unwrap();
+    seq_only.set_score_overrides(&["score.statistics_weight=0"]).unwrap();
+    let ds = Dataset::load(&data, &LoadOptions::default()).unwrap();
+    let v = &ds.runs[ds.indices(Split::Val)[3]].values;
+    let a = det_old.analyze_values(v).unwrap().score;
+    assert_eq!(a.statistics, None);
+    assert_eq!(a.s_sample, seq_only.analyze_values(v).unwrap().score.s_sample);
+
+    // `score --json` reports the statistics score beside the run score.
+    let run = data.join("runs/val_3.csv");
+    let o = checkup(&["score", "--model", model.to_str().unwrap(), run.to_str().unwrap(), "--json"]);
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap_or_else(|e| panic!("{e}: {}", stderr(&o)));
+    let full = Detector::load(&model).unwrap().analyze_values(v).unwrap().score;
+    assert_eq!(j[0]["statistics"].as_f64(), full.statistics);
+    assert_eq!(j[0]["s_sample"].as_f64(), Some(full.s_sample));
+
+    // `evaluate --set score.statistics_weight=...` rebuilds them from the data set.
+    let o = checkup(&[
+        "evaluate",
+        "--model",
+        old.to_str().unwrap(),
+        "--data",
+        data.to_str().unwrap(),
+        "--set",
+        "score.statistics_weight=0.5",
+        "--json",
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    assert!(stderr(&o).contains("threshold re-chosen on val"), "{}", stderr(&o));
+    let o = checkup(&[
+        "evaluate",
+        "--model",
+        old.to_str().unwrap(),
+        "--data",
+        data.to_str().unwrap(),
+        "--set",
+        "score.statistics_weight=11",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("score.statistics_weight") && stderr(&o).contains("in [0, 10]"), "{}", stderr(&o));
+}

@@ -1,0 +1,49 @@
+#!/usr/bin/env python3
+"""Independent reference for `src/statistics.rs`: the whole-run statistics evidence of a small
+deterministic input, computed with numpy the way tools/score_variants.py's study computed it.
+Prints the numbers that `statistics::tests::matches_the_numpy_reference` asserts.
+
+    python3 tools/statistics_fixture.py
+"""
+import numpy as np
+
+F = 3
+
+
+def run(r, t_len):
+    t = np.arange(t_len)[:, None]
+    c = np.arange(F)[None, :]
+    # computed in float64 and stored as float32, as the Rust test's runs are
+    return (np.sin(0.7 * t + 1.3 * r + c) * (1 + 0.5 * c) + 0.1 * r * c + 10.0 * c).astype(np.float32)
+
+
+ref = [run(r, 7 + r) for r in range(6)]
+query = run(9, 12)
+query[:, 1] *= np.float32(3.0)
+query[:, 2] += np.float32(0.4)  # float32 arithmetic, as in Rust
+ref = [v.astype(np.float64) for v in ref]
+query = query.astype(np.float64)
+
+allv = np.concatenate(ref)
+mu, sd = allv.mean(0), allv.std(0)
+sd = np.where(sd > 1e-9, sd, 1.0)
+
+
+def feats(v):
+    z = (v - mu) / sd
+    return np.stack([z.mean(0), np.log(z.std(0) + 1e-3), z.min(0), z.max(0)], 1)  # [F, 4]
+
+
+X = np.array([feats(v) for v in ref])  # [R, F, 4]
+n, n0 = X.shape[0], 3.0
+centre = np.median(X, 0)
+mad = 1.4826 * np.median(np.abs(X - centre), 0)  # [F, 4]
+pooled = np.median(mad, 0)  # [4]: per statistic over channels
+spread = np.sqrt((n * mad**2 + n0 * pooled**2) / (n + n0))
+spread = np.maximum(spread, 0.05 * np.maximum(pooled, 1e-12))
+z = np.abs(feats(query) - centre) / spread
+top = np.sort(z.ravel())[::-1][:3].mean()
+# Shortest round-trip decimal forms (Python's float repr), as the Rust test writes them.
+print("features(query) [F,4] =", [float(v) for v in feats(query).ravel()])
+print("evidence [F,4] =", [float(v) for v in z.ravel()])
+print("score (top 3) =", float(top))
