@@ -398,13 +398,16 @@ impl BundleHeader {
             && !st.is_consistent(f)
         {
             return Err(format!(
-                "statistics of {} runs has {} means, {} scales, {} centres and {} spreads, not all finite \
-                 (scales and spreads > 0); the model has {f} channels ({} statistics each)",
+                "statistics of {} runs has {} means, {} scales, {} centres, {} spreads, {} held centres and {} \
+                 held spreads, not all finite (scales and spreads > 0); the model has {f} channels ({} \
+                 statistics each)",
                 st.runs,
                 st.mean.len(),
                 st.scale.len(),
                 st.centre.len(),
                 st.spread.len(),
+                st.held_centre.len(),
+                st.held_spread.len(),
                 crate::statistics::N_STATS
             ));
         }
@@ -659,7 +662,9 @@ mod tests {
         let e = crafted(|h| {
             h["statistics"]["spread"].as_array_mut().unwrap().pop();
         });
-        assert!(e.contains("statistics of 2 runs has 3 means, 3 scales, 12 centres and 11 spreads"), "{e}");
+        assert!(e.contains("statistics of 2 runs has 3 means, 3 scales, 12 centres, 11 spreads, 3 held"), "{e}");
+        let e = crafted(|h| h["statistics"]["held_spread"][2] = 0.0.into());
+        assert!(e.contains("held spreads, not all finite"), "{e}");
         let e = crafted(|h| h["statistics"]["scale"][0] = (-1.0).into());
         assert!(e.contains("statistics of 2 runs") && e.contains("scales and spreads > 0"), "{e}");
         let e = crafted(|h| h["sample_rate_hz"] = 0.0.into());

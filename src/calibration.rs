@@ -136,6 +136,18 @@ impl ReferenceScores {
     }
 }
 
+/// `score` (calibrated: it has evidence) with each channel's evidence raised to
+/// `ln(1 + u_f)` where the stuck-sensor evidence `u` ([`crate::statistics`]) is larger, and the
+/// run score and top channels taken from the result. An uncalibrated score, or `u` of another
+/// length, is returned unchanged.
+pub fn with_stuck_evidence(score: RunScore, u: &[f64], top_channels: usize) -> RunScore {
+    let Some(z) = score.evidence.as_ref().filter(|z| z.len() == u.len()) else {
+        return score;
+    };
+    let z: Vec<f64> = z.iter().zip(u).map(|(&z, &u)| z.max(u.ln_1p())).collect();
+    with_evidence(score, z, top_channels)
+}
+
 fn with_evidence(mut score: RunScore, z: Vec<f64>, top_channels: usize) -> RunScore {
     let (s_sample, order) = top_mean(&z, top_channels);
     score.s_sample = s_sample;

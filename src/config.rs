@@ -520,6 +520,10 @@ settings! {
         /// against the train and knn runs') in the run score s = s_seq * s_stat^w, in [0, 10]; 0 =
         /// the sequence model's score alone, as in the paper (README, "Detection quality").
         statistics_weight: f64 = 0.15; check float_rule(|v| (0.0..=10.0).contains(&v), "in [0, 10]"),
+        /// With a calibrated score: a channel that holds one exact value for longer than the train
+        /// and knn runs do (a frozen or dead sensor) counts as that channel's evidence (README,
+        /// "Detection quality").
+        stuck_sensor: bool = true,
     }
 }
 

@@ -19,7 +19,7 @@ use std::path::Path;
 use std::time::Instant;
 
 use crate::bundle::{Bundle, BundleHeader, Member, MemberHeader, MemberTensors, Provenance, TrainingPhase, sha256_hex};
-use crate::calibration::{Calibration, ReferenceScores};
+use crate::calibration::{Calibration, ReferenceScores, with_stuck_evidence};
 use crate::config::{Checked, Config};
 use crate::data::{DataError, ReadOptions, Run, read_run};
 use crate::dataset::{Dataset, DatasetError, LoadOptions, Split};
@@ -84,6 +84,8 @@ pub struct Detector {
     calibration: Calibration,
     /// `score.statistics_weight`: the power of the whole-run statistics score in the run score.
     statistics_weight: f64,
+    /// `score.stuck_sensor`: whether a held value counts as calibrated channel evidence.
+    stuck_sensor: bool,
 }
 
 /// The analysis of one run: scores and the pieces a report draws.
@@ -199,6 +201,7 @@ impl Detector {
             params: checked.score_params(),
             calibration: checked.score.calibration,
             statistics_weight: checked.score.statistics_weight,
+            stuck_sensor: checked.score.stuck_sensor,
             bundle,
         })
     }
@@ -246,6 +249,7 @@ impl Detector {
         self.params = checked.score_params();
         self.calibration = checked.score.calibration;
         self.statistics_weight = checked.score.statistics_weight;
+        self.stuck_sensor = checked.score.stuck_sensor;
         self.bundle.header.config = checked.into_inner();
         Ok(())
     }
@@ -300,17 +304,28 @@ impl Detector {
     ///
     /// With `score.statistics_weight = w > 0` and the bundle's whole-run statistics, `s_sample`
     /// is that mean times the run's statistics score to the power `w` ([`crate::statistics`]),
-    /// and [`RunScore::statistics`] holds the statistics score.
+    /// and [`RunScore::statistics`] holds the statistics score. With `score.stuck_sensor`, each
+    /// member's calibrated evidence includes the stuck-sensor evidence first.
     pub fn analyze_values(&self, values: &[f32]) -> Result<RunAnalysis, DetectorError> {
-        let mut a = self.analyze_with(values, self.calibration)?;
-        a.score = self.with_statistics(a.score, &RunMoments::of(values, self.channels().len()));
+        let moments = RunMoments::of(values, self.channels().len());
+        let mut a = self.analyze_with(values, self.calibration, Some(&moments))?;
+        a.score = self.with_statistics(a.score, &moments);
         Ok(a)
     }
 
     /// [`Detector::analyze_values`] with the paper's score: eq. 5 on raw `s_f`, without the
     /// whole-run statistics.
     pub fn analyze_raw(&self, values: &[f32]) -> Result<RunAnalysis, DetectorError> {
-        self.analyze_with(values, Calibration::None)
+        self.analyze_with(values, Calibration::None, None)
+    }
+
+    /// The stuck-sensor evidence of the run with `moments` where `score.stuck_sensor` and a
+    /// calibrated score ask for it and the bundle has the reference statistics.
+    fn stuck_evidence(&self, calibration: Calibration, moments: Option<&RunMoments>) -> Option<Vec<f64>> {
+        if !self.stuck_sensor || calibration == Calibration::None {
+            return None;
+        }
+        self.bundle.header.statistics.as_ref()?.stuck_evidence(moments?)
     }
 
     /// `score` (the members' mean) combined with the whole-run statistics of the run whose
@@ -327,13 +342,22 @@ impl Detector {
         score
     }
 
-    fn analyze_with(&self, values: &[f32], calibration: Calibration) -> Result<RunAnalysis, DetectorError> {
+    fn analyze_with(
+        &self,
+        values: &[f32],
+        calibration: Calibration,
+        moments: Option<&RunMoments>,
+    ) -> Result<RunAnalysis, DetectorError> {
         let x = self.bundle.header.scaler.transform(values)?;
+        let stuck = self.stuck_evidence(calibration, moments);
         let mut each = Vec::with_capacity(1 + self.bundle.more.len());
         for m in self.bundle.members() {
             let mut a = self.analyze_member(&m, &x)?;
             if let Some(r) = m.calibration {
                 a.score = r.calibrate_with(a.score, self.params.top_channels, calibration);
+                if let Some(u) = &stuck {
+                    a.score = with_stuck_evidence(a.score, u, self.params.top_channels);
+                }
             }
             each.push(a);
         }
@@ -390,11 +414,15 @@ impl Detector {
                 members.len()
             )));
         }
+        let stuck = self.stuck_evidence(self.calibration, moments);
         let mut scores = Vec::with_capacity(members.len());
         for ((m, rec), exp) in members.iter().zip(e_rec).zip(e_exp) {
             let mut score = score_run(rec, *exp, self.channels().len(), &self.params)?;
             if let Some(r) = m.calibration {
                 score = r.calibrate_with(score, self.params.top_channels, self.calibration);
+                if let Some(u) = &stuck {
+                    score = with_stuck_evidence(score, u, self.params.top_channels);
+                }
             }
             scores.push(score);
         }

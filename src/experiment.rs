@@ -35,7 +35,7 @@ use crate::windows::Mode;
 /// the KNN expected error (eq. 2), the uncalibrated score without whole-run statistics, one model
 /// (the `paper` preset's values).
 pub const PAPER_SCORE_KEYS: &[&str] =
-    &["score.expected_error", "score.calibration", "score.statistics_weight", "model.ensemble"];
+    &["score.expected_error", "score.calibration", "score.statistics_weight", "score.stuck_sensor", "model.ensemble"];
 
 /// Sets [`PAPER_SCORE_KEYS`] to the paper preset's values where `fixed` (the keys the user set)
 /// does not name them; returns the keys set. Not checked: check the result.
@@ -579,6 +579,7 @@ mod tests {
         assert_eq!(c.score.calibration, crate::calibration::Calibration::None);
         assert_eq!(c.model.ensemble, 1);
         assert_eq!(c.score.statistics_weight, 0.0);
+        assert!(!c.score.stuck_sensor);
         let line = objective_line(&c);
         assert!(
             line.contains("KNN expected error (eq. 2, k = 100)")
@@ -591,7 +592,7 @@ mod tests {
         let fixed: BTreeSet<String> = ["score.calibration".to_string()].into();
         assert_eq!(
             use_paper_score(&mut d, &fixed),
-            ["score.expected_error", "score.statistics_weight", "model.ensemble"]
+            ["score.expected_error", "score.statistics_weight", "score.stuck_sensor", "model.ensemble"]
         );
         assert_eq!(d.score.calibration, Config::default().score.calibration, "the user's choice stays");
         let line = objective_line(&Config::default());

@@ -24,6 +24,15 @@
 //! - **Run score** `s = max(s_seq, 1e-6) · max(s_stat, 1e-6)^w`, `w = score.statistics_weight`
 //!   ([`combine`]); `w = 0` is the sequence model's score alone.
 //!
+//! **Stuck sensors** (`score.stuck_sensor`): a sensor frozen at its last reading or dead at zero
+//! logs one value over and over, which the model reconstructs about as well as the noise it
+//! replaced, so neither `s_f` nor the statistics above move much. Each run's `h_f` is the longest
+//! stretch of exactly repeated consecutive values of channel `f`, as a fraction of the run; its
+//! evidence is `u_f = max(0, h_f - c_f) / max(1.4826 · MAD_f, 0.05)` against the reference runs'
+//! median `c_f` (one-sided: only holding still for longer counts), and the calibrated channel
+//! evidence becomes `max(z_f, ln(1 + u_f))` ([`crate::calibration::with_stuck_evidence`]), so the
+//! stuck channel is named among the top channels.
+//!
 //! The run's moments are accumulated row by row ([`RunMoments`], Welford's update), so
 //! [`crate::watch`] keeps them while the run is recorded and its final score equals the batch one.
 
@@ -41,6 +50,8 @@ pub const SHRINK_RUNS: f64 = 3.0;
 pub const SPREAD_FLOOR: f64 = 0.05;
 /// Both scores are clamped to at least this before [`combine`] multiplies them.
 pub const SCORE_FLOOR: f64 = 1e-6;
+/// The spread of the stuck-sensor fraction `h_f` is at least this (5 % of a run).
+pub const STUCK_SPREAD_FLOOR: f64 = 0.05;
 /// Smallest spread at all (a statistic that no reference run varies in).
 const MIN_SPREAD: f64 = 1e-12;
 /// The MAD of a normal sample times this is its standard deviation.
@@ -55,7 +66,7 @@ pub fn combine(s_seq: f64, s_stat: f64, weight: f64) -> f64 {
 }
 
 /// Per-channel count, mean, sum of squared deviations, minimum and maximum of a run's raw
-/// values, updated row by row.
+/// values, and its longest stretch of repeated values, updated row by row.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RunMoments {
     n: usize,
@@ -63,6 +74,11 @@ pub struct RunMoments {
     m2: Vec<f64>,
     min: Vec<f64>,
     max: Vec<f64>,
+    /// The last row's values.
+    last: Vec<f32>,
+    /// Rows in the current stretch of values equal to `last`, and the longest such stretch.
+    stretch: Vec<usize>,
+    longest: Vec<usize>,
 }
 
 impl RunMoments {
@@ -74,6 +90,9 @@ impl RunMoments {
             m2: vec![0.0; f],
             min: vec![f64::INFINITY; f],
             max: vec![f64::NEG_INFINITY; f],
+            last: vec![0.0; f],
+            stretch: vec![0; f],
+            longest: vec![0; f],
         }
     }
 
@@ -101,7 +120,18 @@ impl RunMoments {
                 self.min[c] = self.min[c].min(v);
                 self.max[c] = self.max[c].max(v);
             }
+            for (c, &v) in row.iter().enumerate() {
+                self.stretch[c] = if self.n > 1 && v == self.last[c] { self.stretch[c] + 1 } else { 1 };
+                self.longest[c] = self.longest[c].max(self.stretch[c]);
+                self.last[c] = v;
+            }
         }
+    }
+
+    /// `h_f`: channel `c`'s longest stretch of exactly repeated consecutive values, as a
+    /// fraction of the rows (0 without rows).
+    pub fn held_fraction(&self, c: usize) -> f64 {
+        if self.n == 0 { 0.0 } else { self.longest[c] as f64 / self.n as f64 }
     }
 
     /// Rows added.
@@ -119,7 +149,8 @@ impl RunMoments {
         if self.n == 0 { 0.0 } else { (self.m2[c] / self.n as f64).max(0.0).sqrt() }
     }
 
-    /// The moments of the rows of `self` and `other` together (Chan et al.'s pairwise update).
+    /// The moments of the rows of `self` and `other` together (Chan et al.'s pairwise update);
+    /// the held stretches are left as they are (the merged moments serve the standardisation).
     fn merge(&mut self, other: &RunMoments) {
         if other.n == 0 {
             return;
@@ -151,6 +182,10 @@ pub struct StatisticsReference {
     pub centre: Vec<f64>,
     /// `[F, 4]` shrunk, floored spread of each statistic, row-major.
     pub spread: Vec<f64>,
+    /// `[F]` median over the reference runs of the held fraction `h_f` (stuck sensors).
+    pub held_centre: Vec<f64>,
+    /// `[F]` its spread, `max(1.4826 MAD, 0.05)`.
+    pub held_spread: Vec<f64>,
 }
 
 impl StatisticsReference {
@@ -172,7 +207,16 @@ impl StatisticsReference {
             scale,
             centre: vec![0.0; f * N_STATS],
             spread: vec![0.0; f * N_STATS],
+            held_centre: vec![0.0; f],
+            held_spread: vec![0.0; f],
         };
+        for c in 0..f {
+            let mut h: Vec<f64> = runs.iter().map(|m| m.held_fraction(c)).collect();
+            let centre = median(&mut h);
+            let mut dev: Vec<f64> = h.iter().map(|v| (v - centre).abs()).collect();
+            me.held_centre[c] = centre;
+            me.held_spread[c] = (MAD_TO_SD * median(&mut dev)).max(STUCK_SPREAD_FLOOR);
+        }
         let x: Vec<Vec<f64>> = runs.iter().map(|m| me.features(m)).collect();
         let r = runs.len() as f64;
         for j in 0..N_STATS {
@@ -203,8 +247,10 @@ impl StatisticsReference {
             && self.scale.len() == f
             && Some(self.centre.len()) == cells
             && Some(self.spread.len()) == cells
-            && self.mean.iter().chain(&self.centre).all(|v| v.is_finite())
-            && self.scale.iter().chain(&self.spread).all(|v| v.is_finite() && *v > 0.0)
+            && self.held_centre.len() == f
+            && self.held_spread.len() == f
+            && self.mean.iter().chain(&self.centre).chain(&self.held_centre).all(|v| v.is_finite())
+            && self.scale.iter().chain(&self.spread).chain(&self.held_spread).all(|v| v.is_finite() && *v > 0.0)
     }
 
     /// Channels.
@@ -232,6 +278,16 @@ impl StatisticsReference {
     /// The evidence `z` `[F, 4]` of a run's moments.
     pub fn evidence(&self, m: &RunMoments) -> Vec<f64> {
         self.features(m).iter().zip(self.centre.iter().zip(&self.spread)).map(|(x, (c, d))| (x - c).abs() / d).collect()
+    }
+
+    /// The stuck-sensor evidence `u` `[F]` of a run's moments (module docs); `None` for a run
+    /// without rows or of another channel count.
+    pub fn stuck_evidence(&self, m: &RunMoments) -> Option<Vec<f64>> {
+        (m.rows() > 0 && m.channels() == self.channels()).then(|| {
+            (0..self.channels())
+                .map(|c| (m.held_fraction(c) - self.held_centre[c]).max(0.0) / self.held_spread[c])
+                .collect()
+        })
     }
 
     /// The statistics score `s_stat`: the mean of the `top` largest evidence values; `None` for
@@ -326,6 +382,34 @@ mod tests {
     }
 
     #[test]
+    fn a_held_channel_is_stuck_evidence_against_the_numpy_reference() {
+        // `python3 tools/statistics_fixture.py`, last two lines: no reference run repeats a value
+        // (h = 1 / T, median 0.1056), so the spread is the 0.05 floor.
+        let r = reference();
+        for c in 0..F {
+            assert!((r.held_centre[c] - 0.10555555555555556).abs() < 1e-15);
+            assert_eq!(r.held_spread[c], STUCK_SPREAD_FLOOR);
+        }
+        let mut v = run(9, 12);
+        let held = v[5 * F];
+        for row in v.chunks_exact_mut(F).skip(6) {
+            row[0] = held;
+        }
+        let m = RunMoments::of(&v, F);
+        assert_eq!(m.held_fraction(0), 7.0 / 12.0, "rows 5..12 hold one value");
+        let u = r.stuck_evidence(&m).unwrap();
+        assert!((u[0] - 9.555555555555555).abs() < 1e-12, "{u:?}");
+        assert_eq!(&u[1..], &[0.0, 0.0], "one-sided: the moving channels give none");
+        // Row by row, with the stretch split over pushes, the same.
+        let mut rows = RunMoments::new(F);
+        for chunk in v.chunks(5 * F) {
+            rows.push(chunk);
+        }
+        assert_eq!(rows.held_fraction(0), m.held_fraction(0));
+        assert_eq!(r.stuck_evidence(&RunMoments::new(F)), None);
+    }
+
+    #[test]
     fn moments_row_by_row_equal_the_whole_run_and_merge_equals_concatenation() {
         let v = run(2, 40);
         let whole = RunMoments::of(&v, F);
@@ -376,6 +460,9 @@ mod tests {
         assert!(!bad.is_consistent(F));
         let mut bad = reference();
         bad.runs = 0;
+        assert!(!bad.is_consistent(F));
+        let mut bad = reference();
+        bad.held_spread.pop();
         assert!(!bad.is_consistent(F));
     }
 }

@@ -129,3 +129,39 @@ fn a_bundle_without_statistics_scores_the_sequence_model_alone_and_evaluate_adds
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("score.statistics_weight") && stderr(&o).contains("in [0, 10]"), "{}", stderr(&o));
 }
+
+#[test]
+fn a_channel_that_holds_one_value_is_named_and_raises_the_score() {
+    let (_d, data, model) = trained();
+    let det = Detector::load(&model).unwrap();
+    assert!(det.config().score.stuck_sensor, "the default");
+    let ds = Dataset::load(&data, &LoadOptions::default()).unwrap();
+    let f = ds.channels.len();
+    let normal = ds.runs[ds.indices(Split::Test)[1]].values.clone();
+    // Channel c (index 2) frozen at its reading at step 40 for the rest of the run.
+    let mut frozen = normal.clone();
+    let held = frozen[40 * f + 2];
+    frozen.chunks_exact_mut(f).skip(40).for_each(|r| r[2] = held);
+    let a = det.analyze_values(&frozen).unwrap().score;
+    let n = det.analyze_values(&normal).unwrap().score;
+    assert_eq!(a.top_channels[0], 2, "the stuck channel leads: {:?}", a.evidence);
+    // h = 120 / 160 = 0.75 against reference runs that hold a value for a few steps at most.
+    let st = det.bundle.header.statistics.as_ref().unwrap();
+    let u = st.stuck_evidence(&RunMoments::of(&frozen, f)).unwrap()[2];
+    assert!(u > 10.0, "{u}");
+    assert!(a.evidence.as_ref().unwrap()[2] >= u.ln_1p() - 1e-12, "max(z, ln(1 + u))");
+    assert!(a.s_sample > n.s_sample, "{} vs {}", a.s_sample, n.s_sample);
+
+    let mut off = Detector::load(&model).unwrap();
+    off.set_score_overrides(&["score.stuck_sensor=false"]).unwrap();
+    let b = off.analyze_values(&frozen).unwrap().score;
+    assert!(b.s_sample < a.s_sample && b.evidence.as_ref().unwrap()[2] < u.ln_1p());
+    // watch sees it too.
+    let mut w = IncrementalScore::new(&det);
+    for rows in frozen.chunks(11 * f) {
+        w.push(rows).unwrap();
+    }
+    let live = w.score().unwrap().unwrap();
+    assert_eq!(live.top_channels[0], 2);
+    assert!((live.s_sample - a.s_sample).abs() / a.s_sample < 1e-5);
+}

@@ -287,6 +287,33 @@ def calib_stats_std(ctx):
     return np.stack([robust_z(st[:, :, j], m) for j in range(4)], 2).reshape(len(st), -1)
 
 
+def held_fraction(v):
+    """[T, F] -> [F]: each channel's longest stretch of exactly repeated consecutive values, as a
+    fraction of T (src/statistics.rs, RunMoments::held_fraction)."""
+    t, f = v.shape
+    same = np.vstack([np.zeros((1, f), bool), v[1:] == v[:-1]])
+    out = np.zeros(f)
+    for c in range(f):
+        best = cur = 0
+        for s in same[:, c]:
+            cur = cur + 1 if s else 0
+            best = max(best, cur)
+        out[c] = (best + 1) / t if t else 0.0
+    return out
+
+
+def stuck_evidence(ctx, floor=0.05):
+    """[n_runs, F] one-sided stuck-sensor evidence against the train + knn runs."""
+    key = ("stuck", floor)
+    if key not in ctx._cache:
+        h = np.array([held_fraction(r.values.astype(np.float32)) for r in ctx.runs])
+        m = ctx.refmask("all")
+        med = np.median(h[m], axis=0)
+        sd = np.maximum(1.4826 * np.median(np.abs(h[m] - med), axis=0), floor)
+        ctx._cache[key] = np.maximum(h - med, 0.0) / sd
+    return ctx._cache[key]
+
+
 def stats_knn_baseline(ctx, k=5):
     """Python reimplementation of `checkup evaluate --baseline stats-knn`."""
     key = ("statsknn", k)
@@ -514,6 +541,19 @@ def variants():
 
     for w in [0.1, 0.15, 0.2, 0.25, 0.5, 1.0]:
         V[f"fused w{w:g}"] = lambda c, w=w: fused(c, w)
+
+    # ... and with `score.stuck_sensor` (the default): each channel's calibrated evidence is at
+    # least ln(1 + u_f), u_f = the one-sided excess of its longest held-value stretch over the
+    # train + knn runs' median, in units of max(1.4826 MAD, floor).
+    def fused_stuck(c, w, floor=0.05):
+        lsf = np.log(np.maximum(c.sf("none"), 1e-12))
+        z = np.abs(lsf - np.median(lsf[c.refmask("knn+ho")], axis=0))
+        seq = top_mean(np.maximum(z, np.log1p(stuck_evidence(c, floor))), 3)
+        st = top_mean(calib_stats_std(c), 3)
+        return np.maximum(seq, 1e-6) * np.maximum(st, 1e-6) ** w
+
+    for floor in [0.02, 0.05]:
+        V[f"fused w0.15 stuck{floor:g}"] = lambda c, floor=floor: fused_stuck(c, 0.15, floor)
     V["stats std top3"] = lambda c: top_mean(calib_stats_std(c), 3)
     V["hybrid sum z (logratio2 + statsknn)"] = lambda c: hybrid(c, "sum")
     V["hybrid max z (logratio2 + statsknn)"] = lambda c: hybrid(c, "max")

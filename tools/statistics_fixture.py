@@ -47,3 +47,27 @@ top = np.sort(z.ravel())[::-1][:3].mean()
 print("features(query) [F,4] =", [float(v) for v in feats(query).ravel()])
 print("evidence [F,4] =", [float(v) for v in z.ravel()])
 print("score (top 3) =", float(top))
+
+
+# Stuck sensors: the held fraction h_f (longest stretch of exactly repeated values / T), its
+# median and spread max(1.4826 MAD, 0.05) over the reference runs, and the one-sided evidence of
+# a query whose channel 0 holds its 6th value for the rest of the run.
+def held(v):
+    same = np.vstack([np.zeros((1, v.shape[1]), bool), v[1:] == v[:-1]])
+    out = []
+    for f in range(v.shape[1]):
+        best = cur = 0
+        for s in same[:, f]:
+            cur = cur + 1 if s else 0
+            best = max(best, cur)
+        out.append((best + 1) / len(v))
+    return np.array(out)
+
+
+H = np.array([held(v) for v in ref])
+hc = np.median(H, 0)
+hs = np.maximum(1.4826 * np.median(np.abs(H - hc), 0), 0.05)
+stuck = run(9, 12).astype(np.float64)
+stuck[6:, 0] = stuck[5, 0]
+print("held centre =", [float(v) for v in hc])
+print("stuck evidence =", [float(v) for v in np.maximum(held(stuck) - hc, 0) / hs])
