@@ -1,5 +1,10 @@
 //! `checkup demo [--out DIR]`: simulate the small preset, train the default detector (standard
-//! training, stateless), evaluate it (threshold from val, metrics on test), write the reports.
+//! training, stateless), evaluate it (threshold from val, metrics on test), write the reports;
+//! each step says how long it took.
+//!
+//! `checkup demo --full`: simulate the paper preset and run the paper's protocol on it
+//! (`checkup experiment`, [`FULL_TRIALS`] trials per tuned configuration), saying up front how
+//! long that is estimated to take.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -23,19 +28,68 @@ pub struct Args {
     /// Seed of the simulation and the training.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// The paper's protocol on the paper preset instead (hours on two cores; the estimate is
+    /// printed before it starts, and a rerun resumes).
+    #[arg(long)]
+    pub full: bool,
+    /// With --full: simulate and print the estimate, do not run the protocol.
+    #[arg(long, requires = "full")]
+    pub estimate_only: bool,
     #[command(flatten)]
     pub cfg: ConfigArgs,
+}
+
+/// Trials per tuned configuration in `demo --full` (the paper: 50).
+pub const FULL_TRIALS: usize = 10;
+
+/// `demo --full`: the paper preset and `checkup experiment` on it, with the experiment's own
+/// estimate printed first.
+fn full(a: Args) -> Result<ExitCode> {
+    let t0 = Instant::now();
+    let data = a.out.join("data-paper");
+    eprintln!("1/2 simulating the paper preset into {}", data.display());
+    let s = super::simulate::simulate(Preset::Paper, a.seed, &data, false)?;
+    eprintln!("    {} runs in {}", s.runs, secs(t0));
+    eprintln!(
+        "2/2 the paper's protocol: {FULL_TRIALS} trials per tuned configuration (the paper: 50), then the pt and \
+         ft models; the estimate follows"
+    );
+    let mut cfg = a.cfg;
+    if !cfg.sets("train.seed") {
+        cfg.set.push(format!("train.seed={}", a.seed));
+    }
+    super::experiment::run(super::experiment::Args {
+        data,
+        out: a.out.join("experiment"),
+        trials: FULL_TRIALS,
+        max_epochs: None,
+        max_windows: None,
+        cfg,
+        space: Default::default(),
+        prune: false,
+        estimate_only: a.estimate_only,
+        quiet: false,
+    })
+}
+
+/// Seconds since `t`, for the step lines.
+fn secs(t: Instant) -> String {
+    format!("{:.1} s", t.elapsed().as_secs_f64())
 }
 
 /// Windows drawn per training epoch in the demo.
 const DEMO_WINDOWS_PER_EPOCH: usize = 8000;
 
 pub fn run(a: Args) -> Result<ExitCode> {
+    if a.full {
+        return full(a);
+    }
     let t0 = Instant::now();
     let data = a.out.join("data");
     eprintln!("1/4 simulating the small preset into {}", data.display());
     let s = super::simulate::simulate(Preset::Small, a.seed, &data, false)?;
-    eprintln!("    {} runs", s.runs);
+    eprintln!("    {} runs in {}", s.runs, secs(t0));
+    let t1 = Instant::now();
     let mut cfg: Config = a.cfg.load()?.into_inner();
     if !a.cfg.sets("train.seed") {
         cfg.train.seed = a.seed;
@@ -61,10 +115,14 @@ pub fn run(a: Args) -> Result<ExitCode> {
     det.save(&model)?;
     let curve = report::build::training_curve(&det.bundle.header.phases);
     report::write_losses_csv(&common::sibling(&model, ".losses.csv"), &curve)?;
+    eprintln!("    trained in {}", secs(t1));
     eprintln!("3/4 evaluating on val and test");
+    let t2 = Instant::now();
     let runs = det.score_dataset(&ds, &[Split::Val, Split::Test], &|_, _| {})?;
     let eval = evaluate::evaluate_scores(runs, det.threshold().map(|t| t.value));
+    eprintln!("    scored {} runs in {}", eval.runs.len(), secs(t2));
     eprintln!("4/4 writing reports");
+    let t3 = Instant::now();
     let rdir = a.out.join("report");
     common::report_dir(&rdir)?;
     let train_rep = report::write_training_report(&rdir, &curve)?;
@@ -98,6 +156,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         common::report_dir(&d)?;
         run_rep = Some(report::write_run_report(&d, &rr)?);
     }
+    eprintln!("    written in {}", secs(t3));
     println!("\ncheckup demo: small simulated fleet, default detector\n");
     print!("{}", evaluate::format_table(&eval));
     println!("\nmodel:             {}", model.display());
