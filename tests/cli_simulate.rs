@@ -58,3 +58,24 @@ fn small_preset_is_byte_identical_per_seed() {
     let t = stdout(&o);
     assert_eq!(counts(&t, "test"), [12, 14, 0, 26]);
 }
+
+/// The fleet's options are refused, with exit 2 and the flag named, for the other presets and
+/// out of range, and nothing is written then.
+#[test]
+fn fleet_options_are_checked() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("x");
+    for (args, flag) in [
+        (vec!["--preset", "small", "--maker-runs", "8"], "--maker-runs"),
+        (vec!["--preset", "paper", "--maker-reference"], "--maker-reference"),
+        (vec!["--preset", "small", "--commissioning-weeks", "2"], "--commissioning-weeks"),
+        (vec!["--preset", "fleet", "--maker-runs", "1001"], "--maker-runs"),
+    ] {
+        let mut a = vec!["simulate", "--out", out.to_str().unwrap()];
+        a.extend(args.iter().copied());
+        let o = checkup(&a);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {}", stderr(&o));
+        assert!(stderr(&o).contains(flag), "{args:?}: {}", stderr(&o));
+        assert!(!out.exists(), "{args:?} wrote {}", out.display());
+    }
+}

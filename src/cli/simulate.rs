@@ -38,6 +38,15 @@ pub struct Args {
     /// Default: 4.
     #[arg(long, value_name = "WEEKS")]
     pub commissioning_weeks: Option<usize>,
+    /// Fleet preset: the maker's reference runs of its own unit, the seasons and dry/wet roads
+    /// in turn, 0 to 1000. Default: 16.
+    #[arg(long, value_name = "N")]
+    pub maker_runs: Option<usize>,
+    /// Fleet preset: the maker's runs also form part of the `knn` reference and the `val`
+    /// threshold (of every eight, the seasons dry and wet: two eights `train`, one `knn`, one
+    /// `val`), not only `train`.
+    #[arg(long)]
+    pub maker_reference: bool,
 }
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
@@ -76,8 +85,14 @@ pub fn run(a: Args) -> Result<ExitCode> {
         FormatArg::Mf4 => sim::RunFormat::Mf4,
     };
     let s = match a.preset {
-        PresetArg::Paper | PresetArg::Small if a.commissioning_weeks.is_some() => {
-            eprintln!("error: --commissioning-weeks applies only to --preset fleet");
+        PresetArg::Paper | PresetArg::Small
+            if a.commissioning_weeks.is_some() || a.maker_runs.is_some() || a.maker_reference =>
+        {
+            eprintln!("error: --commissioning-weeks, --maker-runs and --maker-reference apply only to --preset fleet");
+            return Ok(ExitCode::from(2));
+        }
+        PresetArg::Fleet if a.maker_runs.is_some_and(|n| n > 1000) => {
+            eprintln!("error: --maker-runs {}: at most 1000", a.maker_runs.unwrap_or_default());
             return Ok(ExitCode::from(2));
         }
         PresetArg::Paper => simulate_as(Preset::Paper, a.seed, &a.out, format, false)?,
@@ -91,6 +106,8 @@ pub fn run(a: Args) -> Result<ExitCode> {
             let defaults = sim::fleet::FleetOptions::default();
             let opts = sim::fleet::FleetOptions {
                 commissioning_weeks: a.commissioning_weeks.unwrap_or(defaults.commissioning_weeks),
+                maker_runs: a.maker_runs.unwrap_or(defaults.maker_runs),
+                maker_reference: a.maker_reference || defaults.maker_reference,
                 ..defaults
             };
             let s = sim::fleet::write_fleet(&opts, a.seed, &a.out, &|d, t| {

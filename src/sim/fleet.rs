@@ -60,9 +60,13 @@ pub struct FleetOptions {
     /// Weeks 0..this are the commissioning period: the `train`, `knn` and `val` runs (at most
     /// `onset_week`, at least 1).
     pub commissioning_weeks: usize,
-    /// The maker's reference runs shipped with the robots ([`maker_specs`]): `train` runs of
-    /// instance [`MAKER_INSTANCE`] spread over every season and dry and wet roads.
+    /// The maker's reference runs shipped with the robots ([`maker_specs`]): runs of instance
+    /// [`MAKER_INSTANCE`] spread over every season and dry and wet roads.
     pub maker_runs: usize,
+    /// Where the maker's runs go: all `train` (`false`), or, like the commissioning runs, also
+    /// the `knn` reference and the `val` threshold (`true`; [`maker_split`]), so that the
+    /// reference and the threshold see every season too.
+    pub maker_reference: bool,
 }
 
 /// The maker's own robot, not one of the fleet's (at most 5 robots then).
@@ -82,6 +86,7 @@ impl Default for FleetOptions {
             max_severity: 2.0,
             commissioning_weeks: 4,
             maker_runs: 16,
+            maker_reference: false,
         }
     }
 }
@@ -197,18 +202,27 @@ fn commissioning_split(j: usize) -> Split {
     }
 }
 
+/// The split of the maker's `i`-th run with [`FleetOptions::maker_reference`]: its round of
+/// the four seasons (`i / 4`) and that round's dry or wet twin form a pair (`i / 8`), split as
+/// the commissioning runs ([`commissioning_split`]: two pairs `train`, one `knn`, one `val`), so
+/// each split that gets a pair has every season on a dry and a wet road.
+pub fn maker_split(i: usize, reference: bool) -> Split {
+    if reference { commissioning_split(i / (2 * Season::ALL.len())) } else { Split::Train }
+}
+
 /// The maker's reference runs: `n` normal checkup runs of instance [`MAKER_INSTANCE`], the
 /// seasons and dry/wet roads in turn, on the fleet's tracks, wear of a robot just maintained;
-/// split `train`, group `maker`. A fleet commissioned in winter has seen no summer: these runs
-/// are what tells the model that a warm battery and grippier tires are normal.
-pub fn maker_specs(n: usize, seed: u64) -> Vec<RunSpec> {
+/// group `maker`, split `train` or, with `reference`, [`maker_split`]. A fleet commissioned in
+/// winter has seen no summer: these runs are what tells the model that a warm battery and
+/// grippier tires are normal.
+pub fn maker_specs(n: usize, seed: u64, reference: bool) -> Vec<RunSpec> {
     let mut rng = stream(seed, 0x3A6E_0000);
     (0..n)
         .map(|i| {
             let season = Season::ALL[i % Season::ALL.len()];
             let weather = if (i / Season::ALL.len()).is_multiple_of(2) { Weather::Dry } else { Weather::Wet };
             RunSpec {
-                split: Split::Train,
+                split: maker_split(i, reference),
                 label: Label::Normal,
                 instance: MAKER_INSTANCE,
                 trajectory: Trajectory::Checkup,
@@ -234,7 +248,7 @@ pub fn write_fleet(
     progress: &dyn Fn(usize, usize),
 ) -> Result<Summary, SimError> {
     let runs = fleet_runs(opts, seed)?;
-    let mut specs = maker_specs(opts.maker_runs, seed);
+    let mut specs = maker_specs(opts.maker_runs, seed, opts.maker_reference);
     let maker = specs.len();
     specs.extend(runs.iter().map(|r| r.spec.clone()));
     let summary = write_runs(&specs, out, progress)?;
@@ -303,6 +317,29 @@ mod tests {
             }
         }
         assert!(test.iter().any(|r| r.spec.defect.is_some()), "the defect is in the scored runs");
+    }
+
+    /// With `maker_reference`, the maker's runs are in `train`, `knn` and `val` at 2:1:1, and
+    /// each of `knn` and `val` has every season on a dry and on a wet road; without, all `train`.
+    #[test]
+    fn maker_reference_puts_every_season_into_knn_and_val() {
+        let specs = maker_specs(32, 4, true);
+        for (split, n) in [(Split::Train, 16), (Split::Knn, 8), (Split::Val, 8)] {
+            let of: Vec<&RunSpec> = specs.iter().filter(|s| s.split == split).collect();
+            assert_eq!(of.len(), n, "{split}");
+            for season in Season::ALL {
+                for weather in [Weather::Dry, Weather::Wet] {
+                    assert!(
+                        of.iter().any(|s| s.season == *season && s.weather == weather),
+                        "{split} has no {season} {weather:?} run"
+                    );
+                }
+            }
+        }
+        assert!(maker_specs(32, 4, false).iter().all(|s| s.split == Split::Train));
+        // The runs themselves do not depend on where they go.
+        let strip = |v: Vec<RunSpec>| v.into_iter().map(|s| RunSpec { split: Split::Train, ..s }).collect::<Vec<_>>();
+        assert_eq!(strip(maker_specs(32, 4, true)), strip(maker_specs(32, 4, false)));
     }
 
     /// On disk: `manifest.csv` has the splits `train` needs (the maker's runs among `train`),
