@@ -171,7 +171,7 @@ fn ln(s: f64) -> f64 {
 }
 
 /// The median (mean of the two middle values for an even count); `v` non-empty.
-fn median(v: &mut [f64]) -> f64 {
+pub(crate) fn median(v: &mut [f64]) -> f64 {
     v.sort_unstable_by(f64::total_cmp);
     let n = v.len();
     if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) }

@@ -81,13 +81,7 @@ impl ScalerFitter {
         if other.n == 0 {
             return;
         }
-        let (na, nb) = (self.n as f64, other.n as f64);
-        let n = na + nb;
-        for c in 0..self.mean.len() {
-            let d = other.mean[c] - self.mean[c];
-            self.mean[c] += d * nb / n;
-            self.m2[c] += other.m2[c] + d * d * na * nb / n;
-        }
+        merge_moments(&mut self.mean, &mut self.m2, self.n as f64, &other.mean, &other.m2, other.n as f64);
         self.n += other.n;
     }
 
@@ -172,6 +166,17 @@ impl StandardScaler {
             }
         }
         Ok(())
+    }
+}
+
+/// Chan et al.'s pairwise update: the per-channel means and sums of squared deviations of `na`
+/// rows (`mean`, `m2`, updated in place) merged with those of `nb` other rows; `na + nb > 0`.
+pub(crate) fn merge_moments(mean: &mut [f64], m2: &mut [f64], na: f64, other_mean: &[f64], other_m2: &[f64], nb: f64) {
+    let n = na + nb;
+    for c in 0..mean.len() {
+        let d = other_mean[c] - mean[c];
+        mean[c] += d * nb / n;
+        m2[c] += other_m2[c] + d * d * na * nb / n;
     }
 }
 

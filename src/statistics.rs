@@ -38,6 +38,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::calibration::median;
+use crate::scaler::merge_moments;
 use crate::score::top_mean;
 
 /// Statistics per channel: mean, ln(sd + [`SD_OFFSET`]), minimum, maximum.
@@ -155,12 +157,8 @@ impl RunMoments {
         if other.n == 0 {
             return;
         }
-        let (na, nb) = (self.n as f64, other.n as f64);
-        let n = na + nb;
+        merge_moments(&mut self.mean, &mut self.m2, self.n as f64, &other.mean, &other.m2, other.n as f64);
         for c in 0..self.mean.len() {
-            let d = other.mean[c] - self.mean[c];
-            self.mean[c] += d * nb / n;
-            self.m2[c] += other.m2[c] + d * d * na * nb / n;
             self.min[c] = self.min[c].min(other.min[c]);
             self.max[c] = self.max[c].max(other.max[c]);
         }
@@ -295,13 +293,6 @@ impl StatisticsReference {
     pub fn score(&self, m: &RunMoments, top: usize) -> Option<f64> {
         (m.rows() > 0 && m.channels() == self.channels()).then(|| top_mean(&self.evidence(m), top).0)
     }
-}
-
-/// The median (mean of the two middle values for an even count); `v` non-empty.
-fn median(v: &mut [f64]) -> f64 {
-    v.sort_unstable_by(f64::total_cmp);
-    let n = v.len();
-    if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) }
 }
 
 #[cfg(test)]
