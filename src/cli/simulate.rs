@@ -43,8 +43,8 @@ pub struct Args {
     #[arg(long, value_name = "N")]
     pub maker_runs: Option<usize>,
     /// Fleet preset: the maker's runs also form part of the `knn` reference and the `val`
-    /// threshold (of every eight, the seasons dry and wet: two eights `train`, one `knn`, one
-    /// `val`), not only `train`.
+    /// threshold, not only `train` (the runs come in eights, the four seasons dry and wet; of
+    /// every four eights two go to `train`, one to `knn`, one to `val`).
     #[arg(long)]
     pub maker_reference: bool,
 }
