@@ -398,9 +398,9 @@ impl BundleHeader {
             && !st.is_consistent(f)
         {
             return Err(format!(
-                "statistics of {} runs has {} means, {} scales, {} centres, {} spreads, {} held centres and {} \
-                 held spreads, not all finite (scales and spreads > 0); the model has {f} channels ({} \
-                 statistics each)",
+                "statistics of {} runs has {} means, {} scales, {} centres, {} spreads, {} held centres, {} \
+                 held spreads and {} reference values, not all finite (scales and spreads > 0); the model has \
+                 {f} channels and the statistics say {} per channel (4 or 5)",
                 st.runs,
                 st.mean.len(),
                 st.scale.len(),
@@ -408,7 +408,8 @@ impl BundleHeader {
                 st.spread.len(),
                 st.held_centre.len(),
                 st.held_spread.len(),
-                crate::statistics::N_STATS
+                st.reference.len(),
+                st.per_channel
             ));
         }
         Ok(())
@@ -662,9 +663,18 @@ mod tests {
         let e = crafted(|h| {
             h["statistics"]["spread"].as_array_mut().unwrap().pop();
         });
-        assert!(e.contains("statistics of 2 runs has 3 means, 3 scales, 12 centres, 11 spreads, 3 held"), "{e}");
+        assert!(
+            e.contains("statistics of 2 runs has 3 means, 3 scales, 15 centres, 14 spreads, 3 held centres"),
+            "{e}"
+        );
         let e = crafted(|h| h["statistics"]["held_spread"][2] = 0.0.into());
-        assert!(e.contains("held spreads, not all finite"), "{e}");
+        assert!(e.contains("held spreads and 30 reference values, not all finite"), "{e}");
+        let e = crafted(|h| {
+            h["statistics"]["reference"].as_array_mut().unwrap().pop();
+        });
+        assert!(e.contains("and 29 reference values"), "{e}");
+        let e = crafted(|h| h["statistics"]["per_channel"] = 1_000_000_000_000u64.into());
+        assert!(e.contains("the statistics say 1000000000000 per channel (4 or 5)"), "{e}");
         let e = crafted(|h| h["statistics"]["scale"][0] = (-1.0).into());
         assert!(e.contains("statistics of 2 runs") && e.contains("scales and spreads > 0"), "{e}");
         let e = crafted(|h| h["sample_rate_hz"] = 0.0.into());

@@ -134,6 +134,29 @@ impl ReferenceScores {
         let z = self.evidence(&score.s_f);
         with_evidence(score, z, top_channels)
     }
+
+    /// `b`: the spread (1.4826 MAD) of `ln s_seq` over the reference runs, each scored from its
+    /// stored `s_f` (and `l_f`) with `calibration` and the mean of the `top_channels` largest
+    /// values (without stuck-sensor evidence, which a normal run does not have); the sequence
+    /// model's half of the balanced statistics power ([`crate::statistics`]). `None` with fewer
+    /// than two reference runs.
+    pub fn score_spread(&self, top_channels: usize, calibration: Calibration) -> Option<f64> {
+        let f = self.channels();
+        if f == 0 {
+            return None;
+        }
+        let low: Vec<&[f64]> =
+            if self.s_low.is_empty() { vec![&[]; self.runs.len()] } else { self.s_low.chunks_exact(f).collect() };
+        let scores = self.s_f.chunks_exact(f).zip(low).map(|(s_f, s_low)| {
+            let z = match calibration {
+                Calibration::None => s_f.to_vec(),
+                Calibration::Reference => self.evidence(s_f),
+                Calibration::Both => self.evidence_both(s_f, s_low),
+            };
+            top_mean(&z, top_channels).0
+        });
+        crate::statistics::log_spread(scores)
+    }
 }
 
 /// `score` (calibrated: it has evidence) with each channel's evidence raised to

@@ -42,6 +42,7 @@ pub use crate::calibration::Calibration;
 pub use crate::model::precision::Precision;
 pub use crate::scaler::ScalerFit;
 pub use crate::score::{ExpectedError, ScoreParams};
+pub use crate::statistics::StatisticsBalance;
 pub use crate::threshold::ThresholdRule;
 pub use crate::train::{Strategy, TrainOptions};
 pub use crate::windows::Mode;
@@ -234,7 +235,7 @@ macro_rules! spelled_setting {
         }
     )+};
 }
-spelled_setting!(Mode, Strategy, ScalerFit, ExpectedError, ThresholdRule, Calibration, Precision);
+spelled_setting!(Mode, Strategy, ScalerFit, ExpectedError, ThresholdRule, Calibration, Precision, StatisticsBalance);
 
 /// A non-negative integer of the field's type.
 fn count<T: TryFrom<i64>>(v: &Value) -> Result<T, Problem> {
@@ -516,10 +517,15 @@ settings! {
         /// of the lowest half of the steps' ratios; "none": the paper's raw s_f (README,
         /// "Detection quality").
         calibration: Calibration = Calibration::Reference,
-        /// Weight w of the whole-run statistics (each channel's mean, spread, minimum and maximum
-        /// against the train and knn runs') in the run score s = s_seq * s_stat^w, in [0, 10]; 0 =
-        /// the sequence model's score alone, as in the paper (README, "Detection quality").
-        statistics_weight: f64 = 0.15; check float_rule(|v| (0.0..=10.0).contains(&v), "in [0, 10]"),
+        /// Weight λ of the whole-run statistics (each channel's mean, spread, minimum, maximum and
+        /// roughness against the train and knn runs') in the run score s = s_seq * s_stat^p, in
+        /// [0, 10]; 0 = the sequence model's score alone, as in the paper (README, "Detection
+        /// quality").
+        statistics_weight: f64 = 1.0; check float_rule(|v| (0.0..=10.0).contains(&v), "in [0, 10]"),
+        /// The power p: "spread": λ times the sequence score's spread over its normal reference
+        /// runs divided by the statistics score's (both scores then count in units of their own
+        /// normal variation); "fixed": p = λ (README, "Detection quality").
+        statistics_balance: StatisticsBalance = StatisticsBalance::Spread,
         /// With a calibrated score: a channel that holds one exact value for longer than the train
         /// and knn runs do (a frozen or dead sensor) counts as that channel's evidence (README,
         /// "Detection quality").

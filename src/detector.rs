@@ -29,7 +29,7 @@ use crate::model::{GruVae, infer};
 use crate::progress::{Event, Phase, Sink, Stop};
 use crate::scaler::{ScalerFit, StandardScaler};
 use crate::score::{ExpectedError, RunScore, ScoreParams, score_run, top_mean};
-use crate::statistics::{RunMoments, StatisticsReference, combine};
+use crate::statistics::{RunMoments, StatisticsBalance, StatisticsReference, balanced_power, combine};
 use crate::threshold::{Threshold, ThresholdError, choose_on_val};
 use crate::train::{self, Strategy};
 use crate::windows::Mode;
@@ -82,8 +82,11 @@ pub struct Detector {
     /// The `[score]` parameters of the bundle's (checked) configuration.
     params: ScoreParams,
     calibration: Calibration,
-    /// `score.statistics_weight`: the power of the whole-run statistics score in the run score.
+    /// `score.statistics_weight`: the weight λ of the whole-run statistics score in the run score.
     statistics_weight: f64,
+    /// Per member, the power `p` of the statistics score ([`crate::statistics`]): λ, balanced by
+    /// the two scores' spreads over the reference runs where `score.statistics_balance = "spread"`.
+    statistics_power: Vec<f64>,
     /// `score.stuck_sensor`: whether a held value counts as calibrated channel evidence.
     stuck_sensor: bool,
 }
@@ -197,13 +200,16 @@ impl Detector {
                 h.channels.len()
             )));
         }
-        Ok(Detector {
+        let mut me = Detector {
             params: checked.score_params(),
             calibration: checked.score.calibration,
             statistics_weight: checked.score.statistics_weight,
+            statistics_power: Vec::new(),
             stuck_sensor: checked.score.stuck_sensor,
             bundle,
-        })
+        };
+        me.statistics_power = me.balanced_powers();
+        Ok(me)
     }
 
     pub fn load(path: &Path) -> Result<Detector, DetectorError> {
@@ -251,6 +257,7 @@ impl Detector {
         self.statistics_weight = checked.score.statistics_weight;
         self.stuck_sensor = checked.score.stuck_sensor;
         self.bundle.header.config = checked.into_inner();
+        self.statistics_power = self.balanced_powers();
         Ok(())
     }
 
@@ -302,15 +309,14 @@ impl Detector {
     /// mean evidence (the mean `s_f` uncalibrated). The latents are the first member's (each
     /// member has its own latent space).
     ///
-    /// With `score.statistics_weight = w > 0` and the bundle's whole-run statistics, `s_sample`
-    /// is that mean times the run's statistics score to the power `w` ([`crate::statistics`]),
-    /// and [`RunScore::statistics`] holds the statistics score. With `score.stuck_sensor`, each
+    /// With `score.statistics_weight > 0` and the bundle's whole-run statistics, each member's
+    /// run score is its sequence score times the run's statistics score to the member's power
+    /// ([`Detector::statistics_powers`], [`crate::statistics`]) before the mean, and
+    /// [`RunScore::statistics`] holds the statistics score. With `score.stuck_sensor`, each
     /// member's calibrated evidence includes the stuck-sensor evidence first.
     pub fn analyze_values(&self, values: &[f32]) -> Result<RunAnalysis, DetectorError> {
         let moments = RunMoments::of(values, self.channels().len());
-        let mut a = self.analyze_with(values, self.calibration, Some(&moments))?;
-        a.score = self.with_statistics(a.score, &moments);
-        Ok(a)
+        self.analyze_with(values, self.calibration, Some(&moments))
     }
 
     /// [`Detector::analyze_values`] with the paper's score: eq. 5 on raw `s_f`, without the
@@ -328,15 +334,47 @@ impl Detector {
         self.bundle.header.statistics.as_ref()?.stuck_evidence(moments?)
     }
 
-    /// `score` (the members' mean) combined with the whole-run statistics of the run whose
-    /// moments are `moments`, where `score.statistics_weight > 0` and the bundle has them.
-    fn with_statistics(&self, mut score: RunScore, moments: &RunMoments) -> RunScore {
+    /// Per ensemble member, the power `p` of the statistics score in its run score
+    /// ([`crate::statistics`]): with `score.statistics_balance = "spread"`, `λ · b / d`, `b` the
+    /// spread of `ln s_seq` over the member's reference runs and `d` that of `ln s_stat` over the
+    /// train and knn runs; `λ` where either is unknown (a bundle written before the reference
+    /// runs' statistics were stored, an uncalibrated member) or with `"fixed"`. Taken member by
+    /// member, so an ensemble's score stays the mean of its members' scores.
+    pub fn statistics_powers(&self) -> &[f64] {
+        &self.statistics_power
+    }
+
+    fn balanced_powers(&self) -> Vec<f64> {
         let w = self.statistics_weight;
-        if w > 0.0
-            && let Some(st) = &self.bundle.header.statistics
-            && let Some(s) = st.score(moments, self.params.top_channels)
-        {
-            score.s_sample = combine(score.s_sample, s, w);
+        let s = &self.config().score;
+        let members = self.bundle.members();
+        let d = match &self.bundle.header.statistics {
+            Some(st) if w > 0.0 && s.statistics_balance == StatisticsBalance::Spread => st.score_spread(s.top_channels),
+            _ => None,
+        };
+        members
+            .iter()
+            .map(|m| {
+                let b = d.and(m.calibration).and_then(|r| r.score_spread(s.top_channels, self.calibration));
+                balanced_power(w, b, d)
+            })
+            .collect()
+    }
+
+    /// The statistics score of the run with `moments`, where `score.statistics_weight > 0` and
+    /// the bundle has the whole-run statistics.
+    fn statistics_score(&self, moments: Option<&RunMoments>) -> Option<f64> {
+        if self.statistics_weight == 0.0 {
+            return None;
+        }
+        self.bundle.header.statistics.as_ref()?.score(moments?, self.params.top_channels)
+    }
+
+    /// Member `i`'s `score` combined with the statistics score `s_stat` (module docs of
+    /// [`crate::statistics`]).
+    fn with_statistics(&self, mut score: RunScore, s_stat: Option<f64>, i: usize) -> RunScore {
+        if let Some(s) = s_stat {
+            score.s_sample = combine(score.s_sample, s, self.statistics_power[i]);
             score.statistics = Some(s);
         }
         score
@@ -350,15 +388,17 @@ impl Detector {
     ) -> Result<RunAnalysis, DetectorError> {
         let x = self.bundle.header.scaler.transform(values)?;
         let stuck = self.stuck_evidence(calibration, moments);
+        let s_stat = self.statistics_score(moments);
         let mut each = Vec::with_capacity(1 + self.bundle.more.len());
-        for m in self.bundle.members() {
-            let mut a = self.analyze_member(&m, &x)?;
+        for (i, m) in self.bundle.members().iter().enumerate() {
+            let mut a = self.analyze_member(m, &x)?;
             if let Some(r) = m.calibration {
                 a.score = r.calibrate_with(a.score, self.params.top_channels, calibration);
                 if let Some(u) = &stuck {
                     a.score = with_stuck_evidence(a.score, u, self.params.top_channels);
                 }
             }
+            a.score = self.with_statistics(a.score, s_stat, i);
             each.push(a);
         }
         let mut a = mean_analysis(each, self.params.top_channels);
@@ -415,8 +455,9 @@ impl Detector {
             )));
         }
         let stuck = self.stuck_evidence(self.calibration, moments);
+        let s_stat = self.statistics_score(moments);
         let mut scores = Vec::with_capacity(members.len());
-        for ((m, rec), exp) in members.iter().zip(e_rec).zip(e_exp) {
+        for (i, ((m, rec), exp)) in members.iter().zip(e_rec).zip(e_exp).enumerate() {
             let mut score = score_run(rec, *exp, self.channels().len(), &self.params)?;
             if let Some(r) = m.calibration {
                 score = r.calibrate_with(score, self.params.top_channels, self.calibration);
@@ -424,13 +465,9 @@ impl Detector {
                     score = with_stuck_evidence(score, u, self.params.top_channels);
                 }
             }
-            scores.push(score);
+            scores.push(self.with_statistics(score, s_stat, i));
         }
-        let score = mean_score(scores, self.params.top_channels);
-        Ok(match moments {
-            Some(m) => self.with_statistics(score, m),
-            None => score,
-        })
+        Ok(mean_score(scores, self.params.top_channels))
     }
 
     pub fn analyze(&self, run: &Run) -> Result<RunAnalysis, DetectorError> {
@@ -520,6 +557,7 @@ impl Detector {
         for (m, c) in self.bundle.header.members.iter_mut().zip(built) {
             m.calibration = c;
         }
+        self.statistics_power = self.balanced_powers();
         Ok(self.bundle.header.calibration.is_none().then(|| {
             "no knn runs and no hold-out training runs: the score is not calibrated (score.calibration has no effect)"
                 .to_string()

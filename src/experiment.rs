@@ -69,7 +69,16 @@ pub fn objective_line(cfg: &Config) -> String {
     let statistics = if s.statistics_weight == 0.0 {
         "no whole-run statistics (as in the paper)".to_string()
     } else {
-        format!("times the whole-run statistics score to the power {} (checkup's own)", s.statistics_weight)
+        match s.statistics_balance {
+            crate::statistics::StatisticsBalance::Spread => format!(
+                "times the whole-run statistics score to the power λ·b/d (λ = {}; b, d: the two scores' spreads \
+                 over their normal runs; checkup's own)",
+                s.statistics_weight
+            ),
+            crate::statistics::StatisticsBalance::Fixed => {
+                format!("times the whole-run statistics score to the power {} (checkup's own)", s.statistics_weight)
+            }
+        }
     };
     format!(
         "objective: validation AUROC of the score with {expected}, channels ranked by {ranking}, top {} % of steps, \
@@ -596,7 +605,10 @@ mod tests {
         );
         assert_eq!(d.score.calibration, Config::default().score.calibration, "the user's choice stays");
         let line = objective_line(&Config::default());
-        assert!(line.contains("calibrated z_f") && line.contains("statistics score to the power 0.15"), "{line}");
+        assert!(
+            line.contains("calibrated z_f") && line.contains("statistics score to the power λ·b/d (λ = 1;"),
+            "{line}"
+        );
     }
 
     #[test]

@@ -13,16 +13,28 @@
 //!   these statistics, so the training runs are as honest a reference as the knn runs here.
 //! - **Standardisation**: each channel by the mean and standard deviation of all the reference
 //!   runs' samples (a constant channel gets scale 1), as the baseline does.
-//! - **Statistics** `x[f, j]` of a run (`[F, 4]`): mean, `ln(sd + 1e-3)`, minimum and maximum of
-//!   each channel's standardised values (`sd` the population standard deviation).
+//! - **Statistics** `x[f, j]` of a run (`[F, 5]`): mean, `ln(sd + 1e-3)`, minimum, maximum and
+//!   roughness `ln(mean |x[t+1] - x[t]| + 1e-3)` of each channel's standardised values (`sd` the
+//!   population standard deviation). The roughness says how much of a channel's movement is fast
+//!   (vibration, noise, a sensor's jitter) whatever its level and spread: a worn tire or a loose
+//!   damper shakes more at the same speed, a calmer activity less. Bundles written before it have
+//!   the first four ([`StatisticsReference::per_channel`]).
 //! - **Centre and spread** of each `x[f, j]` over the `R` reference runs: the median `c` and
 //!   `d = 1.4826 · MAD`, shrunk towards the median `p_j` of `d` over the channels of the same
 //!   statistic with the weight of `3` pseudo-runs, `d' = sqrt((R d² + 3 p_j²) / (R + 3))`, and
 //!   floored at `0.05 · p_j` (with four reference runs a spread alone is mostly noise).
 //! - **Evidence** `z[f, j] = |x[f, j] - c| / d'` (two-sided), and the statistics score
 //!   `s_stat` = the mean of the `top_channels` largest `z` (eq. 5's reduction).
-//! - **Run score** `s = max(s_seq, 1e-6) · max(s_stat, 1e-6)^w`, `w = score.statistics_weight`
-//!   ([`combine`]); `w = 0` is the sequence model's score alone.
+//! - **Run score** `s = max(s_seq, 1e-6) · max(s_stat, 1e-6)^p` ([`combine`]). With
+//!   `score.statistics_balance = "spread"` (the default) the power is `p = λ · b / d`,
+//!   `λ = score.statistics_weight`: `b` is the spread (1.4826 MAD) of `ln s_seq` over the sequence
+//!   model's reference runs ([`crate::calibration::ReferenceScores::score_spread`], the mean over
+//!   an ensemble's members) and `d` that of `ln s_stat` over the train and knn runs
+//!   ([`StatisticsReference::score_spread`]). Then `ln s` is, up to a constant, `b` times the sum
+//!   of the two scores' robust z-scores against their normal runs: each piece of evidence counts
+//!   in units of its own normal variation, whatever the data set, so a statistics score that
+//!   varies a lot between normal runs (many conditions) weighs less than one that is tight.
+//!   `"fixed"`: `p = λ`. `λ = 0` is the sequence model's score alone.
 //!
 //! **Stuck sensors** (`score.stuck_sensor`): a sensor frozen at its last reading or dead at zero
 //! logs one value over and over, which the model reconstructs about as well as the noise it
@@ -42,8 +54,11 @@ use crate::calibration::median;
 use crate::scaler::merge_moments;
 use crate::score::top_mean;
 
-/// Statistics per channel: mean, ln(sd + [`SD_OFFSET`]), minimum, maximum.
-pub const N_STATS: usize = 4;
+/// Statistics per channel: mean, ln(sd + [`SD_OFFSET`]), minimum, maximum, ln(roughness +
+/// [`SD_OFFSET`]).
+pub const N_STATS: usize = 5;
+/// Statistics per channel in bundles written before the roughness.
+pub const N_STATS_WITHOUT_ROUGHNESS: usize = 4;
 /// Added to a run's standardised standard deviation before the logarithm (a constant channel).
 pub const SD_OFFSET: f64 = 1e-3;
 /// Pseudo-runs of the pooled spread in each statistic's spread.
@@ -56,8 +71,44 @@ pub const SCORE_FLOOR: f64 = 1e-6;
 pub const STUCK_SPREAD_FLOOR: f64 = 0.05;
 /// Smallest spread at all (a statistic that no reference run varies in).
 const MIN_SPREAD: f64 = 1e-12;
+/// The balanced power's ratio `b / d` is kept within `[1 / MAX_BALANCE, MAX_BALANCE]` (a score
+/// that hardly varies over the normal runs must not take the whole weight).
+pub const MAX_BALANCE: f64 = 100.0;
 /// The MAD of a normal sample times this is its standard deviation.
 const MAD_TO_SD: f64 = 1.4826;
+
+crate::string_enum!(
+    /// How the power of the statistics score in the run score is set (module docs).
+    StatisticsBalance {
+        /// `p = λ · b / d`: both scores in units of their spread over the normal runs.
+        Spread => "spread",
+        /// `p = λ`.
+        Fixed => "fixed",
+    }
+);
+
+/// The power `p` of the statistics score (module docs): `weight · b / d` with the sequence
+/// score's spread `b` and the statistics score's `d` where both are known and positive (the
+/// ratio kept within [`MAX_BALANCE`]), else `weight`.
+pub fn balanced_power(weight: f64, seq_spread: Option<f64>, stat_spread: Option<f64>) -> f64 {
+    match (seq_spread, stat_spread) {
+        (Some(b), Some(d)) if b > 0.0 && d > 0.0 && b.is_finite() && d.is_finite() => {
+            weight * (b / d).clamp(1.0 / MAX_BALANCE, MAX_BALANCE)
+        }
+        _ => weight,
+    }
+}
+
+/// `1.4826 · MAD` of `ln max(s, SCORE_FLOOR)` over `scores`; `None` for fewer than two.
+pub(crate) fn log_spread(scores: impl IntoIterator<Item = f64>) -> Option<f64> {
+    let mut l: Vec<f64> = scores.into_iter().map(|s| s.max(SCORE_FLOOR).ln()).collect();
+    if l.len() < 2 {
+        return None;
+    }
+    let centre = median(&mut l);
+    let mut dev: Vec<f64> = l.iter().map(|v| (v - centre).abs()).collect();
+    Some(MAD_TO_SD * median(&mut dev))
+}
 
 /// The run score from the sequence model's score and the statistics score (module docs).
 pub fn combine(s_seq: f64, s_stat: f64, weight: f64) -> f64 {
@@ -67,8 +118,8 @@ pub fn combine(s_seq: f64, s_stat: f64, weight: f64) -> f64 {
     s_seq.max(SCORE_FLOOR) * s_stat.max(SCORE_FLOOR).powf(weight)
 }
 
-/// Per-channel count, mean, sum of squared deviations, minimum and maximum of a run's raw
-/// values, and its longest stretch of repeated values, updated row by row.
+/// Per-channel count, mean, sum of squared deviations, minimum, maximum and sum of absolute
+/// steps of a run's raw values, and its longest stretch of repeated values, updated row by row.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RunMoments {
     n: usize,
@@ -76,6 +127,8 @@ pub struct RunMoments {
     m2: Vec<f64>,
     min: Vec<f64>,
     max: Vec<f64>,
+    /// Sum over consecutive rows of `|x[t+1] - x[t]|`.
+    abs_step: Vec<f64>,
     /// The last row's values.
     last: Vec<f32>,
     /// Rows in the current stretch of values equal to `last`, and the longest such stretch.
@@ -92,6 +145,7 @@ impl RunMoments {
             m2: vec![0.0; f],
             min: vec![f64::INFINITY; f],
             max: vec![f64::NEG_INFINITY; f],
+            abs_step: vec![0.0; f],
             last: vec![0.0; f],
             stretch: vec![0; f],
             longest: vec![0; f],
@@ -123,6 +177,9 @@ impl RunMoments {
                 self.max[c] = self.max[c].max(v);
             }
             for (c, &v) in row.iter().enumerate() {
+                if self.n > 1 {
+                    self.abs_step[c] += (v as f64 - self.last[c] as f64).abs();
+                }
                 self.stretch[c] = if self.n > 1 && v == self.last[c] { self.stretch[c] + 1 } else { 1 };
                 self.longest[c] = self.longest[c].max(self.stretch[c]);
                 self.last[c] = v;
@@ -134,6 +191,12 @@ impl RunMoments {
     /// fraction of the rows (0 without rows).
     pub fn held_fraction(&self, c: usize) -> f64 {
         if self.n == 0 { 0.0 } else { self.longest[c] as f64 / self.n as f64 }
+    }
+
+    /// Mean absolute step `|x[t+1] - x[t]|` of channel `c` in its raw units (0 with fewer than two
+    /// rows).
+    pub fn roughness(&self, c: usize) -> f64 {
+        if self.n < 2 { 0.0 } else { self.abs_step[c] / (self.n - 1) as f64 }
     }
 
     /// Rows added.
@@ -152,7 +215,8 @@ impl RunMoments {
     }
 
     /// The moments of the rows of `self` and `other` together (Chan et al.'s pairwise update);
-    /// the held stretches are left as they are (the merged moments serve the standardisation).
+    /// the held stretches and steps are left as they are (the merged moments serve the
+    /// standardisation).
     fn merge(&mut self, other: &RunMoments) {
         if other.n == 0 {
             return;
@@ -176,14 +240,27 @@ pub struct StatisticsReference {
     pub mean: Vec<f64>,
     /// `[F]` their standard deviation (1 for a constant channel).
     pub scale: Vec<f64>,
-    /// `[F, 4]` median of each statistic over the reference runs, row-major.
+    /// Statistics per channel: [`N_STATS`]; [`N_STATS_WITHOUT_ROUGHNESS`] in bundles written
+    /// before the roughness (they score with the first four).
+    #[serde(default = "without_roughness")]
+    pub per_channel: usize,
+    /// `[F, S]` median of each statistic over the reference runs, row-major (`S = per_channel`).
     pub centre: Vec<f64>,
-    /// `[F, 4]` shrunk, floored spread of each statistic, row-major.
+    /// `[F, S]` shrunk, floored spread of each statistic, row-major.
     pub spread: Vec<f64>,
+    /// `[R, F, S]` every reference run's statistics, row-major, for the spread of their
+    /// statistics scores ([`StatisticsReference::score_spread`]); empty in bundles written before
+    /// it (their power stays `score.statistics_weight`).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub reference: Vec<f64>,
     /// `[F]` median over the reference runs of the held fraction `h_f` (stuck sensors).
     pub held_centre: Vec<f64>,
     /// `[F]` its spread, `max(1.4826 MAD, 0.05)`.
     pub held_spread: Vec<f64>,
+}
+
+fn without_roughness() -> usize {
+    N_STATS_WITHOUT_ROUGHNESS
 }
 
 impl StatisticsReference {
@@ -203,8 +280,10 @@ impl StatisticsReference {
             runs: runs.len(),
             mean: all.mean.clone(),
             scale,
+            per_channel: N_STATS,
             centre: vec![0.0; f * N_STATS],
             spread: vec![0.0; f * N_STATS],
+            reference: Vec::new(),
             held_centre: vec![0.0; f],
             held_spread: vec![0.0; f],
         };
@@ -232,14 +311,16 @@ impl StatisticsReference {
                 me.spread[c * N_STATS + j] = shrunk.max(SPREAD_FLOOR * pooled.max(MIN_SPREAD)).max(MIN_SPREAD);
             }
         }
+        me.reference = x.concat();
         me.is_consistent(f).then_some(me)
     }
 
     /// Whether every length agrees with `f` channels and every value is usable (a bundle's
     /// statistics are outside input).
     pub fn is_consistent(&self, f: usize) -> bool {
-        let cells = f.checked_mul(N_STATS);
+        let cells = f.checked_mul(self.per_channel);
         f > 0
+            && (self.per_channel == N_STATS || self.per_channel == N_STATS_WITHOUT_ROUGHNESS)
             && self.runs > 0
             && self.mean.len() == f
             && self.scale.len() == f
@@ -247,7 +328,14 @@ impl StatisticsReference {
             && Some(self.spread.len()) == cells
             && self.held_centre.len() == f
             && self.held_spread.len() == f
-            && self.mean.iter().chain(&self.centre).chain(&self.held_centre).all(|v| v.is_finite())
+            && (self.reference.is_empty() || cells.and_then(|c| c.checked_mul(self.runs)) == Some(self.reference.len()))
+            && self
+                .mean
+                .iter()
+                .chain(&self.centre)
+                .chain(&self.held_centre)
+                .chain(&self.reference)
+                .all(|v| v.is_finite())
             && self.scale.iter().chain(&self.spread).chain(&self.held_spread).all(|v| v.is_finite() && *v > 0.0)
     }
 
@@ -256,26 +344,45 @@ impl StatisticsReference {
         self.mean.len()
     }
 
-    /// The statistics `x` `[F, 4]` of a run's moments (module docs); zeros for a run without rows.
+    /// The statistics `x` `[F, S]` of a run's moments (module docs); zeros for a run without rows.
     pub fn features(&self, m: &RunMoments) -> Vec<f64> {
-        let f = self.channels();
-        let mut x = vec![0.0; f * N_STATS];
+        let (f, k) = (self.channels(), self.per_channel);
+        let mut x = vec![0.0; f * k];
         if m.rows() == 0 || m.channels() != f {
             return x;
         }
         for c in 0..f {
             let (mu, s) = (self.mean[c], self.scale[c]);
-            x[c * N_STATS] = (m.mean[c] - mu) / s;
-            x[c * N_STATS + 1] = (m.sd(c) / s + SD_OFFSET).ln();
-            x[c * N_STATS + 2] = (m.min[c] - mu) / s;
-            x[c * N_STATS + 3] = (m.max[c] - mu) / s;
+            let all = [
+                (m.mean[c] - mu) / s,
+                (m.sd(c) / s + SD_OFFSET).ln(),
+                (m.min[c] - mu) / s,
+                (m.max[c] - mu) / s,
+                (m.roughness(c) / s + SD_OFFSET).ln(),
+            ];
+            x[c * k..(c + 1) * k].copy_from_slice(&all[..k]);
         }
         x
     }
 
-    /// The evidence `z` `[F, 4]` of a run's moments.
+    /// The evidence `z` `[F, S]` of a run's moments.
     pub fn evidence(&self, m: &RunMoments) -> Vec<f64> {
-        self.features(m).iter().zip(self.centre.iter().zip(&self.spread)).map(|(x, (c, d))| (x - c).abs() / d).collect()
+        self.evidence_of(&self.features(m))
+    }
+
+    fn evidence_of(&self, x: &[f64]) -> Vec<f64> {
+        x.iter().zip(self.centre.iter().zip(&self.spread)).map(|(x, (c, d))| (x - c).abs() / d).collect()
+    }
+
+    /// `d`: the spread (1.4826 MAD) of `ln s_stat` over the reference runs, each scored with the
+    /// mean of its `top` largest evidence values as [`StatisticsReference::score`] does (module
+    /// docs); `None` without the reference runs' statistics (an older bundle) or with fewer than two.
+    pub fn score_spread(&self, top: usize) -> Option<f64> {
+        let cells = self.centre.len();
+        if self.reference.is_empty() || cells == 0 {
+            return None;
+        }
+        log_spread(self.reference.chunks_exact(cells).map(|x| top_mean(&self.evidence_of(x), top).0))
     }
 
     /// The stuck-sensor evidence `u` `[F]` of a run's moments (module docs); `None` for a run
@@ -336,28 +443,34 @@ mod tests {
             -0.053014028222517204,
             -1.4457677957965234,
             1.3100939525698971,
+            -0.40388398673495546,
             20.975163286858432,
             1.0421008504567728,
             16.45327759395912,
             24.414102818925212,
+            0.5709220923224719,
             1.3789578114139849,
             -0.042570387781872714,
             -0.23781134186009945,
             2.4042175220303856,
+            -0.6207388463605069,
         ];
         let z = [
             0.0039152793178837625,
             1.2594215211315667,
             0.1892482986672363,
             0.4232364225220733,
+            1.5128728660588098,
             75.44342950955271,
             15.333844621336217,
             112.44423963836185,
             119.51669180781887,
+            11.026279495478805,
             3.2568108082536966,
             0.42630733060119924,
             3.8441115852508756,
             3.6014918387907744,
+            1.5095706891010183,
         ];
         let r = reference();
         let q = query();
@@ -370,6 +483,51 @@ mod tests {
         }
         let s = r.score(&q, 3).unwrap();
         assert!(close(s, 102.4681203185778), "score {s}");
+        let d = r.score_spread(3).unwrap();
+        assert!(close(d, 0.6258283069846269), "score spread {d}");
+    }
+
+    #[test]
+    fn the_balanced_power_puts_both_scores_in_units_of_their_normal_spread() {
+        assert_eq!(balanced_power(1.0, Some(0.2), Some(0.8)), 0.25);
+        assert_eq!(balanced_power(0.5, Some(0.9), Some(0.3)), 1.5);
+        assert_eq!(balanced_power(1.0, Some(1.0), Some(1e-9)), MAX_BALANCE, "a tight score is capped");
+        assert_eq!(balanced_power(1.0, Some(1e-9), Some(1.0)), 1.0 / MAX_BALANCE);
+        for (b, d) in [(None, Some(1.0)), (Some(1.0), None), (Some(0.0), Some(1.0)), (Some(f64::NAN), Some(1.0))] {
+            assert_eq!(balanced_power(0.7, b, d), 0.7, "unknown or degenerate spreads: the weight itself");
+        }
+        assert_eq!(log_spread([2.0]), None, "one run has no spread");
+        let e = std::f64::consts::E;
+        assert!((log_spread([1.0, e, e * e]).unwrap() - 1.4826).abs() < 1e-12);
+        // An older bundle: four statistics, no reference runs' statistics, so no spread.
+        let mut old = reference();
+        old.per_channel = N_STATS_WITHOUT_ROUGHNESS;
+        old.centre = old.centre.chunks_exact(N_STATS).flat_map(|c| c[..4].to_vec()).collect();
+        old.spread = old.spread.chunks_exact(N_STATS).flat_map(|c| c[..4].to_vec()).collect();
+        assert!(!old.is_consistent(F), "the reference runs' statistics have five per channel");
+        old.reference.clear();
+        assert!(old.is_consistent(F));
+        assert_eq!(old.score_spread(3), None);
+        let full = reference();
+        let (a, b) = (old.evidence(&query()), full.evidence(&query()));
+        assert_eq!(a.len(), 4 * F);
+        for c in 0..F {
+            assert_eq!(&a[c * 4..c * 4 + 4], &b[c * N_STATS..c * N_STATS + 4], "the first four as before");
+        }
+    }
+
+    #[test]
+    fn roughness_is_the_mean_absolute_step_row_by_row() {
+        let v: Vec<f32> = vec![0.0, 10.0, 1.0, 10.0, 3.0, 10.0, 2.0, 10.0];
+        let m = RunMoments::of(&v, 2);
+        assert_eq!(m.roughness(0), (1.0 + 2.0 + 1.0) / 3.0);
+        assert_eq!(m.roughness(1), 0.0);
+        let mut rows = RunMoments::new(2);
+        rows.push(&v[..2]);
+        assert_eq!(rows.roughness(0), 0.0, "one row has no step");
+        rows.push(&v[2..6]);
+        rows.push(&v[6..]);
+        assert_eq!(rows, m);
     }
 
     #[test]

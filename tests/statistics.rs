@@ -1,10 +1,12 @@
 //! The whole-run statistics in the run score (`score.statistics_weight`, `src/statistics.rs`):
-//! stored in the bundle, combined as `s_seq * s_stat^w`, the same in `watch` as in batch
-//! scoring, and absent from bundles written before them.
+//! stored in the bundle, combined as `s_seq * s_stat^p` with the power balanced by the two
+//! scores' spreads over their reference runs, the same in `watch` as in batch scoring, and absent
+//! from bundles written before them.
 
 mod common;
 
 use checkup::bundle::Bundle;
+use checkup::calibration::Calibration;
 use checkup::dataset::{Dataset, LoadOptions, Split};
 use checkup::detector::Detector;
 use checkup::statistics::{RunMoments, StatisticsReference, combine};
@@ -20,10 +22,10 @@ fn trained() -> (tempfile::TempDir, std::path::PathBuf, std::path::PathBuf) {
 }
 
 #[test]
-fn the_run_score_is_the_sequence_score_times_the_statistics_score_to_the_power_w() {
+fn the_run_score_is_the_sequence_score_times_the_statistics_score_to_the_balanced_power() {
     let (_d, data, model) = trained();
     let det = Detector::load(&model).unwrap();
-    assert_eq!(det.config().score.statistics_weight, 0.15, "the default");
+    assert_eq!(det.config().score.statistics_weight, 1.0, "the default");
     // The bundle's statistics are those of the train and knn runs.
     let ds = Dataset::load(&data, &LoadOptions::default()).unwrap();
     let mut idx = ds.indices(Split::Train);
@@ -33,16 +35,60 @@ fn the_run_score_is_the_sequence_score_times_the_statistics_score_to_the_power_w
     assert_eq!(det.bundle.header.statistics, own);
     assert_eq!(own.as_ref().map(|s| s.runs), Some(9));
 
-    let mut seq_only = Detector::load(&model).unwrap();
+    // Member i's power p_i = b_i / d: b_i the spread of ln s_seq over member i's reference runs
+    // (each scored from its stored s_f), d the spread of ln s_stat over the train and knn runs,
+    // both computed here from the definitions (a robust spread of logs), not by the library.
+    let spread = |mut l: Vec<f64>| {
+        let med = |v: &mut Vec<f64>| {
+            v.sort_by(f64::total_cmp);
+            let n = v.len();
+            if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) }
+        };
+        let c = med(&mut l);
+        let mut dev: Vec<f64> = l.iter().map(|v| (v - c).abs()).collect();
+        1.4826 * med(&mut dev)
+    };
+    let st = own.as_ref().unwrap();
+    let d = spread(
+        idx.iter().map(|&i| st.score(&RunMoments::of(&ds.runs[i].values, f), 3).unwrap().max(1e-6).ln()).collect(),
+    );
+    let members = det.bundle.members();
+    assert_eq!(members.len(), 2);
+    for (m, &p) in members.iter().zip(det.statistics_powers()) {
+        let r = m.calibration.unwrap();
+        let b = spread(
+            r.s_f
+                .chunks_exact(f)
+                .map(|s_f| {
+                    let mut z = r.evidence(s_f);
+                    z.sort_by(|a, b| b.total_cmp(a));
+                    (z[..3].iter().sum::<f64>() / 3.0).max(1e-6).ln()
+                })
+                .collect(),
+        );
+        assert!(b > 0.0 && d > 0.0 && (p - b / d).abs() <= 1e-12 * p, "p {p} vs b / d = {b} / {d}");
+        assert!(r.score_spread(3, Calibration::None).is_some());
+    }
+    let mut fixed = Detector::load(&model).unwrap();
+    fixed.set_score_overrides(&["score.statistics_balance=fixed", "score.statistics_weight=0.15"]).unwrap();
+    assert_eq!(fixed.statistics_powers(), &[0.15, 0.15], "fixed: the weight itself");
+
+    // A single model's run score is its sequence score times s_stat^p (an ensemble's is the mean
+    // of its members' such scores: tests/ensemble.rs).
+    let single = model.with_file_name("single.checkup");
+    train(&data, &single, &["--set", "model.ensemble=1"]);
+    let det1 = Detector::load(&single).unwrap();
+    let p = det1.statistics_powers()[0];
+    let mut seq_only = Detector::load(&single).unwrap();
     seq_only.set_score_overrides(&["score.statistics_weight=0"]).unwrap();
     for i in ds.indices(Split::Test) {
         let v = &ds.runs[i].values;
-        let a = det.analyze_values(v).unwrap().score;
+        let a = det1.analyze_values(v).unwrap().score;
         let s_stat = a.statistics.expect("a statistics score");
         let seq = seq_only.analyze_values(v).unwrap().score;
         assert_eq!(seq.statistics, None);
         assert_eq!(seq.top_channels, a.top_channels, "the top channels stay the sequence model's");
-        let want = combine(seq.s_sample, s_stat, 0.15);
+        let want = combine(seq.s_sample, s_stat, p);
         assert!((a.s_sample - want).abs() <= 1e-12 * want, "{} vs {want}", a.s_sample);
     }
 
@@ -88,6 +134,7 @@ fn a_bundle_without_statistics_scores_the_sequence_model_alone_and_evaluate_adds
     let old = d.path().join("old.checkup");
     b.save(&old).unwrap();
     let det_old = Detector::load(&old).unwrap();
+    assert_eq!(det_old.statistics_powers(), &[1.0, 1.0], "nothing to balance: the weight itself");
     let mut seq_only = Detector::load(&model).unwrap();
     seq_only.set_score_overrides(&["score.statistics_weight=0"]).unwrap();
     let ds = Dataset::load(&data, &LoadOptions::default()).unwrap();
@@ -95,6 +142,27 @@ fn a_bundle_without_statistics_scores_the_sequence_model_alone_and_evaluate_adds
     let a = det_old.analyze_values(v).unwrap().score;
     assert_eq!(a.statistics, None);
     assert_eq!(a.s_sample, seq_only.analyze_values(v).unwrap().score.s_sample);
+
+    // A bundle written before the roughness and the balanced power: four statistics per channel,
+    // no reference runs' statistics, its configuration's w = 0.15. It scores as it did then:
+    // s_seq * s_stat^0.15 on the four statistics.
+    let mut b = Bundle::load(&model).unwrap();
+    let st = b.header.statistics.as_mut().unwrap();
+    let keep4 = |v: &[f64]| v.chunks_exact(5).flat_map(|c| c[..4].to_vec()).collect::<Vec<f64>>();
+    st.per_channel = 4;
+    st.centre = keep4(&st.centre);
+    st.spread = keep4(&st.spread);
+    st.reference.clear();
+    b.header.config.score.statistics_weight = 0.15;
+    let four = d.path().join("four.checkup");
+    b.save(&four).unwrap();
+    let det4 = Detector::load(&four).unwrap();
+    assert_eq!(det4.statistics_powers(), &[0.15, 0.15]);
+    let a4 = det4.analyze_values(v).unwrap().score;
+    let s4 = b.header.statistics.as_ref().unwrap().score(&RunMoments::of(v, ds.channels.len()), 3).unwrap();
+    assert_eq!(a4.statistics, Some(s4));
+    let want = combine(seq_only.analyze_values(v).unwrap().score.s_sample, s4, 0.15);
+    assert!((a4.s_sample - want).abs() <= 1e-12 * want);
 
     // `score --json` reports the statistics score beside the run score.
     let run = data.join("runs/val_3.csv");

@@ -555,12 +555,142 @@ def variants():
     for floor in [0.02, 0.05]:
         V[f"fused w0.15 stuck{floor:g}"] = lambda c, floor=floor: fused_stuck(c, 0.15, floor)
     V["stats std top3"] = lambda c: top_mean(calib_stats_std(c), 3)
+    # The whole-run statistics as one multivariate distance: the stats-kNN baseline's distance
+    # (leave-one-out for the train + knn runs) over its median on those runs, in place of (or
+    # beside) the top-3 marginal robust z of `src/statistics.rs`.
+    def statsknn_ratio(c, k=5):
+        key = ("statsknn_ratio", k)
+        if key not in c._cache:
+            bf, allm = baseline_features(c)
+            d = knn_loo(bf, allm, k)
+            c._cache[key] = d / max(np.median(d[allm]), 1e-12)
+        return c._cache[key]
+
+    def fused_stuck_with(c, w, st):
+        lsf = np.log(np.maximum(c.sf("none"), 1e-12))
+        z = np.abs(lsf - np.median(lsf[c.refmask("knn+ho")], axis=0))
+        seq = top_mean(np.maximum(z, np.log1p(stuck_evidence(c, 0.05))), 3)
+        return np.maximum(seq, 1e-6) * np.maximum(st, 1e-6) ** w
+
+    for w in [0.15, 0.25, 0.5, 1.0]:
+        V[f"fused knnstat w{w:g} stuck"] = lambda c, w=w: fused_stuck_with(c, w, statsknn_ratio(c))
+        V[f"fused maxstat w{w:g} stuck"] = lambda c, w=w: fused_stuck_with(
+            c, w, np.maximum(top_mean(calib_stats_std(c), 3), statsknn_ratio(c))
+        )
+    V["stats knn ratio"] = lambda c: statsknn_ratio(c)
+
+    # A fifth statistic beside the four of `src/statistics.rs`: ln(mean |x[t+1] - x[t]| + 1e-3)
+    # of the standardised values, the run's roughness (how much of its spread is fast), which
+    # the mean, spread and extremes do not see.
+    def stats_std5(c):
+        key = "stats_std5"
+        if key not in c._cache:
+            refm = c.is_knn | c.is_train
+            rv = np.concatenate([c.runs[i].values for i in np.nonzero(refm)[0]])
+            mu, sd = rv.mean(0), rv.std(0)
+            sd = np.where(sd > 1e-9, sd, 1.0)
+            out = []
+            for r in c.runs:
+                z = (r.values - mu) / sd
+                rough = np.log(np.abs(np.diff(z, axis=0)).mean(0) + 1e-3)
+                out.append(np.stack([z.mean(0), np.log(z.std(0) + 1e-3), z.min(0), z.max(0), rough], 1))
+            c._cache[key] = np.array(out)
+        return c._cache[key]
+
+    def calib_stats_std5(c):
+        st = stats_std5(c)
+        m = c.refmask("all")
+        return np.stack([robust_z(st[:, :, j], m) for j in range(st.shape[2])], 2).reshape(len(st), -1)
+
+    for w in [0.15, 0.25]:
+        V[f"fused rough w{w:g} stuck"] = lambda c, w=w: fused_stuck_with(c, w, top_mean(calib_stats_std5(c), 3))
+    V["stats std5 top3"] = lambda c: top_mean(calib_stats_std5(c), 3)
+
+    # The two scores as two pieces of evidence on one scale: each one's log as a robust z
+    # against its own reference runs (the sequence score: knn + hold-out; the statistics score:
+    # train + knn, which it was centred on), then the larger of the two or their sum.
+    def seq_stuck(c):
+        lsf = np.log(np.maximum(c.sf("none"), 1e-12))
+        z = np.abs(lsf - np.median(lsf[c.refmask("knn+ho")], axis=0))
+        return top_mean(np.maximum(z, np.log1p(stuck_evidence(c, 0.05))), 3)
+
+    def rzlog(x, m):
+        lx = np.log(np.maximum(x, 1e-6))
+        med = np.median(lx[m])
+        return (lx - med) / max(1.4826 * np.median(np.abs(lx[m] - med)), 1e-6)
+
+    for tag, stf in [("std", lambda c: top_mean(calib_stats_std(c), 3)), ("std5", lambda c: top_mean(calib_stats_std5(c), 3))]:
+        V[f"zmax seq+stats {tag}"] = lambda c, stf=stf: np.maximum(rzlog(seq_stuck(c), c.refmask("knn+ho")), rzlog(stf(c), c.refmask("all")))
+        V[f"zsum seq+stats {tag}"] = lambda c, stf=stf: rzlog(seq_stuck(c), c.refmask("knn+ho")) + rzlog(stf(c), c.refmask("all"))
+        V[f"zsum seq+stats {tag}+knn"] = lambda c, stf=stf: rzlog(seq_stuck(c), c.refmask("knn+ho")) + rzlog(stf(c), c.refmask("all")) + rzlog(statsknn_ratio(c), c.refmask("all"))
+        V[f"zsum seq+stats {tag} half"] = lambda c, stf=stf: rzlog(seq_stuck(c), c.refmask("knn+ho")) + 0.5 * rzlog(stf(c), c.refmask("all"))
     V["hybrid sum z (logratio2 + statsknn)"] = lambda c: hybrid(c, "sum")
     V["hybrid max z (logratio2 + statsknn)"] = lambda c: hybrid(c, "max")
     for w in [0.5, 1.0, 2.0]:
         for ref in ["all", "knn+ho"]:
             V[f"jointknn w{w:g} ref={ref}"] = lambda c, w=w, ref=ref: jointknn(c, w, ref)
     return V
+
+
+def ensemble_variants():
+    """Variants defined on a whole ensemble (the list of its members' dumps of one data set),
+    as the Rust detector scores it, not as the mean of per-member variant scores."""
+    E = {}
+
+    def seq_stuck(c):
+        lsf = np.log(np.maximum(c.sf("none"), 1e-12))
+        z = np.abs(lsf - np.median(lsf[c.refmask("knn+ho")], axis=0))
+        return top_mean(np.maximum(z, np.log1p(stuck_evidence(c, 0.05))), 3)
+
+    def spread_log(x, m):
+        lx = np.log(np.maximum(x[m], 1e-6))
+        return 1.4826 * np.median(np.abs(lx - np.median(lx)))
+
+    def seq_spread(c):
+        """1.4826 MAD of ln s_seq over the member's reference runs (their calibrated score
+        from the stored s_f, without stuck-sensor evidence: src/calibration.rs)."""
+        lsf = np.log(np.maximum(c.sf("none"), 1e-12))
+        m = c.refmask("knn+ho")
+        z = top_mean(np.abs(lsf - np.median(lsf[m], axis=0)), 3)
+        return spread_log(z, m)
+
+    def balanced(cs, lam, stf):
+        """`score.statistics_balance = "spread"` (src/detector.rs): each member's sequence score
+        times s_stat to the member's power lam * b_m / d, then the mean over the members."""
+        st = stf(cs[0])
+        d = spread_log(st, cs[0].refmask("all"))
+        out = []
+        for c in cs:
+            w = lam * min(max(seq_spread(c) / max(d, 1e-300), 0.01), 100.0)
+            out.append(np.maximum(seq_stuck(c), 1e-6) * np.maximum(st, 1e-6) ** w)
+        return np.mean(out, axis=0)
+
+    for lam in [0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 2.0]:
+        E[f"balanced std5 l{lam:g}"] = lambda cs, lam=lam: balanced(cs, lam, lambda c: top_mean(_calib_stats_std5(c), 3))
+        E[f"balanced std l{lam:g}"] = lambda cs, lam=lam: balanced(cs, lam, lambda c: top_mean(calib_stats_std(c), 3))
+    return E
+
+
+def _stats_std5(c):
+    key = "stats_std5"
+    if key not in c._cache:
+        refm = c.is_knn | c.is_train
+        rv = np.concatenate([c.runs[i].values for i in np.nonzero(refm)[0]])
+        mu, sd = rv.mean(0), rv.std(0)
+        sd = np.where(sd > 1e-9, sd, 1.0)
+        out = []
+        for r in c.runs:
+            z = (r.values - mu) / sd
+            rough = np.log(np.abs(np.diff(z, axis=0)).mean(0) + 1e-3)
+            out.append(np.stack([z.mean(0), np.log(z.std(0) + 1e-3), z.min(0), z.max(0), rough], 1))
+        c._cache[key] = np.array(out)
+    return c._cache[key]
+
+
+def _calib_stats_std5(c):
+    st = _stats_std5(c)
+    m = c.refmask("all")
+    return np.stack([robust_z(st[:, :, j], m) for j in range(st.shape[2])], 2).reshape(len(st), -1)
 
 
 def knn_loo(x, refm, k=5):
@@ -601,6 +731,7 @@ def seed_table(a):
     the dumps s .. s+N-1 (its score the mean of theirs), as `model.ensemble = N` with
     `train.seed = s` trains it (members' seeds s, s+1, ...)."""
     V = variants()
+    E = ensemble_variants()
     names = [n for n in a.exact.split(";") if n]
     dirs = a.seeds.split(",")
     n_ens = a.ensemble
@@ -615,14 +746,22 @@ def seed_table(a):
             ctxs = [Ctx(os.path.join(d, s)) for d in group]
             ctx = ctxs[0]
             for n in names:
-                sc = np.mean([np.asarray(V[n](c), dtype=np.float64) for c in ctxs], axis=0)
+                if n in E:
+                    sc = np.asarray(E[n](ctxs), dtype=np.float64)
+                else:
+                    sc = np.mean([np.asarray(V[n](c), dtype=np.float64) for c in ctxs], axis=0)
                 res[n][s] = {sp: auroc(sc[ctx.split == sp], ctx.y[ctx.split == sp]) for sp in ["val", "test"]}
         for n in names:
             for split in ["val", "test"]:
+                full = {}
                 for fam, v in family_means(res[n], split).items():
                     # a family counts for a seed only when all its sets are there
                     if all(s in res[n] for s in dict(FAMILIES)[fam]):
                         per[n].setdefault((fam, split), []).append(v)
+                        full[fam] = v
+                # the mean over the families, where this seed has all of them
+                if len(full) == len(FAMILIES):
+                    per[n].setdefault(("~mean over families", split), []).append(float(np.mean(list(full.values()))))
             for s in res[n]:
                 per[n].setdefault(("set " + s, "test"), []).append(res[n][s]["test"])
         print(f"# {'+'.join(group)} done", file=sys.stderr)

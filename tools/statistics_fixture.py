@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """Independent reference for `src/statistics.rs`: the whole-run statistics evidence of a small
-deterministic input, computed with numpy the way tools/score_variants.py's study computed it.
+deterministic input, and the spread of the reference runs' statistics scores, computed with numpy the way tools/score_variants.py's study computed it.
 Prints the numbers that `statistics::tests::matches_the_numpy_reference` asserts.
 
     python3 tools/statistics_fixture.py
@@ -31,22 +31,28 @@ sd = np.where(sd > 1e-9, sd, 1.0)
 
 def feats(v):
     z = (v - mu) / sd
-    return np.stack([z.mean(0), np.log(z.std(0) + 1e-3), z.min(0), z.max(0)], 1)  # [F, 4]
+    rough = np.log(np.abs(np.diff(z, axis=0)).mean(0) + 1e-3)  # mean absolute step
+    return np.stack([z.mean(0), np.log(z.std(0) + 1e-3), z.min(0), z.max(0), rough], 1)  # [F, 5]
 
 
-X = np.array([feats(v) for v in ref])  # [R, F, 4]
+X = np.array([feats(v) for v in ref])  # [R, F, 5]
 n, n0 = X.shape[0], 3.0
 centre = np.median(X, 0)
-mad = 1.4826 * np.median(np.abs(X - centre), 0)  # [F, 4]
-pooled = np.median(mad, 0)  # [4]: per statistic over channels
+mad = 1.4826 * np.median(np.abs(X - centre), 0)  # [F, 5]
+pooled = np.median(mad, 0)  # [5]: per statistic over channels
 spread = np.sqrt((n * mad**2 + n0 * pooled**2) / (n + n0))
 spread = np.maximum(spread, 0.05 * np.maximum(pooled, 1e-12))
 z = np.abs(feats(query) - centre) / spread
 top = np.sort(z.ravel())[::-1][:3].mean()
 # Shortest round-trip decimal forms (Python's float repr), as the Rust test writes them.
-print("features(query) [F,4] =", [float(v) for v in feats(query).ravel()])
-print("evidence [F,4] =", [float(v) for v in z.ravel()])
+print("features(query) [F,5] =", [float(v) for v in feats(query).ravel()])
+print("evidence [F,5] =", [float(v) for v in z.ravel()])
 print("score (top 3) =", float(top))
+# The spread d of ln s_stat over the reference runs (each scored against the same centre and
+# spread), for the balanced power p = lambda * b / d.
+ref_scores = np.array([np.sort((np.abs(x - centre) / spread).ravel())[::-1][:3].mean() for x in X])
+lr = np.log(np.maximum(ref_scores, 1e-6))
+print("score spread d =", float(1.4826 * np.median(np.abs(lr - np.median(lr)))))
 
 
 # Stuck sensors: the held fraction h_f (longest stretch of exactly repeated values / T), its
