@@ -264,19 +264,8 @@ def calib_stats(ctx, ref="all", per_type_pool=True, **kw):
 
 def stats_std(ctx):
     """[n_runs, F, 4] mean, ln(sd + 1e-3), min and max of each run's values standardised on the
-    train + knn runs (src/statistics.rs)."""
-    key = "stats_std"
-    if key not in ctx._cache:
-        refm = ctx.is_knn | ctx.is_train
-        rv = np.concatenate([ctx.runs[i].values for i in np.nonzero(refm)[0]])
-        mu, sd = rv.mean(0), rv.std(0)
-        sd = np.where(sd > 1e-9, sd, 1.0)
-        out = []
-        for r in ctx.runs:
-            z = (r.values - mu) / sd
-            out.append(np.stack([z.mean(0), np.log(z.std(0) + 1e-3), z.min(0), z.max(0)], 1))
-        ctx._cache[key] = np.array(out)
-    return ctx._cache[key]
+    train + knn runs (the statistics of src/statistics.rs before the roughness)."""
+    return _stats_std5(ctx)[:, :, :4]
 
 
 def calib_stats_std(ctx):
@@ -579,30 +568,12 @@ def variants():
         )
     V["stats knn ratio"] = lambda c: statsknn_ratio(c)
 
-    # A fifth statistic beside the four of `src/statistics.rs`: ln(mean |x[t+1] - x[t]| + 1e-3)
+    # A fifth statistic beside the four of the previous `src/statistics.rs`: ln(mean |x[t+1] - x[t]| + 1e-3)
     # of the standardised values, the run's roughness (how much of its spread is fast), which
     # the mean, spread and extremes do not see.
-    def stats_std5(c):
-        key = "stats_std5"
-        if key not in c._cache:
-            refm = c.is_knn | c.is_train
-            rv = np.concatenate([c.runs[i].values for i in np.nonzero(refm)[0]])
-            mu, sd = rv.mean(0), rv.std(0)
-            sd = np.where(sd > 1e-9, sd, 1.0)
-            out = []
-            for r in c.runs:
-                z = (r.values - mu) / sd
-                rough = np.log(np.abs(np.diff(z, axis=0)).mean(0) + 1e-3)
-                out.append(np.stack([z.mean(0), np.log(z.std(0) + 1e-3), z.min(0), z.max(0), rough], 1))
-            c._cache[key] = np.array(out)
-        return c._cache[key]
+    stats_std5, calib_stats_std5 = _stats_std5, _calib_stats_std5
 
-    def calib_stats_std5(c):
-        st = stats_std5(c)
-        m = c.refmask("all")
-        return np.stack([robust_z(st[:, :, j], m) for j in range(st.shape[2])], 2).reshape(len(st), -1)
-
-    for w in [0.15, 0.25]:
+    for w in [0.15, 0.25, 0.5, 1.0]:
         V[f"fused rough w{w:g} stuck"] = lambda c, w=w: fused_stuck_with(c, w, top_mean(calib_stats_std5(c), 3))
     V["stats std5 top3"] = lambda c: top_mean(calib_stats_std5(c), 3)
 
@@ -672,6 +643,8 @@ def ensemble_variants():
 
 
 def _stats_std5(c):
+    """[n_runs, F, 5]: the four statistics of stats_std and the roughness ln(mean |x[t+1] - x[t]| +
+    1e-3) of the standardised values (src/statistics.rs)."""
     key = "stats_std5"
     if key not in c._cache:
         refm = c.is_knn | c.is_train
