@@ -33,6 +33,11 @@ use crate::score::{RunScore, top_mean};
 /// Scores below this are clamped before the logarithm (`s_f` is a mean of squared errors or of
 /// ratios, `>= 0`; an exactly reconstructed constant channel would be `ln 0`).
 pub const LOG_FLOOR: f64 = 1e-12;
+/// Run scores are clamped to at least this before their logarithm is spread
+/// ([`ReferenceScores::score_spread`]) or they are multiplied ([`crate::statistics::combine`]).
+pub const SCORE_FLOOR: f64 = 1e-6;
+/// The MAD of a normal sample times this is its standard deviation.
+pub(crate) const MAD_TO_SD: f64 = 1.4826;
 
 crate::string_enum!(
     /// Whether the run score is calibrated against the reference runs.
@@ -155,7 +160,7 @@ impl ReferenceScores {
             };
             top_mean(&z, top_channels).0
         });
-        crate::statistics::log_spread(scores)
+        log_spread(scores)
     }
 }
 
@@ -191,6 +196,18 @@ fn centres(rows: &[Vec<f64>], f: usize) -> Vec<f64> {
 
 fn ln(s: f64) -> f64 {
     s.max(LOG_FLOOR).ln()
+}
+
+/// `1.4826 · MAD` of `ln max(s, SCORE_FLOOR)` over `scores` (the spread of a score's logarithm
+/// over normal runs); `None` for fewer than two.
+pub(crate) fn log_spread(scores: impl IntoIterator<Item = f64>) -> Option<f64> {
+    let mut l: Vec<f64> = scores.into_iter().map(|s| s.max(SCORE_FLOOR).ln()).collect();
+    if l.len() < 2 {
+        return None;
+    }
+    let centre = median(&mut l);
+    let mut dev: Vec<f64> = l.iter().map(|v| (v - centre).abs()).collect();
+    Some(MAD_TO_SD * median(&mut dev))
 }
 
 /// The median (mean of the two middle values for an even count); `v` non-empty.

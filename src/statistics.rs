@@ -50,7 +50,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::calibration::median;
+use crate::calibration::{MAD_TO_SD, log_spread, median};
 use crate::scaler::merge_moments;
 use crate::score::top_mean;
 
@@ -66,7 +66,7 @@ pub const SHRINK_RUNS: f64 = 3.0;
 /// A spread is at least this fraction of its statistic's pooled spread.
 pub const SPREAD_FLOOR: f64 = 0.05;
 /// Both scores are clamped to at least this before [`combine`] multiplies them.
-pub const SCORE_FLOOR: f64 = 1e-6;
+pub use crate::calibration::SCORE_FLOOR;
 /// The spread of the stuck-sensor fraction `h_f` is at least this (5 % of a run).
 pub const STUCK_SPREAD_FLOOR: f64 = 0.05;
 /// Smallest spread at all (a statistic that no reference run varies in).
@@ -74,8 +74,6 @@ const MIN_SPREAD: f64 = 1e-12;
 /// The balanced power's ratio `b / d` is kept within `[1 / MAX_BALANCE, MAX_BALANCE]` (a score
 /// that hardly varies over the normal runs must not take the whole weight).
 pub const MAX_BALANCE: f64 = 100.0;
-/// The MAD of a normal sample times this is its standard deviation.
-const MAD_TO_SD: f64 = 1.4826;
 
 crate::string_enum!(
     /// How the power of the statistics score in the run score is set (module docs).
@@ -97,17 +95,6 @@ pub fn balanced_power(weight: f64, seq_spread: Option<f64>, stat_spread: Option<
         }
         _ => weight,
     }
-}
-
-/// `1.4826 · MAD` of `ln max(s, SCORE_FLOOR)` over `scores`; `None` for fewer than two.
-pub(crate) fn log_spread(scores: impl IntoIterator<Item = f64>) -> Option<f64> {
-    let mut l: Vec<f64> = scores.into_iter().map(|s| s.max(SCORE_FLOOR).ln()).collect();
-    if l.len() < 2 {
-        return None;
-    }
-    let centre = median(&mut l);
-    let mut dev: Vec<f64> = l.iter().map(|v| (v - centre).abs()).collect();
-    Some(MAD_TO_SD * median(&mut dev))
 }
 
 /// The run score from the sequence model's score and the statistics score (module docs).
