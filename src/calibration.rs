@@ -37,7 +37,7 @@ pub const LOG_FLOOR: f64 = 1e-12;
 /// ([`ReferenceScores::score_spread`]) or they are multiplied ([`crate::statistics::combine`]).
 pub const SCORE_FLOOR: f64 = 1e-6;
 /// The MAD of a normal sample times this is its standard deviation.
-pub(crate) const MAD_TO_SD: f64 = 1.4826;
+const MAD_TO_SD: f64 = 1.4826;
 
 crate::string_enum!(
     /// Whether the run score is calibrated against the reference runs.
@@ -202,12 +202,15 @@ fn ln(s: f64) -> f64 {
 /// over normal runs); `None` for fewer than two.
 pub(crate) fn log_spread(scores: impl IntoIterator<Item = f64>) -> Option<f64> {
     let mut l: Vec<f64> = scores.into_iter().map(|s| s.max(SCORE_FLOOR).ln()).collect();
-    if l.len() < 2 {
-        return None;
-    }
-    let centre = median(&mut l);
-    let mut dev: Vec<f64> = l.iter().map(|v| (v - centre).abs()).collect();
-    Some(MAD_TO_SD * median(&mut dev))
+    (l.len() >= 2).then(|| median_and_spread(&mut l).1)
+}
+
+/// The median of `v` and its robust spread `1.4826 · MAD` (the median absolute deviation from
+/// it); `v` non-empty, sorted in place.
+pub(crate) fn median_and_spread(v: &mut [f64]) -> (f64, f64) {
+    let centre = median(v);
+    let mut dev: Vec<f64> = v.iter().map(|x| (x - centre).abs()).collect();
+    (centre, MAD_TO_SD * median(&mut dev))
 }
 
 /// The median (mean of the two middle values for an even count); `v` non-empty.

@@ -370,9 +370,26 @@ impl Detector {
         self.bundle.header.statistics.as_ref()?.score(moments?, self.params.top_channels)
     }
 
-    /// Member `i`'s `score` combined with the statistics score `s_stat` (module docs of
-    /// [`crate::statistics`]).
-    fn with_statistics(&self, mut score: RunScore, s_stat: Option<f64>, i: usize) -> RunScore {
+    /// Member `i`'s (`m`'s) uncalibrated `score` made its run score: calibrated with
+    /// `calibration` where the member has a reference, with the stuck-sensor evidence `stuck`,
+    /// then combined with the statistics score `s_stat` at the member's power (module docs of
+    /// [`crate::statistics`]). The one step that [`Detector::analyze_values`] and
+    /// [`Detector::score_errors`] share before the members' mean.
+    fn member_score(
+        &self,
+        i: usize,
+        m: &Member<'_>,
+        mut score: RunScore,
+        calibration: Calibration,
+        stuck: Option<&[f64]>,
+        s_stat: Option<f64>,
+    ) -> RunScore {
+        if let Some(r) = m.calibration {
+            score = r.calibrate_with(score, self.params.top_channels, calibration);
+            if let Some(u) = stuck {
+                score = with_stuck_evidence(score, u, self.params.top_channels);
+            }
+        }
         if let Some(s) = s_stat {
             score.s_sample = combine(score.s_sample, s, self.statistics_power[i]);
             score.statistics = Some(s);
@@ -392,13 +409,7 @@ impl Detector {
         let mut each = Vec::with_capacity(1 + self.bundle.more.len());
         for (i, m) in self.bundle.members().iter().enumerate() {
             let mut a = self.analyze_member(m, &x)?;
-            if let Some(r) = m.calibration {
-                a.score = r.calibrate_with(a.score, self.params.top_channels, calibration);
-                if let Some(u) = &stuck {
-                    a.score = with_stuck_evidence(a.score, u, self.params.top_channels);
-                }
-            }
-            a.score = self.with_statistics(a.score, s_stat, i);
+            a.score = self.member_score(i, m, a.score, calibration, stuck.as_deref(), s_stat);
             each.push(a);
         }
         let mut a = mean_analysis(each, self.params.top_channels);
@@ -458,14 +469,8 @@ impl Detector {
         let s_stat = self.statistics_score(moments);
         let mut scores = Vec::with_capacity(members.len());
         for (i, ((m, rec), exp)) in members.iter().zip(e_rec).zip(e_exp).enumerate() {
-            let mut score = score_run(rec, *exp, self.channels().len(), &self.params)?;
-            if let Some(r) = m.calibration {
-                score = r.calibrate_with(score, self.params.top_channels, self.calibration);
-                if let Some(u) = &stuck {
-                    score = with_stuck_evidence(score, u, self.params.top_channels);
-                }
-            }
-            scores.push(self.with_statistics(score, s_stat, i));
+            let score = score_run(rec, *exp, self.channels().len(), &self.params)?;
+            scores.push(self.member_score(i, m, score, self.calibration, stuck.as_deref(), s_stat));
         }
         Ok(mean_score(scores, self.params.top_channels))
     }

@@ -28,8 +28,9 @@
 //! - **Run score** `s = max(s_seq, 1e-6) · max(s_stat, 1e-6)^p` ([`combine`]). With
 //!   `score.statistics_balance = "spread"` (the default) the power is `p = λ · b / d`,
 //!   `λ = score.statistics_weight`: `b` is the spread (1.4826 MAD) of `ln s_seq` over the sequence
-//!   model's reference runs ([`crate::calibration::ReferenceScores::score_spread`], the mean over
-//!   an ensemble's members) and `d` that of `ln s_stat` over the train and knn runs
+//!   model's reference runs ([`crate::calibration::ReferenceScores::score_spread`]; each member of
+//!   an ensemble has its own `b` and power, and the ensemble's score is the mean of the members'
+//!   combined scores) and `d` that of `ln s_stat` over the train and knn runs
 //!   ([`StatisticsReference::score_spread`]). Then `ln s` is, up to a constant, `b` times the sum
 //!   of the two scores' robust z-scores against their normal runs: each piece of evidence counts
 //!   in units of its own normal variation, whatever the data set, so a statistics score that
@@ -50,7 +51,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::calibration::{MAD_TO_SD, log_spread, median};
+use crate::calibration::{log_spread, median, median_and_spread};
 use crate::scaler::merge_moments;
 use crate::score::top_mean;
 
@@ -276,10 +277,9 @@ impl StatisticsReference {
         };
         for c in 0..f {
             let mut h: Vec<f64> = runs.iter().map(|m| m.held_fraction(c)).collect();
-            let centre = median(&mut h);
-            let mut dev: Vec<f64> = h.iter().map(|v| (v - centre).abs()).collect();
+            let (centre, spread) = median_and_spread(&mut h);
             me.held_centre[c] = centre;
-            me.held_spread[c] = (MAD_TO_SD * median(&mut dev)).max(STUCK_SPREAD_FLOOR);
+            me.held_spread[c] = spread.max(STUCK_SPREAD_FLOOR);
         }
         let x: Vec<Vec<f64>> = runs.iter().map(|m| me.features(m)).collect();
         let r = runs.len() as f64;
@@ -287,9 +287,8 @@ impl StatisticsReference {
             let mut mad = vec![0.0; f];
             for c in 0..f {
                 let mut col: Vec<f64> = x.iter().map(|row| row[c * N_STATS + j]).collect();
-                let centre = median(&mut col);
-                let mut dev: Vec<f64> = col.iter().map(|v| (v - centre).abs()).collect();
-                mad[c] = MAD_TO_SD * median(&mut dev);
+                let (centre, spread) = median_and_spread(&mut col);
+                mad[c] = spread;
                 me.centre[c * N_STATS + j] = centre;
             }
             let pooled = median(&mut mad.clone());
