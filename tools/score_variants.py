@@ -361,6 +361,14 @@ def latent_stats(c):
 # the variants: name -> function(ctx) -> scores [n_runs]
 
 
+def seq_stuck(c, floor=0.05):
+    """[n_runs]: the default's calibrated sequence score with the stuck-sensor evidence: the mean
+    of the 3 largest max(|ln s_f - reference median|, ln(1 + u_f)) (src/calibration.rs)."""
+    lsf = np.log(np.maximum(c.sf("none"), 1e-12))
+    z = np.abs(lsf - np.median(lsf[c.refmask("knn+ho")], axis=0))
+    return top_mean(np.maximum(z, np.log1p(stuck_evidence(c, floor))), 3)
+
+
 def variants():
     V = {}
     V["baseline stats-knn"] = stats_knn_baseline
@@ -535,11 +543,8 @@ def variants():
     # least ln(1 + u_f), u_f = the one-sided excess of its longest held-value stretch over the
     # train + knn runs' median, in units of max(1.4826 MAD, floor).
     def fused_stuck(c, w, floor=0.05):
-        lsf = np.log(np.maximum(c.sf("none"), 1e-12))
-        z = np.abs(lsf - np.median(lsf[c.refmask("knn+ho")], axis=0))
-        seq = top_mean(np.maximum(z, np.log1p(stuck_evidence(c, floor))), 3)
         st = top_mean(calib_stats_std(c), 3)
-        return np.maximum(seq, 1e-6) * np.maximum(st, 1e-6) ** w
+        return np.maximum(seq_stuck(c, floor), 1e-6) * np.maximum(st, 1e-6) ** w
 
     for floor in [0.02, 0.05]:
         V[f"fused w0.15 stuck{floor:g}"] = lambda c, floor=floor: fused_stuck(c, 0.15, floor)
@@ -556,10 +561,7 @@ def variants():
         return c._cache[key]
 
     def fused_stuck_with(c, w, st):
-        lsf = np.log(np.maximum(c.sf("none"), 1e-12))
-        z = np.abs(lsf - np.median(lsf[c.refmask("knn+ho")], axis=0))
-        seq = top_mean(np.maximum(z, np.log1p(stuck_evidence(c, 0.05))), 3)
-        return np.maximum(seq, 1e-6) * np.maximum(st, 1e-6) ** w
+        return np.maximum(seq_stuck(c), 1e-6) * np.maximum(st, 1e-6) ** w
 
     for w in [0.15, 0.25, 0.5, 1.0]:
         V[f"fused knnstat w{w:g} stuck"] = lambda c, w=w: fused_stuck_with(c, w, statsknn_ratio(c))
@@ -580,11 +582,6 @@ def variants():
     # The two scores as two pieces of evidence on one scale: each one's log as a robust z
     # against its own reference runs (the sequence score: knn + hold-out; the statistics score:
     # train + knn, which it was centred on), then the larger of the two or their sum.
-    def seq_stuck(c):
-        lsf = np.log(np.maximum(c.sf("none"), 1e-12))
-        z = np.abs(lsf - np.median(lsf[c.refmask("knn+ho")], axis=0))
-        return top_mean(np.maximum(z, np.log1p(stuck_evidence(c, 0.05))), 3)
-
     def rzlog(x, m):
         lx = np.log(np.maximum(x, 1e-6))
         med = np.median(lx[m])
@@ -607,11 +604,6 @@ def ensemble_variants():
     """Variants defined on a whole ensemble (the list of its members' dumps of one data set),
     as the Rust detector scores it, not as the mean of per-member variant scores."""
     E = {}
-
-    def seq_stuck(c):
-        lsf = np.log(np.maximum(c.sf("none"), 1e-12))
-        z = np.abs(lsf - np.median(lsf[c.refmask("knn+ho")], axis=0))
-        return top_mean(np.maximum(z, np.log1p(stuck_evidence(c, 0.05))), 3)
 
     def spread_log(x, m):
         lx = np.log(np.maximum(x[m], 1e-6))
