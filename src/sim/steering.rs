@@ -25,6 +25,12 @@ pub struct SteeringParams {
     pub amps_per_nm: f64,
     pub amps_friction: f64,
     pub amps_per_acc: f64,
+    /// The servo driver's current limit, A. It bounds the torque the servo can push the wheels
+    /// with, so at standstill (where the scrub friction is ten times that at speed) the servo
+    /// turns slower than its rate limit instead of drawing tens of amperes: without it a
+    /// start-up steering correction drew 2-38 A, depending on the start pose alone, and that
+    /// spike set the channel's spread in every split.
+    pub max_current: f64,
 }
 
 /// Steering state.
@@ -43,12 +49,15 @@ impl Steering {
     /// Advances by `dt` with servo command `cmd` (rad), net torque on the wheels `torque` (N m,
     /// positive turns them left) and vehicle speed `speed` (m/s).
     pub fn step(&mut self, p: &SteeringParams, dt: f64, cmd: f64, torque: f64, speed: f64) {
-        let vel = ((cmd - self.servo) / p.tau).clamp(-p.rate, p.rate);
+        let blend = (speed / 2.0).min(1.0);
+        let c_free = p.c_free_standing * (1.0 - blend) + p.c_free_moving * blend;
+        // Pushing the wheels against their friction at `vel` takes `c_free * |vel|`: the current
+        // limit caps the speed at which the servo can do that.
+        let torque_limited = p.max_current / p.amps_per_nm / c_free;
+        let vel = ((cmd - self.servo) / p.tau).clamp(-p.rate, p.rate).clamp(-torque_limited, torque_limited);
         let acc = (vel - self.servo_vel) / dt;
         self.servo_vel = vel;
         self.servo += vel * dt;
-        let blend = (speed / 2.0).min(1.0);
-        let c_free = p.c_free_standing * (1.0 - blend) + p.c_free_moving * blend;
         let half = 0.5 * p.play;
         let free = self.wheel + dt * torque / c_free;
         let lo = self.servo - half;
@@ -65,7 +74,8 @@ impl Steering {
         self.wheel = wheel;
         let sign_v = (vel / 0.02).clamp(-1.0, 1.0);
         self.current =
-            -transmitted * p.amps_per_nm + p.amps_friction * sign_v + p.amps_per_acc * acc.clamp(-200.0, 200.0);
+            (-transmitted * p.amps_per_nm + p.amps_friction * sign_v + p.amps_per_acc * acc.clamp(-200.0, 200.0))
+                .clamp(-p.max_current, p.max_current);
     }
 }
 
@@ -83,6 +93,7 @@ mod tests {
             amps_per_nm: 0.15,
             amps_friction: 0.3,
             amps_per_acc: 0.004,
+            max_current: 1e9,
         }
     }
 
@@ -94,6 +105,32 @@ mod tests {
             s.step(&p, 0.001, 0.5, 0.0, 10.0);
         }
         assert!((s.servo - 0.07).abs() < 1e-6, "{}", s.servo);
+    }
+
+    #[test]
+    fn the_current_limit_slows_the_servo_at_standstill_and_caps_the_current() {
+        let unlimited = params(0.0);
+        let limited = SteeringParams { max_current: 8.0, ..unlimited };
+        let (mut a, mut b) = (Steering::default(), Steering::default());
+        let mut peak = (0.0f64, 0.0f64);
+        for _ in 0..50 {
+            a.step(&unlimited, 0.001, 0.1, 0.0, 0.0);
+            b.step(&limited, 0.001, 0.1, 0.0, 0.0);
+            peak = (peak.0.max(a.current.abs()), peak.1.max(b.current.abs()));
+        }
+        // Unlimited, dry steering at the rate limit draws c_free * rate * amps_per_nm = 42 A.
+        assert!(peak.0 > 40.0, "{peak:?}");
+        assert!(peak.1 <= 8.0 + 1e-12, "{peak:?}");
+        // The limited servo turned at the torque it has: 8 A / 0.15 A/(N m) / 400 N m s.
+        assert!((b.servo - 0.05 * 8.0 / 0.15 / 400.0).abs() < 1e-9, "{}", b.servo);
+        assert!(a.servo > 2.0 * b.servo);
+        // At speed the friction is ten times lower and the limit does not bind.
+        let (mut c, mut d) = (Steering::default(), Steering::default());
+        for _ in 0..50 {
+            c.step(&unlimited, 0.001, 0.1, 0.0, 10.0);
+            d.step(&limited, 0.001, 0.1, 0.0, 10.0);
+        }
+        assert!((c.servo - d.servo).abs() < 1e-12);
     }
 
     #[test]

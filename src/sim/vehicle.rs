@@ -127,6 +127,7 @@ impl PlantParams {
             amps_per_nm: 0.12,
             amps_friction: 0.25,
             amps_per_acc: 0.0015,
+            max_current: 8.0,
         };
         let brake = BrakeParams {
             servo_tau: 0.03,
