@@ -56,7 +56,7 @@ fn small_preset_is_byte_identical_per_seed() {
     let o = checkup(&["inspect", a.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
     let t = stdout(&o);
-    assert_eq!(counts(&t, "test"), [12, 14, 0, 26]);
+    assert_eq!(counts(&t, "test"), [20, 14, 0, 34]);
 }
 
 /// The fleet's options are refused, with exit 2 and the flag named, for the other presets and

@@ -310,32 +310,23 @@ fn test_split(b: &mut Builder, small: bool) {
         target,
         track: b.rng.random_range(0..N_TRACKS),
     };
-    // Normal groups: (instance, weather, season, target).
-    // Heavy rain and no target are never in train: a few such normal runs stay in test, as the
-    // paper's false positives.
-    let normal: &[(u8, Weather, Season, bool)] = if small {
-        &[
-            (3, Dry, Summer, true),
-            (4, Wet, Autumn, true),
-            (5, Dry, Winter, true),
-            (2, Dry, Spring, true),
-            (1, Rain, Autumn, true),
-            (2, Dry, Summer, false),
-        ]
-    } else {
-        &[
-            (1, Dry, Summer, true),
-            (2, Wet, Autumn, true),
-            (3, Dry, Winter, true),
-            (4, Rain, Autumn, true),
-            (5, Dry, Spring, true),
-            (1, Wet, Winter, true),
-            (2, Dry, Summer, false),
-            (3, Wet, Spring, true),
-            (4, Dry, Summer, true),
-            (5, Wet, Winter, true),
-        ]
-    };
+    // Normal groups: (instance, weather, season, target), the same ten in both presets (the
+    // small one has fewer runs per group). Heavy rain and no target are never in train: one
+    // group of each stays in test, as the paper's false positives, and, as in the paper's test
+    // set, they are two of its ten normal groups (the small preset had them as two of six,
+    // a third of its normal runs).
+    let normal: &[(u8, Weather, Season, bool)] = &[
+        (1, Dry, Summer, true),
+        (2, Wet, Autumn, true),
+        (3, Dry, Winter, true),
+        (4, Rain, Autumn, true),
+        (5, Dry, Spring, true),
+        (1, Wet, Winter, true),
+        (2, Dry, Summer, false),
+        (3, Wet, Spring, true),
+        (4, Dry, Summer, true),
+        (5, Wet, Winter, true),
+    ];
     let per_group = if small { 2 } else { 5 };
     for &(i, w, s, t) in normal {
         let c = cond(i, w, s, t, b);
@@ -432,7 +423,8 @@ mod tests {
     #[test]
     fn small_preset_keeps_the_structure_and_seeds_change_it() {
         let s = preset_specs(Preset::Small, 1);
-        assert_eq!(s.len(), 20 + 12 + 6 + 10 + 26);
+        assert_eq!(s.len(), 20 + 12 + 6 + 10 + 34);
+        assert_eq!(count(&s, Split::Test, Label::Normal), 20);
         assert_eq!(count(&s, Split::Test, Label::Anomalous), 14);
         let kinds: std::collections::BTreeSet<_> =
             s.iter().filter(|r| r.split == Split::Test).filter_map(|r| r.defect.map(|d| d.kind)).collect();
