@@ -21,7 +21,7 @@ fn the_demo_runs_every_step_and_says_how_long_each_took() {
         "2/4 training",
         "trained in",
         "3/4 evaluating",
-        "scored 36 runs in",
+        "scored 44 runs in",
         "4/4 writing reports",
         "written in",
     ] {

@@ -1,5 +1,6 @@
 //! `checkup demo [--out DIR]`: simulate the small preset, train the default detector (standard
-//! training, stateless), evaluate it (threshold from val, metrics on test), write the reports;
+//! training, stateless; one model and fewer windows per epoch than the default, to finish in a
+//! few minutes), evaluate it (threshold from val, metrics on test), write the reports;
 //! each step says how long it took.
 //!
 //! `checkup demo --full`: simulate the paper preset and run the paper's protocol on it
@@ -80,6 +81,9 @@ fn secs(t: Instant) -> String {
 /// Windows drawn per training epoch in the demo.
 const DEMO_WINDOWS_PER_EPOCH: usize = 8000;
 
+/// Models trained in the demo (the default trains an ensemble of three).
+const DEMO_ENSEMBLE: usize = 1;
+
 pub fn run(a: Args) -> Result<ExitCode> {
     if a.full {
         return full(a);
@@ -102,6 +106,16 @@ pub fn run(a: Args) -> Result<ExitCode> {
         eprintln!(
             "    demo: {DEMO_WINDOWS_PER_EPOCH} windows per epoch (default config: {})",
             Config::default().train.max_windows_per_epoch
+        );
+    }
+    // One model instead of the default's three: a third of the training time, and on the small
+    // preset no worse (measured, simulator and training seed 0: test AUROC 0.854 with one model,
+    // 0.857 with three; README "The simulator").
+    if a.cfg.config.is_none() && !a.cfg.sets("model.ensemble") {
+        cfg.model.ensemble = DEMO_ENSEMBLE;
+        eprintln!(
+            "    demo: {DEMO_ENSEMBLE} model (default config: an ensemble of {})",
+            Config::default().model.ensemble
         );
     }
     eprintln!(
