@@ -255,6 +255,8 @@ mod tests {
             top_channels: vec![],
             evidence: None,
             statistics: None,
+            channel_statistics: None,
+            attribution: None,
             ratio: vec![],
         }
     }

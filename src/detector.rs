@@ -29,7 +29,7 @@ use crate::model::{GruVae, infer};
 use crate::progress::{Event, Phase, Sink, Stop};
 use crate::scaler::{ScalerFit, StandardScaler};
 use crate::score::{ExpectedError, RunScore, ScoreParams, score_run, top_mean};
-use crate::statistics::{RunMoments, StatisticsBalance, StatisticsReference, balanced_power, combine};
+use crate::statistics::{RunMoments, StatisticsBalance, StatisticsReference, attribution, balanced_power, combine};
 use crate::threshold::{Threshold, ThresholdError, choose_on_val};
 use crate::train::{self, Strategy};
 use crate::windows::Mode;
@@ -361,19 +361,20 @@ impl Detector {
             .collect()
     }
 
-    /// The statistics score of the run with `moments`, where `score.statistics_weight > 0` and
-    /// the bundle has the whole-run statistics.
-    fn statistics_score(&self, moments: Option<&RunMoments>) -> Option<f64> {
+    /// The statistics score of the run with `moments` and each channel's largest statistics
+    /// evidence, where `score.statistics_weight > 0` and the bundle has the whole-run statistics.
+    fn statistics_score(&self, moments: Option<&RunMoments>) -> Option<(f64, Vec<f64>)> {
         if self.statistics_weight == 0.0 {
             return None;
         }
-        self.bundle.header.statistics.as_ref()?.score(moments?, self.params.top_channels)
+        self.bundle.header.statistics.as_ref()?.score_and_channels(moments?, self.params.top_channels)
     }
 
     /// Member `i`'s (`m`'s) uncalibrated `score` made its run score: calibrated with
     /// `calibration` where the member has a reference, with the stuck-sensor evidence `stuck`,
     /// then combined with the statistics score `s_stat` at the member's power (module docs of
-    /// [`crate::statistics`]). The one step that [`Detector::analyze_values`] and
+    /// [`crate::statistics`]), the top channels ranked by their share in both
+    /// ([`crate::statistics::attribution`]). The one step that [`Detector::analyze_values`] and
     /// [`Detector::score_errors`] share before the members' mean.
     fn member_score(
         &self,
@@ -382,7 +383,7 @@ impl Detector {
         mut score: RunScore,
         calibration: Calibration,
         stuck: Option<&[f64]>,
-        s_stat: Option<f64>,
+        s_stat: Option<&(f64, Vec<f64>)>,
     ) -> RunScore {
         if let Some(r) = m.calibration {
             score = r.calibrate_with(score, self.params.top_channels, calibration);
@@ -390,9 +391,16 @@ impl Detector {
                 score = with_stuck_evidence(score, u, self.params.top_channels);
             }
         }
-        if let Some(s) = s_stat {
-            score.s_sample = combine(score.s_sample, s, self.statistics_power[i]);
-            score.statistics = Some(s);
+        if let Some((s, u)) = s_stat {
+            let p = self.statistics_power[i];
+            score.s_sample = combine(score.s_sample, *s, p);
+            score.statistics = Some(*s);
+            if let Some(z) = score.evidence.as_ref().filter(|z| z.len() == u.len()) {
+                let key = attribution(z, u, p);
+                score.top_channels = top_mean(&key, self.params.top_channels).1;
+                score.attribution = Some(key);
+            }
+            score.channel_statistics = Some(u.clone());
         }
         score
     }
@@ -409,7 +417,7 @@ impl Detector {
         let mut each = Vec::with_capacity(1 + self.bundle.more.len());
         for (i, m) in self.bundle.members().iter().enumerate() {
             let mut a = self.analyze_member(m, &x)?;
-            a.score = self.member_score(i, m, a.score, calibration, stuck.as_deref(), s_stat);
+            a.score = self.member_score(i, m, a.score, calibration, stuck.as_deref(), s_stat.as_ref());
             each.push(a);
         }
         let mut a = mean_analysis(each, self.params.top_channels);
@@ -470,7 +478,7 @@ impl Detector {
         let mut scores = Vec::with_capacity(members.len());
         for (i, ((m, rec), exp)) in members.iter().zip(e_rec).zip(e_exp).enumerate() {
             let score = score_run(rec, *exp, self.channels().len(), &self.params)?;
-            scores.push(self.member_score(i, m, score, self.calibration, stuck.as_deref(), s_stat));
+            scores.push(self.member_score(i, m, score, self.calibration, stuck.as_deref(), s_stat.as_ref()));
         }
         Ok(mean_score(scores, self.params.top_channels))
     }
@@ -527,7 +535,11 @@ impl Detector {
             self.set_threshold(t);
         }
         let thr = self.threshold().map(|t| t.value);
-        Ok((evaluate_scores(runs, thr), notes))
+        let mut eval = evaluate_scores(runs, thr);
+        if self.statistics_weight > 0.0 && self.bundle.header.statistics.is_some() {
+            eval.statistics_powers = self.statistics_power.clone();
+        }
+        Ok((eval, notes))
     }
 
     /// Rebuilds the calibration ([`crate::calibration`]) of every member from `ds`'s reference
@@ -826,8 +838,9 @@ fn mean_analysis(mut each: Vec<RunAnalysis>, top_channels: usize) -> RunAnalysis
     RunAnalysis { first, score, recon, e_rec, mu }
 }
 
-/// The member-wise mean of one run's scores: `s_sample`, `s_f`, `s_low`, the evidence and the
-/// ratios averaged; the top channels ranked by the mean evidence (the mean `s_f` uncalibrated).
+/// The member-wise mean of one run's scores: `s_sample`, `s_f`, `s_low`, the evidence, the
+/// attribution and the ratios averaged (the channels' statistics evidence is the same in every
+/// member); the top channels ranked by the mean's [`RunScore::ranking`].
 fn mean_score(mut each: Vec<RunScore>, top_channels: usize) -> RunScore {
     let n = each.len();
     if n == 1 {
@@ -842,6 +855,9 @@ fn mean_score(mut each: Vec<RunScore>, top_channels: usize) -> RunScore {
         if let (Some(acc), Some(v)) = (first.evidence.as_mut(), a.evidence.as_ref()) {
             add(acc, v);
         }
+        if let (Some(acc), Some(v)) = (first.attribution.as_mut(), a.attribution.as_ref()) {
+            add(acc, v);
+        }
         first.ratio.iter_mut().zip(&a.ratio).for_each(|(x, y)| *x += y);
     }
     let (k64, k32) = (n as f64, n as f32);
@@ -849,12 +865,11 @@ fn mean_score(mut each: Vec<RunScore>, top_channels: usize) -> RunScore {
     for v in [&mut first.s_f, &mut first.s_low] {
         v.iter_mut().for_each(|x| *x /= k64);
     }
-    if let Some(z) = first.evidence.as_mut() {
+    for z in [first.evidence.as_mut(), first.attribution.as_mut()].into_iter().flatten() {
         z.iter_mut().for_each(|v| *v /= k64);
     }
     first.ratio.iter_mut().for_each(|x| *x /= k32);
-    let rank = first.evidence.as_ref().unwrap_or(&first.s_f);
-    first.top_channels = top_mean(rank, top_channels).1;
+    first.top_channels = top_mean(first.ranking(), top_channels).1;
     first
 }
 

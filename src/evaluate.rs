@@ -217,6 +217,12 @@ pub struct Evaluation {
     pub instances: BTreeMap<String, BTreeMap<String, BinaryMetrics>>,
     /// The threshold used (`None`: the model has none; metrics then count every run as normal).
     pub threshold: Option<f64>,
+    /// Per ensemble member, the power `p` of the whole-run statistics score in its run score
+    /// `s_seq · s_stat^p` ([`crate::detector::Detector::statistics_powers`]). Empty for a
+    /// baseline and where the run score has no statistics (`score.statistics_weight = 0`, a
+    /// bundle without them).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub statistics_powers: Vec<f64>,
     /// Every scored val/test run, in dataset order, so a user can see which runs were flagged.
     pub runs: Vec<ScoredRun>,
 }
@@ -235,6 +241,7 @@ pub fn evaluate_scores(runs: Vec<ScoredRun>, threshold: Option<f64>) -> Evaluati
         breakdown: None,
         instances,
         threshold,
+        statistics_powers: Vec::new(),
         runs,
     }
 }
@@ -316,6 +323,10 @@ pub fn format_table(e: &Evaluation) -> String {
                 m.f1, m.tpr, m.fpr, m.precision, m.n
             );
         }
+    }
+    if !e.statistics_powers.is_empty() {
+        let p: Vec<String> = e.statistics_powers.iter().map(|p| format!("{p:.3}")).collect();
+        let _ = writeln!(s, "statistics power p (s_seq * s_stat^p), per member: {}", p.join(", "));
     }
     for (split, groups) in &e.groups {
         group_table(&mut s, &format!("{split} by group"), groups);

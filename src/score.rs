@@ -81,8 +81,8 @@ pub struct RunScore {
     pub s_sample: f64,
     /// Channel scores `s_f`, `[F]`.
     pub s_f: Vec<f64>,
-    /// The channels averaged into `s_sample`, highest score first (ties: lower index first);
-    /// `min(top_channels, F)` of them. Ranked by `evidence` when the score is calibrated.
+    /// The channels that raise `s_sample` most, highest first (ties: lower index first);
+    /// `min(top_channels, F)` of them: ranked by [`RunScore::ranking`].
     pub top_channels: Vec<usize>,
     /// Low-side channel scores `l_f` `[F]`: the mean of the *lowest* `top_time_fraction` of the
     /// ratios over time (checkup's own, beside eq. 4's highest): where a channel that goes quiet
@@ -98,8 +98,24 @@ pub struct RunScore {
     /// includes it: `s_sample` is then the sequence score times `s_stat^w`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub statistics: Option<f64>,
+    /// Per channel, its largest whole-run statistics evidence `u_f` `[F]`, when the run score
+    /// includes the statistics ([`crate::statistics::StatisticsReference::score_and_channels`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub channel_statistics: Option<Vec<f64>>,
+    /// Per channel, its share in the run score ([`crate::statistics::attribution`]) `[F]`, when
+    /// the score is calibrated and includes the statistics: `top_channels` are then ranked by it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub attribution: Option<Vec<f64>>,
     /// Error ratios `r[t,f]`, `[T, F]` row-major.
     pub ratio: Vec<f32>,
+}
+
+impl RunScore {
+    /// The per-channel key `[F]` the top channels are ranked by: the [`RunScore::attribution`]
+    /// where there is one, else the calibrated `evidence`, else `s_f`.
+    pub fn ranking(&self) -> &[f64] {
+        self.attribution.as_deref().or(self.evidence.as_deref()).unwrap_or(&self.s_f)
+    }
 }
 
 /// Scores one run from its squared reconstruction errors `e_rec` `[T, F]` and expected errors
@@ -157,6 +173,8 @@ pub fn score_run(e_rec: &[f32], e_exp: Option<&[f32]>, f: usize, params: &ScoreP
         top_channels: order,
         evidence: None,
         statistics: None,
+        channel_statistics: None,
+        attribution: None,
         ratio: ratio64.iter().map(|&r| r as f32).collect(),
     })
 }

@@ -384,8 +384,28 @@ impl StatisticsReference {
     /// The statistics score `s_stat`: the mean of the `top` largest evidence values; `None` for
     /// a run without rows or of another channel count.
     pub fn score(&self, m: &RunMoments, top: usize) -> Option<f64> {
-        (m.rows() > 0 && m.channels() == self.channels()).then(|| top_mean(&self.evidence(m), top).0)
+        self.score_and_channels(m, top).map(|(s, _)| s)
     }
+
+    /// [`StatisticsReference::score`] and, per channel, its largest evidence value `u_f` `[F]`
+    /// (over the channel's statistics): what [`attribution`] ranks the channels with.
+    pub fn score_and_channels(&self, m: &RunMoments, top: usize) -> Option<(f64, Vec<f64>)> {
+        (m.rows() > 0 && m.channels() == self.channels()).then(|| {
+            let z = self.evidence(m);
+            let u = z.chunks_exact(self.per_channel).map(|c| c.iter().copied().fold(0.0, f64::max)).collect();
+            (top_mean(&z, top).0, u)
+        })
+    }
+}
+
+/// Per channel, its share in how far a run score `s_seq · s_stat^p` lies above a normal run's:
+/// `ln max(z_f, 1) + p · ln max(u_f, 1)`, with `z_f` the channel's calibrated sequence evidence
+/// and `u_f` its largest whole-run statistics evidence (both in units of the channel's own
+/// spread over normal runs, so up to 1 is normal and counts as nothing). A run whose verdict
+/// comes from its statistics (a worn tire's wheel shaking more, a frozen sensor's flat line)
+/// then names the channels that gave it, not the sequence model's best-reconstructed ones.
+pub fn attribution(z: &[f64], u: &[f64], p: f64) -> Vec<f64> {
+    z.iter().zip(u).map(|(&z, &u)| z.max(1.0).ln() + p * u.max(1.0).ln()).collect()
 }
 
 #[cfg(test)]

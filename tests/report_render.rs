@@ -199,7 +199,7 @@ fn the_score_explanation_uses_the_configured_fractions() {
                 top_time_fraction: 0.25,
                 top_channels: 2,
                 expected_error: source,
-                calibrated: false,
+                ..ScoreSettings::default()
             },
             ..run_report(true)
         };
@@ -216,7 +216,7 @@ fn the_score_explanation_uses_the_configured_fractions() {
         top_time_fraction: 1.0,
         top_channels: 1,
         expected_error: ExpectedErrorSource::None,
-        calibrated: false,
+        ..ScoreSettings::default()
     };
     let html = render_run_report(&RunReport { top: vec![0], scoring: all, ..run_report(true) }).unwrap();
     assert!(html.contains("over all its time steps; s_sample is the highest s_f."), "{html}");
@@ -228,6 +228,12 @@ fn the_score_explanation_uses_the_configured_fractions() {
     let cal = ScoreSettings { calibrated: true, top_channels: 2, ..ScoreSettings::default() };
     let html = render_run_report(&RunReport { scoring: cal, ..run_report(true) }).unwrap();
     assert!(html.contains("z_f = |ln s_f − m_f|") && html.contains("the mean of the 2 largest z_f"), "{html}");
+    assert!(html.contains("the top channels are ranked by z_f.") && !html.contains("s_stat"), "{html}");
+    // With the whole-run statistics in the score, the page says so and how the channels rank.
+    let stat = ScoreSettings { statistics: true, ..cal };
+    let html = render_run_report(&RunReport { scoring: stat, ..run_report(true) }).unwrap();
+    assert!(html.contains("the mean of the 2 largest z_f times the whole-run statistics score s_stat"), "{html}");
+    assert!(html.contains("ln max(z_f, 1) + p · ln max(u_f, 1)"), "{html}");
     let plain = render_run_report(&RunReport { scoring: ScoreSettings::default(), ..run_report(true) }).unwrap();
     assert!(!plain.contains("z_f"), "an uncalibrated page does not mention z_f");
 }

@@ -73,6 +73,20 @@ fn the_run_score_is_the_sequence_score_times_the_statistics_score_to_the_balance
     fixed.set_score_overrides(&["score.statistics_balance=fixed", "score.statistics_weight=0.15"]).unwrap();
     assert_eq!(fixed.statistics_powers(), &[0.15, 0.15], "fixed: the weight itself");
 
+    // `evaluate` reports the powers: in the JSON (exactly), in the table, and not where the run
+    // score has no statistics.
+    let (m, d) = (model.to_str().unwrap(), data.to_str().unwrap());
+    let o = checkup(&["evaluate", "--model", m, "--data", d, "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let reported: Vec<f64> = v["statistics_powers"].as_array().unwrap().iter().map(|p| p.as_f64().unwrap()).collect();
+    assert_eq!(reported, det.statistics_powers());
+    let o = checkup(&["evaluate", "--model", m, "--data", d]);
+    assert!(stdout(&o).contains("statistics power p (s_seq * s_stat^p), per member: "), "{}", stdout(&o));
+    let o = checkup(&["evaluate", "--model", m, "--data", d, "--json", "--set", "score.statistics_weight=0"]);
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(v.get("statistics_powers").is_none(), "no statistics, no powers");
+
     // A single model's run score is its sequence score times s_stat^p (an ensemble's is the mean
     // of its members' such scores: tests/ensemble.rs).
     let single = model.with_file_name("single.checkup");
@@ -87,7 +101,19 @@ fn the_run_score_is_the_sequence_score_times_the_statistics_score_to_the_balance
         let s_stat = a.statistics.expect("a statistics score");
         let seq = seq_only.analyze_values(v).unwrap().score;
         assert_eq!(seq.statistics, None);
-        assert_eq!(seq.top_channels, a.top_channels, "the top channels stay the sequence model's");
+        assert_eq!((seq.attribution.as_ref(), seq.channel_statistics.as_ref()), (None, None));
+        // The top channels are ranked by each channel's share in both scores: ln max(z_f, 1) +
+        // p ln max(u_f, 1), u_f the channel's largest statistics evidence, computed here from
+        // the bundle's statistics reference.
+        let z = seq.evidence.as_ref().expect("calibrated");
+        let cells = own.as_ref().unwrap().evidence(&RunMoments::of(v, f));
+        let u: Vec<f64> = cells.chunks_exact(cells.len() / f).map(|c| c.iter().copied().fold(0.0, f64::max)).collect();
+        assert_eq!(a.channel_statistics.as_ref(), Some(&u));
+        let key: Vec<f64> = z.iter().zip(&u).map(|(z, u)| z.max(1.0).ln() + p * u.max(1.0).ln()).collect();
+        assert_eq!(a.attribution.as_ref(), Some(&key));
+        let mut order: Vec<usize> = (0..f).collect();
+        order.sort_by(|&i, &j| key[j].total_cmp(&key[i]).then(i.cmp(&j)));
+        assert_eq!(a.top_channels, order[..3]);
         let want = combine(seq.s_sample, s_stat, p);
         assert!((a.s_sample - want).abs() <= 1e-12 * want, "{} vs {want}", a.s_sample);
     }

@@ -32,8 +32,8 @@ pub struct Args {
     #[arg(long)]
     pub data: PathBuf,
     /// Print JSON: {"val": {...}, "test": {...}, "groups": {...}, "breakdown": {"column": c, "groups": {...}},
-    /// "instances": {split: {instance: {...}}}, "threshold": x, "runs": [{name, split, anomalous, group, severity,
-    /// score, columns}, ...]}.
+    /// "instances": {split: {instance: {...}}}, "threshold": x, "statistics_powers": [p per member], "runs":
+    /// [{name, split, anomalous, group, severity, score, columns}, ...]}.
     #[arg(long)]
     pub json: bool,
     /// Score without the KNN (e_exp = 1): checkup's own variant. Same as --set score.expected_error=none.

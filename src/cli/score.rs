@@ -45,10 +45,14 @@ pub(super) struct ChannelOut {
     pub(super) channel: String,
     pub(super) subsystem: String,
     pub(super) s_f: f64,
-    /// Calibrated evidence `z_f` (absent when the score is not calibrated); channels are listed
-    /// by it when present, as the score ranks them.
+    /// Calibrated evidence `z_f` (absent when the score is not calibrated).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub(super) z_f: Option<f64>,
+    /// The channel's largest whole-run statistics evidence `u_f` (absent when the score has no
+    /// statistics). Channels are listed as the score ranks them: by their share in it, `ln
+    /// max(z_f, 1) + p ln max(u_f, 1)`, where both are there, else by `z_f`, else by `s_f`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub(super) u_f: Option<f64>,
 }
 
 #[derive(Serialize)]
@@ -104,7 +108,8 @@ pub fn run(a: Args) -> Result<ExitCode> {
             println!("{}: {verdict}, score {}{thr}", o.run, common::num(o.s_sample));
             for c in &o.top_channels {
                 let z = c.z_f.map(|z| format!("  z {}", common::num(z))).unwrap_or_default();
-                println!("    {:<32} {:>10}{z}  {}", c.channel, common::num(c.s_f), c.subsystem);
+                let u = c.u_f.map(|u| format!("  u {}", common::num(u))).unwrap_or_default();
+                println!("    {:<32} {:>10}{z}{u}  {}", c.channel, common::num(c.s_f), c.subsystem);
             }
             if let Some(r) = &o.report {
                 println!("    report: {r}");
@@ -164,11 +169,11 @@ fn run_stem(p: &std::path::Path) -> String {
     p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "run".into())
 }
 
-/// The `n` top channels of `score` in the score's own ranking (calibrated evidence when there is
-/// one, else `s_f`), with their subsystems.
+/// The `n` top channels of `score` in the score's own ranking ([`checkup::score::RunScore::ranking`]:
+/// each channel's share in the score where it includes the whole-run statistics, else the
+/// calibrated evidence, else `s_f`), with their subsystems.
 pub(super) fn top_channels_out(det: &Detector, score: &checkup::score::RunScore, n: usize) -> Vec<ChannelOut> {
-    let key: &[f64] = score.evidence.as_deref().unwrap_or(&score.s_f);
-    let (_, order) = top_mean(key, n);
+    let (_, order) = top_mean(score.ranking(), n);
     order
         .iter()
         .map(|&c| ChannelOut {
@@ -176,6 +181,7 @@ pub(super) fn top_channels_out(det: &Detector, score: &checkup::score::RunScore,
             subsystem: report::build::channel_info(det, &det.channels()[c]).0,
             s_f: score.s_f[c],
             z_f: score.evidence.as_ref().map(|z| z[c]),
+            u_f: score.channel_statistics.as_ref().map(|u| u[c]),
         })
         .collect()
 }

@@ -181,11 +181,23 @@ fn score_note(s: &ScoreSettings, n_channels: usize) -> String {
         return raw;
     }
     let n = s.top_channels.min(n_channels);
+    let (score, ranking) = if s.statistics {
+        (
+            format!(
+                "the mean of the {n} largest z_f times the whole-run statistics score s_stat to a power p \
+                 (s_stat: the mean of the {n} largest deviations of the run's per-channel mean, spread, \
+                 minimum, maximum and roughness from the normal runs', each in units of its normal spread)"
+            ),
+            "by their share in both, ln max(z_f, 1) + p · ln max(u_f, 1), with u_f the channel's largest \
+             whole-run statistics deviation",
+        )
+    } else {
+        (format!("the mean of the {n} largest z_f instead"), "by z_f")
+    };
     format!(
         "{raw}<p class=\"note\">Calibrated: each channel's s_f is compared with its median m_f over the \
          normal reference runs, z_f = |ln s_f − m_f| (a channel far above or far below its normal level \
-         counts); the run score is the mean of the {n} largest z_f instead, and the top channels are \
-         ranked by z_f.</p>\n"
+         counts); the run score is {score}, and the top channels are ranked {ranking}.</p>\n"
     )
 }
 

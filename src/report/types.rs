@@ -93,6 +93,9 @@ pub struct ScoreSettings {
     /// `score.calibration = "reference"` with the model's reference scores: `s_sample` and the
     /// top channels come from `z_f = |ln s_f - m_f|`, not from `s_f` itself.
     pub calibrated: bool,
+    /// The run score includes the whole-run statistics ([`crate::statistics`]): it is the
+    /// calibrated score times `s_stat^p`, and the top channels are ranked by their share in both.
+    pub statistics: bool,
 }
 
 impl Default for ScoreSettings {
@@ -103,6 +106,7 @@ impl Default for ScoreSettings {
             top_channels: 3,
             expected_error: ExpectedErrorSource::None,
             calibrated: false,
+            statistics: false,
         }
     }
 }
