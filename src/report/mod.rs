@@ -136,7 +136,7 @@ pub fn render_run_report(r: &RunReport) -> Result<String, ReportError> {
     b.push_str("<h2>All channels</h2>\n");
     b.push_str(&figure(
         &plots::channel_scores_svg(r)?,
-        "Feature scores s_f of all channels, highest first; red bars are the channels that make up s_sample.",
+        "Feature scores s_f of all channels, highest first; red bars are the top channels of the table above.",
     ));
     if !r.traces.is_empty() {
         b.push_str("<h2>Channels over time</h2>\n");

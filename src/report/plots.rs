@@ -353,7 +353,7 @@ fn category_labels(labels: &[String]) -> impl Fn(&f64) -> String + '_ {
     }
 }
 
-/// Horizontal bars of every channel's `s_f`, highest first, the channels that enter `s_sample`
+/// Horizontal bars of every channel's `s_f`, highest first, the run's top channels
 /// in red; labelled `name (subsystem)` so that the engineer sees which part to inspect.
 pub(crate) fn channel_scores_svg(r: &RunReport) -> Result<String, ReportError> {
     let n = r.channels.len();
@@ -372,7 +372,7 @@ pub(crate) fn channel_scores_svg(r: &RunReport) -> Result<String, ReportError> {
         .collect();
     let label_w = labels.iter().map(|l| text_width(l, LABEL_SIZE)).fold(60.0, f64::max).min(480.0) as u32 + 16;
     let mut legend = vec![
-        (Mark::Square(TOP), format!("top {} channels (enter s_sample)", r.top.len())),
+        (Mark::Square(TOP), format!("top {} channels", r.top.len())),
         (Mark::Square(OTHER), "other channels".to_string()),
         (Mark::Dashed(REFERENCE), format!("threshold τ = {}", fmt_score(r.threshold))),
     ];
