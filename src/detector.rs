@@ -361,10 +361,16 @@ impl Detector {
             .collect()
     }
 
+    /// Whether the run score includes the whole-run statistics: `score.statistics_weight > 0`
+    /// and the bundle has them.
+    pub fn uses_statistics(&self) -> bool {
+        self.statistics_weight > 0.0 && self.bundle.header.statistics.is_some()
+    }
+
     /// The statistics score of the run with `moments` and each channel's largest statistics
-    /// evidence, where `score.statistics_weight > 0` and the bundle has the whole-run statistics.
+    /// evidence, where the run score includes them ([`Detector::uses_statistics`]).
     fn statistics_score(&self, moments: Option<&RunMoments>) -> Option<(f64, Vec<f64>)> {
-        if self.statistics_weight == 0.0 {
+        if !self.uses_statistics() {
             return None;
         }
         self.bundle.header.statistics.as_ref()?.score_and_channels(moments?, self.params.top_channels)
@@ -536,7 +542,7 @@ impl Detector {
         }
         let thr = self.threshold().map(|t| t.value);
         let mut eval = evaluate_scores(runs, thr);
-        if self.statistics_weight > 0.0 && self.bundle.header.statistics.is_some() {
+        if self.uses_statistics() {
             eval.statistics_powers = self.statistics_power.clone();
         }
         Ok((eval, notes))

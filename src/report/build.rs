@@ -30,7 +30,7 @@ pub fn score_settings(det: &Detector) -> ScoreSettings {
             ExpectedError::None => ExpectedErrorSource::None,
         },
         calibrated: s.calibration != crate::calibration::Calibration::None && det.bundle.header.calibration.is_some(),
-        statistics: s.statistics_weight > 0.0 && det.bundle.header.statistics.is_some(),
+        statistics: det.uses_statistics(),
     }
 }
 
