@@ -66,7 +66,13 @@ fn channel_scores(rng: &mut ChaCha8Rng, boosts: &[(usize, f64)]) -> Vec<ChannelS
         .map(|(i, (name, sub, _))| {
             let base: f64 = noise.sample(rng);
             let boost = boosts.iter().find(|b| b.0 == i).map_or(0.0, |b| b.1);
-            ChannelScore { name: name.to_string(), subsystem: sub.to_string(), score: base.abs() + boost }
+            ChannelScore {
+                name: name.to_string(),
+                subsystem: sub.to_string(),
+                score: base.abs() + boost,
+                evidence: None,
+                statistics: None,
+            }
         })
         .collect()
 }

@@ -66,4 +66,8 @@ fn tire_defect_report_points_at_that_wheel() {
     assert_eq!(listed["subsystem"], subsystem.as_str(), "{listed}");
     let html = std::fs::read_to_string(report.join("report.html")).unwrap();
     assert!(html.contains(&format!("{hit} ({subsystem})")), "report does not show {hit} ({subsystem})");
+    // Its top-channels table has the evidence the ranking used, as `score` printed it.
+    assert!(html.contains("<th>z_f</th><th>u_f</th>"), "the report's top table lacks z_f / u_f");
+    let u = listed["u_f"].as_f64().expect("the default score has u_f");
+    assert!(html.contains(&format!(">{u:.4}<")) || html.contains(&format!(">{u:.3e}<")), "u_f {u} not in the report");
 }

@@ -42,7 +42,13 @@ fn run_report(anomalous: bool) -> RunReport {
         channels: names
             .iter()
             .zip(scores)
-            .map(|(&(n, s), score)| ChannelScore { name: n.into(), subsystem: s.into(), score })
+            .map(|(&(n, s), score)| ChannelScore {
+                name: n.into(),
+                subsystem: s.into(),
+                score,
+                evidence: None,
+                statistics: None,
+            })
             .collect(),
         top: vec![0, 1, 3],
         traces: vec![trace("steering_angle", 500, 2.5), trace(HOSTILE, 500, 1.9), trace("brake_pressure", 500, 1.2)],
@@ -238,6 +244,25 @@ fn the_score_explanation_uses_the_configured_fractions() {
     assert!(!plain.contains("z_f"), "an uncalibrated page does not mention z_f");
 }
 
+/// The top-channels table shows the values the ranking used: z_f and u_f columns when the
+/// channels carry them, `-` for a top channel without one, neither column otherwise.
+#[test]
+fn the_top_table_shows_the_evidence_the_ranking_used() {
+    let mut r = run_report(true);
+    let top = r.top.clone();
+    for (k, &i) in top.iter().enumerate() {
+        r.channels[i].evidence = Some(1.5 + k as f64);
+        r.channels[i].statistics = (k == 0).then_some(42.25);
+    }
+    let html = render_run_report(&r).unwrap();
+    let table = &html[html.find("<h2>Top channels</h2>").unwrap()..html.find("<h2>All channels</h2>").unwrap()];
+    assert!(table.contains("<th>z_f</th><th>u_f</th>"), "{table}");
+    assert!(table.contains(">1.5000<") && table.contains(">42.2500<"), "{table}");
+    assert_eq!(table.matches("<td class=\"num\">-</td>").count(), top.len() - 1, "{table}");
+    let plain = render_run_report(&run_report(true)).unwrap();
+    assert!(!plain.contains("<th>z_f</th>") && !plain.contains("<th>u_f</th>"));
+}
+
 #[test]
 fn control_characters_in_names_give_well_formed_svg() {
     let bell = "steer\u{7}ing\u{1b}[0m";
@@ -312,9 +337,27 @@ fn degenerate_run_inputs_still_give_valid_reports() {
             s_sample: f64::INFINITY,
             threshold: 0.0,
             channels: vec![
-                ChannelScore { name: "nan".into(), subsystem: String::new(), score: f64::NAN },
-                ChannelScore { name: "inf".into(), subsystem: "x".into(), score: f64::INFINITY },
-                ChannelScore { name: "neg".into(), subsystem: "x".into(), score: -1.0 },
+                ChannelScore {
+                    name: "nan".into(),
+                    subsystem: String::new(),
+                    score: f64::NAN,
+                    evidence: None,
+                    statistics: None,
+                },
+                ChannelScore {
+                    name: "inf".into(),
+                    subsystem: "x".into(),
+                    score: f64::INFINITY,
+                    evidence: None,
+                    statistics: None,
+                },
+                ChannelScore {
+                    name: "neg".into(),
+                    subsystem: "x".into(),
+                    score: -1.0,
+                    evidence: None,
+                    statistics: None,
+                },
             ],
             top: vec![0, 1],
             traces: vec![empty, single, all_nan, no_ratio, constant],
@@ -323,7 +366,13 @@ fn degenerate_run_inputs_still_give_valid_reports() {
         // Scores spanning decades: log axis.
         RunReport {
             channels: (0..4)
-                .map(|i| ChannelScore { name: format!("c{i}"), subsystem: "s".into(), score: 10f64.powi(i) })
+                .map(|i| ChannelScore {
+                    name: format!("c{i}"),
+                    subsystem: "s".into(),
+                    score: 10f64.powi(i),
+                    evidence: None,
+                    statistics: None,
+                })
                 .collect(),
             top: vec![3, 2, 1],
             traces: vec![],

@@ -38,11 +38,19 @@ pub fn score_settings(det: &Detector) -> ScoreSettings {
 /// per-step ratio of the top channels over the whole run (steps without a score are NaN).
 pub fn run_report(det: &Detector, model_name: &str, run: &Run, a: &RunAnalysis) -> RunReport {
     let f = run.n_channels();
+    let at = |v: &Option<Vec<f64>>, c: usize| v.as_ref().and_then(|v| v.get(c).copied());
     let channels: Vec<ChannelScore> = run
         .channels
         .iter()
         .zip(&a.score.s_f)
-        .map(|(name, &s)| ChannelScore { name: name.clone(), subsystem: channel_info(det, name).0, score: s })
+        .enumerate()
+        .map(|(c, (name, &s))| ChannelScore {
+            name: name.clone(),
+            subsystem: channel_info(det, name).0,
+            score: s,
+            evidence: at(&a.score.evidence, c),
+            statistics: at(&a.score.channel_statistics, c),
+        })
         .collect();
     let t = run.len();
     let traces = a

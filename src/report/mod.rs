@@ -115,24 +115,40 @@ pub fn render_run_report(r: &RunReport) -> Result<String, ReportError> {
     );
     b.push_str(&score_note(&r.scoring, n));
     b.push_str("<h2>Top channels</h2>\n");
+    // The calibrated evidence z_f and the statistics evidence u_f are what the ranking uses;
+    // their columns appear when the top channels have them.
+    let has = |f: fn(&ChannelScore) -> Option<f64>| r.top.iter().any(|&i| r.channels.get(i).and_then(f).is_some());
+    let (with_z, with_u) = (has(|c| c.evidence), has(|c| c.statistics));
+    let opt = |v: Option<f64>| Cell::Num(v.map_or_else(|| "-".to_string(), num));
     let rows: Vec<(bool, Vec<Cell>)> = r
         .top
         .iter()
         .enumerate()
-        .map(|(rank, &i)| {
-            let c = &r.channels[i];
-            (
-                false,
-                vec![
-                    Cell::Num((rank + 1).to_string()),
-                    Cell::Text(c.name.clone()),
-                    Cell::Text(c.subsystem.clone()),
-                    Cell::Num(num(c.score)),
-                ],
-            )
+        .filter_map(|(rank, &i)| {
+            let c = r.channels.get(i)?;
+            let mut cells = vec![
+                Cell::Num((rank + 1).to_string()),
+                Cell::Text(c.name.clone()),
+                Cell::Text(c.subsystem.clone()),
+                Cell::Num(num(c.score)),
+            ];
+            if with_z {
+                cells.push(opt(c.evidence));
+            }
+            if with_u {
+                cells.push(opt(c.statistics));
+            }
+            Some((false, cells))
         })
         .collect();
-    b.push_str(&table(&["rank", "channel", "subsystem", "s_f"], &rows));
+    let mut head = vec!["rank", "channel", "subsystem", "s_f"];
+    if with_z {
+        head.push("z_f");
+    }
+    if with_u {
+        head.push("u_f");
+    }
+    b.push_str(&table(&head, &rows));
     b.push_str("<h2>All channels</h2>\n");
     b.push_str(&figure(
         &plots::channel_scores_svg(r)?,

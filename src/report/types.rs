@@ -17,6 +17,13 @@ pub struct ChannelScore {
     /// Mean error ratio over the channel's worst time steps (the fraction
     /// [`ScoreSettings::top_time_fraction`]).
     pub score: f64,
+    /// The channel's calibrated evidence `z_f = |ln s_f - m_f|` when the score is calibrated.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub evidence: Option<f64>,
+    /// The channel's largest whole-run statistics evidence `u_f` when the run score includes
+    /// the statistics ([`ScoreSettings::statistics`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub statistics: Option<f64>,
 }
 
 /// One channel of a run over time, as the detector saw it.
