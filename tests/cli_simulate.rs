@@ -70,6 +70,12 @@ fn fleet_options_are_checked() {
         (vec!["--preset", "paper", "--maker-reference"], "--maker-reference"),
         (vec!["--preset", "small", "--commissioning-weeks", "2"], "--commissioning-weeks"),
         (vec!["--preset", "fleet", "--maker-runs", "1001"], "--maker-runs"),
+        (vec!["--preset", "small", "--weeks", "30"], "--weeks"),
+        (vec!["--preset", "fleet", "--weeks", "521"], "--weeks"),
+        (vec!["--preset", "fleet", "--weeks", "0"], "--weeks"),
+        (vec!["--preset", "fleet", "--weeks", "10", "--onset-week", "10"], "--onset-week"),
+        (vec!["--preset", "fleet", "--onset-week", "3"], "--commissioning-weeks"),
+        (vec!["--preset", "fleet", "--commissioning-weeks", "0"], "--commissioning-weeks"),
     ] {
         let mut a = vec!["simulate", "--out", out.to_str().unwrap()];
         a.extend(args.iter().copied());

@@ -12,6 +12,10 @@ play in mm there, its first run above the model's threshold, N = how many runs t
 before that crossing, and which healthy robots were ever flagged rising or crossed the
 threshold.
 
+`--threshold X` counts a run as above the threshold when its score exceeds X instead of the
+threshold the model recorded with it (to measure another threshold rule on the same history,
+e.g. the `fpr:0.01` value `checkup evaluate --set score.threshold=fpr:0.01` prints).
+
 `--fleet-days D` is passed to `checkup history` (its fleet baseline: the trend on each run's
 score minus the median score of the other robots' runs of the D days up to it).
 
@@ -95,6 +99,7 @@ def main():
     ap.add_argument("--baseline", type=int, default=0)
     ap.add_argument("--fleet-days", type=float, default=0.0)
     ap.add_argument("--sick", default="robot-3")
+    ap.add_argument("--threshold", type=float, default=None)
     a = ap.parse_args()
     false_flags, crossed, healthy, ahead = 0, 0, 0, []
     for db in a.dbs:
@@ -110,7 +115,8 @@ def main():
             else:
                 flags = rob["flags"]
             first_flag = next((i for i, f in enumerate(flags) if f), None)
-            first_model = next((i for i, r in enumerate(runs) if r["anomalous"]), None)
+            above = (lambda r: r["score"] > a.threshold) if a.threshold is not None else (lambda r: r["anomalous"])
+            first_model = next((i for i, r in enumerate(runs) if above(r)), None)
             fmt = lambda i: "-" if i is None else str(i + 1)
             if rob["robot"] == a.sick:
                 rows = fleet_rows(runs)
@@ -143,7 +149,8 @@ def main():
         print("; ".join(line))
     setting = f"window {a.window}, alpha {a.alpha}, min runs {a.min_runs}" + (
         f", per-robot baseline of the first {a.baseline} runs" if a.baseline else "") + (
-        f", fleet baseline of {a.fleet_days:g} days" if a.fleet_days else "")
+        f", fleet baseline of {a.fleet_days:g} days" if a.fleet_days else "") + (
+        f", threshold {a.threshold:g}" if a.threshold is not None else "")
     print(f"N per history: {ahead}; false rising flags (healthy robots, or the degrading one before its "
           f"defect): {false_flags} of {healthy + len(a.dbs)} robots; healthy robots ever above the threshold: "
           f"{crossed} of {healthy} ({setting})")

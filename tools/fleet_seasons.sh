@@ -6,7 +6,7 @@
 # of the healthy robots over their first 10 and last 8 runs and of the degrading one over its
 # last 8 (README "Fleet history"). Then `tools/fleet_eval.py` gives the trend flags.
 #
-#   tools/fleet_seasons.sh OUT SEED NAME:FLAGS...
+#   tools/fleet_seasons.sh OUT SEED NAME:FLAGS...     (TRAIN_SET="k=v ..." adds `--set k=v` to train)
 #   tools/fleet_seasons.sh /tmp/fs 0 shipped: m32:--maker-runs,32,--maker-reference
 set -euo pipefail
 [ $# -ge 3 ] || { echo "usage: $0 OUT SEED NAME:FLAGS..." >&2; exit 2; }
@@ -20,7 +20,9 @@ for v in "$@"; do
     d=$out/$name-$seed
     # shellcheck disable=SC2086
     "$checkup" simulate --preset fleet --seed "$seed" --out "$d" ${flags//,/ } >/dev/null
-    "$checkup" train --data "$d" --set train.max_windows_per_epoch=5000 --out "$d.checkup" >"$d.train.log" 2>&1
+    sets=(--set train.max_windows_per_epoch=5000)
+    for kv in ${TRAIN_SET:-}; do sets+=(--set "$kv"); done
+    "$checkup" train --data "$d" "${sets[@]}" --out "$d.checkup" >"$d.train.log" 2>&1
     rm -f "$d.db"
     # Exit 1 only says that some run is anomalous.
     rc=0

@@ -33,8 +33,15 @@ pub struct Args {
     /// rates: 100, 50, 10 and 1 Hz; not for the fleet preset).
     #[arg(long, value_enum, default_value_t = FormatArg::Csv)]
     pub format: FormatArg,
+    /// Fleet preset: weeks of checkup runs from 2024-01-01, 1 to 520. Default: 26.
+    #[arg(long, value_name = "WEEKS")]
+    pub weeks: Option<usize>,
+    /// Fleet preset: the week the degrading robot's defect starts (0 mm there, growing to its
+    /// full severity in the last week); below --weeks. Default: 8.
+    #[arg(long, value_name = "WEEK")]
+    pub onset_week: Option<usize>,
     /// Fleet preset: the first this many weeks are the commissioning period, written as the
-    /// `train`, `knn` and `val` splits (the later runs are `test`); 1 to the onset week, 8.
+    /// `train`, `knn` and `val` splits (the later runs are `test`); 1 to the onset week.
     /// Default: 4.
     #[arg(long, value_name = "WEEKS")]
     pub commissioning_weeks: Option<usize>,
@@ -86,9 +93,19 @@ pub fn run(a: Args) -> Result<ExitCode> {
     };
     let s = match a.preset {
         PresetArg::Paper | PresetArg::Small
-            if a.commissioning_weeks.is_some() || a.maker_runs.is_some() || a.maker_reference =>
+            if a.weeks.is_some()
+                || a.onset_week.is_some()
+                || a.commissioning_weeks.is_some()
+                || a.maker_runs.is_some()
+                || a.maker_reference =>
         {
-            eprintln!("error: --commissioning-weeks, --maker-runs and --maker-reference apply only to --preset fleet");
+            eprintln!(
+                "error: --weeks, --onset-week, --commissioning-weeks, --maker-runs and --maker-reference apply only to --preset fleet"
+            );
+            return Ok(ExitCode::from(2));
+        }
+        PresetArg::Fleet if a.weeks.is_some_and(|w| !(1..=520).contains(&w)) => {
+            eprintln!("error: --weeks {}: must be 1 to 520", a.weeks.unwrap_or_default());
             return Ok(ExitCode::from(2));
         }
         PresetArg::Fleet if a.maker_runs.is_some_and(|n| n > 1000) => {
@@ -104,8 +121,23 @@ pub fn run(a: Args) -> Result<ExitCode> {
         PresetArg::Fleet => {
             let pb = common::bar(0, "simulating [{bar:30}] {pos}/{len} runs ({elapsed}, eta {eta})");
             let defaults = sim::fleet::FleetOptions::default();
+            let weeks = a.weeks.unwrap_or(defaults.weeks);
+            let onset_week = a.onset_week.unwrap_or(defaults.onset_week);
+            let commissioning_weeks = a.commissioning_weeks.unwrap_or(defaults.commissioning_weeks);
+            if onset_week >= weeks {
+                eprintln!("error: --onset-week {onset_week}: must be below --weeks ({weeks})");
+                return Ok(ExitCode::from(2));
+            }
+            if !(1..=onset_week).contains(&commissioning_weeks) {
+                eprintln!(
+                    "error: --commissioning-weeks {commissioning_weeks}: must be 1 to the onset week ({onset_week}), the commissioning runs are the normal training data"
+                );
+                return Ok(ExitCode::from(2));
+            }
             let opts = sim::fleet::FleetOptions {
-                commissioning_weeks: a.commissioning_weeks.unwrap_or(defaults.commissioning_weeks),
+                weeks,
+                onset_week,
+                commissioning_weeks,
                 maker_runs: a.maker_runs.unwrap_or(defaults.maker_runs),
                 maker_reference: a.maker_reference || defaults.maker_reference,
                 ..defaults

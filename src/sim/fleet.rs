@@ -319,6 +319,36 @@ mod tests {
         assert!(test.iter().any(|r| r.spec.defect.is_some()), "the defect is in the scored runs");
     }
 
+    /// A fleet in its second year: with a year of commissioning (the walk-through's `--weeks 78
+    /// --onset-week 60 --commissioning-weeks 52`) every robot has `train`, `knn` and `val` runs
+    /// in every season, so the reference and the threshold have seen each unit in each season;
+    /// the scored half year after it keeps eight weeks without the defect and then the same rise
+    /// to the full severity.
+    #[test]
+    fn a_year_of_commissioning_covers_every_robot_in_every_season() {
+        let o = FleetOptions { weeks: 78, onset_week: 60, commissioning_weeks: 52, ..Default::default() };
+        let runs = fleet_runs(&o, 1).unwrap();
+        assert_eq!(runs.len(), 5 * 78 * 2);
+        for split in [Split::Train, Split::Knn, Split::Val] {
+            for robot in 1..=o.robots {
+                for season in Season::ALL {
+                    assert!(
+                        runs.iter()
+                            .any(|r| r.spec.split == split && r.spec.instance == robot && r.spec.season == *season),
+                        "robot {robot} has no {season} {split} run"
+                    );
+                }
+            }
+        }
+        let sick: Vec<&FleetRun> =
+            runs.iter().filter(|r| r.robot == "robot-3" && r.spec.split == Split::Test).collect();
+        assert_eq!(sick.len(), 26 * 2);
+        let sev: Vec<f64> = sick.iter().map(|r| r.spec.defect.map_or(0.0, |d| d.severity)).collect();
+        assert_eq!(sev[..16].iter().sum::<f64>(), 0.0, "eight scored weeks before the onset");
+        assert!(sev.windows(2).all(|w| w[1] >= w[0]) && (sev.last().unwrap() - 2.0).abs() < 1e-12);
+        assert!(runs.iter().filter(|r| r.spec.split != Split::Test).all(|r| r.spec.defect.is_none()));
+    }
+
     /// With `maker_reference`, the maker's runs are in `train`, `knn` and `val` at 2:1:1, and
     /// each of `knn` and `val` has every season on a dry and on a wet road; without, all `train`.
     #[test]
