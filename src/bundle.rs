@@ -496,10 +496,13 @@ mod tests {
                 &[vec![0.5, 1.0, 2.0], vec![0.25, 3.0, 1e-3]],
                 &[vec![0.1, 0.2, 0.3], vec![0.05, 1.0, 1e-4]],
             ),
-            statistics: crate::statistics::StatisticsReference::fit(&[
-                crate::statistics::RunMoments::of(&[0.5, 1.0, 2.0, 0.25, 3.0, 1e-3], 3),
-                crate::statistics::RunMoments::of(&[0.1, 0.2, 0.3, 0.05, 1.0, 1e-4, 7.0, 8.0, 9.0], 3),
-            ]),
+            statistics: crate::statistics::StatisticsReference::fit(
+                &[
+                    crate::statistics::RunMoments::of(&[0.5, 1.0, 2.0, 0.25, 3.0, 1e-3], 3),
+                    crate::statistics::RunMoments::of(&[0.1, 0.2, 0.3, 0.05, 1.0, 1e-4, 7.0, 8.0, 9.0], 3),
+                ],
+                crate::statistics::StatisticsSpread::Mad,
+            ),
             members: vec![],
         };
         Bundle { header, model, reference, more: vec![] }

@@ -42,7 +42,7 @@ pub use crate::calibration::Calibration;
 pub use crate::model::precision::Precision;
 pub use crate::scaler::ScalerFit;
 pub use crate::score::{ExpectedError, ScoreParams};
-pub use crate::statistics::StatisticsBalance;
+pub use crate::statistics::{StatisticsBalance, StatisticsSpread};
 pub use crate::threshold::ThresholdRule;
 pub use crate::train::{Strategy, TrainOptions};
 pub use crate::windows::Mode;
@@ -235,7 +235,17 @@ macro_rules! spelled_setting {
         }
     )+};
 }
-spelled_setting!(Mode, Strategy, ScalerFit, ExpectedError, ThresholdRule, Calibration, Precision, StatisticsBalance);
+spelled_setting!(
+    Mode,
+    Strategy,
+    ScalerFit,
+    ExpectedError,
+    ThresholdRule,
+    Calibration,
+    Precision,
+    StatisticsBalance,
+    StatisticsSpread
+);
 
 /// A non-negative integer of the field's type.
 fn count<T: TryFrom<i64>>(v: &Value) -> Result<T, Problem> {
@@ -526,6 +536,12 @@ settings! {
         /// runs divided by the statistics score's (both scores then count in units of their own
         /// normal variation); "fixed": p = λ (README, "Detection quality").
         statistics_balance: StatisticsBalance = StatisticsBalance::Spread,
+        /// The spread each whole-run statistic's evidence is measured in: "mad" (1.4826 MAD over
+        /// the train and knn runs, shrunk and floored) or "tail" (at least their central 95 %
+        /// interval over 3.92, so a statistic with rare normal excursions, such as a maximum set
+        /// by a start-up transient, is not measured against its mode alone) (README, "Detection
+        /// quality").
+        statistics_spread: StatisticsSpread = StatisticsSpread::Mad,
         /// With a calibrated score: a channel that holds one exact value for longer than the train
         /// and knn runs do (a frozen or dead sensor) counts as that channel's evidence (README,
         /// "Detection quality").

@@ -558,7 +558,7 @@ impl Detector {
         let mut stat_idx = ds.indices(Split::Train);
         stat_idx.extend(ds.indices(Split::Knn));
         let moments: Vec<RunMoments> = stat_idx.iter().map(|&i| RunMoments::of(&ds.runs[i].values, f)).collect();
-        self.bundle.header.statistics = StatisticsReference::fit(&moments);
+        self.bundle.header.statistics = StatisticsReference::fit(&moments, self.config().score.statistics_spread);
         let mut built = Vec::new();
         for m in self.bundle.members() {
             let mut idx = ds.indices(Split::Knn);

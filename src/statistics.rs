@@ -22,7 +22,9 @@
 //! - **Centre and spread** of each `x[f, j]` over the `R` reference runs: the median `c` and
 //!   `d = 1.4826 · MAD`, shrunk towards the median `p_j` of `d` over the channels of the same
 //!   statistic with the weight of `3` pseudo-runs, `d' = sqrt((R d² + 3 p_j²) / (R + 3))`, and
-//!   floored at `0.05 · p_j` (with four reference runs a spread alone is mostly noise).
+//!   floored at `0.05 · p_j` (with four reference runs a spread alone is mostly noise). With
+//!   `score.statistics_spread = "tail"` the spread is also at least `(q97.5 - q2.5) / 3.92` of the
+//!   reference runs' values ([`StatisticsSpread::Tail`]).
 //! - **Evidence** `z[f, j] = |x[f, j] - c| / d'` (two-sided), and the statistics score
 //!   `s_stat` = the mean of the `top_channels` largest `z` (eq. 5's reduction).
 //! - **Run score** `s = max(s_seq, 1e-6) · max(s_stat, 1e-6)^p` ([`combine`]). With
@@ -75,6 +77,30 @@ const MIN_SPREAD: f64 = 1e-12;
 /// The balanced power's ratio `b / d` is kept within `[1 / MAX_BALANCE, MAX_BALANCE]` (a score
 /// that hardly varies over the normal runs must not take the whole weight).
 pub const MAX_BALANCE: f64 = 100.0;
+
+crate::string_enum!(
+    /// How the spread of each statistic over the reference runs is measured (module docs).
+    StatisticsSpread {
+        /// `1.4826 · MAD`, shrunk and floored.
+        Mad => "mad",
+        /// At least the width of the reference runs' central 95 % interval over that of a normal
+        /// distribution (`(q97.5 - q2.5) / 3.92`): a statistic whose normal runs mostly sit at one
+        /// value and sometimes far from it (a maximum set by a rare start-up transient) is
+        /// measured against its whole normal range, not its mode's narrow MAD alone.
+        Tail => "tail",
+    }
+);
+
+/// Half the width of a normal distribution's central 95 % interval, in standard deviations.
+const Z_975: f64 = 1.959_963_984_540_054;
+
+/// The `q`-quantile (0..=1) of sorted `v` (non-empty), linear between order statistics (NumPy's
+/// default, "type 7").
+fn quantile_sorted(v: &[f64], q: f64) -> f64 {
+    let h = (v.len() - 1) as f64 * q;
+    let (lo, hi) = (h.floor() as usize, h.ceil() as usize);
+    v[lo] + (h - lo as f64) * (v[hi] - v[lo])
+}
 
 crate::string_enum!(
     /// How the power of the statistics score in the run score is set (module docs).
@@ -254,7 +280,7 @@ fn without_roughness() -> usize {
 impl StatisticsReference {
     /// From the reference runs' moments (all with the same channel count). `None` without runs,
     /// without channels, with a run without rows, or where a value comes out not finite.
-    pub fn fit(runs: &[RunMoments]) -> Option<StatisticsReference> {
+    pub fn fit(runs: &[RunMoments], how: StatisticsSpread) -> Option<StatisticsReference> {
         let f = runs.first()?.channels();
         if f == 0 || runs.iter().any(|m| m.channels() != f || m.rows() == 0) {
             return None;
@@ -285,16 +311,22 @@ impl StatisticsReference {
         let r = runs.len() as f64;
         for j in 0..N_STATS {
             let mut mad = vec![0.0; f];
+            let mut tail = vec![0.0; f];
             for c in 0..f {
                 let mut col: Vec<f64> = x.iter().map(|row| row[c * N_STATS + j]).collect();
                 let (centre, spread) = median_and_spread(&mut col);
                 mad[c] = spread;
                 me.centre[c * N_STATS + j] = centre;
+                if how == StatisticsSpread::Tail {
+                    // `median_and_spread` left `col` sorted.
+                    tail[c] = (quantile_sorted(&col, 0.975) - quantile_sorted(&col, 0.025)) / (2.0 * Z_975);
+                }
             }
             let pooled = median(&mut mad.clone());
             for (c, d) in mad.iter().enumerate() {
                 let shrunk = ((r * d * d + SHRINK_RUNS * pooled * pooled) / (r + SHRINK_RUNS)).sqrt();
-                me.spread[c * N_STATS + j] = shrunk.max(SPREAD_FLOOR * pooled.max(MIN_SPREAD)).max(MIN_SPREAD);
+                me.spread[c * N_STATS + j] =
+                    shrunk.max(SPREAD_FLOOR * pooled.max(MIN_SPREAD)).max(tail[c]).max(MIN_SPREAD);
             }
         }
         me.reference = x.concat();
@@ -428,7 +460,7 @@ mod tests {
 
     fn reference() -> StatisticsReference {
         let runs: Vec<RunMoments> = (0..6).map(|r| RunMoments::of(&run(r, 7 + r), F)).collect();
-        StatisticsReference::fit(&runs).unwrap()
+        StatisticsReference::fit(&runs, StatisticsSpread::Mad).unwrap()
     }
 
     fn query() -> RunMoments {
@@ -491,6 +523,51 @@ mod tests {
         assert!(close(s, 102.4681203185778), "score {s}");
         let d = r.score_spread(3).unwrap();
         assert!(close(d, 0.6258283069846269), "score spread {d}");
+    }
+
+    /// `score.statistics_spread = "tail"` against `tools/statistics_fixture.py` ("spiked"): with
+    /// one reference run's start-up spike in channel 0, that channel's maximum is measured in the
+    /// reference runs' central 95 % interval (8.4 times its MAD spread); where the interval is
+    /// narrower than the MAD spread, nothing changes.
+    #[test]
+    fn the_tail_spread_matches_the_numpy_reference() {
+        let mut runs: Vec<Vec<f32>> = (0..6).map(|r| run(r, 7 + r)).collect();
+        runs[5][2 * F] += 4.0;
+        let m: Vec<RunMoments> = runs.iter().map(|v| RunMoments::of(v, F)).collect();
+        let mad = StatisticsReference::fit(&m, StatisticsSpread::Mad).unwrap();
+        let tail = StatisticsReference::fit(&m, StatisticsSpread::Tail).unwrap();
+        let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * b.abs().max(1e-2);
+        let max_spread = |r: &StatisticsReference, c: usize| r.spread[c * N_STATS + 3];
+        let numpy_mad = [0.11284515162890717, 0.19338722904632957, 0.3125046725336553];
+        let numpy_tail = [0.9501947076566664, 0.19338722904632957, 0.3125046725336553];
+        for c in 0..F {
+            assert!(close(max_spread(&mad, c), numpy_mad[c]), "mad {c}: {}", max_spread(&mad, c));
+            assert!(close(max_spread(&tail, c), numpy_tail[c]), "tail {c}: {}", max_spread(&tail, c));
+        }
+        let z = [
+            0.003097999624779837,
+            0.27196106715735036,
+            0.1411157678485198,
+            0.03747048163112865,
+            0.26315608200020074,
+            75.44342950955271,
+            15.333844621336217,
+            112.44423963836185,
+            119.51669180781887,
+            11.026279495478805,
+            3.2568108082536966,
+            0.42630733060119924,
+            3.8441115852508756,
+            3.6014918387907744,
+            1.5095706891010183,
+        ];
+        for (i, (a, b)) in tail.evidence(&query()).iter().zip(z).enumerate() {
+            assert!(close(*a, b), "evidence {i}: {a} vs numpy {b}");
+        }
+        // Every spread is at least the MAD one; the centres are the same.
+        assert!(tail.spread.iter().zip(&mad.spread).all(|(t, m)| t >= m));
+        assert_eq!(tail.centre, mad.centre);
+        assert_eq!(quantile_sorted(&[1.0, 2.0, 4.0], 0.75), 3.0);
     }
 
     #[test]
@@ -597,13 +674,13 @@ mod tests {
 
     #[test]
     fn fit_refuses_what_it_cannot_use_and_consistency_guards_bundles() {
-        assert!(StatisticsReference::fit(&[]).is_none());
-        assert!(StatisticsReference::fit(&[RunMoments::new(F)]).is_none(), "a run without rows");
+        assert!(StatisticsReference::fit(&[], StatisticsSpread::Mad).is_none());
+        assert!(StatisticsReference::fit(&[RunMoments::new(F)], StatisticsSpread::Mad).is_none(), "a run without rows");
         let two = [RunMoments::of(&run(0, 5), F), RunMoments::of(&[1.0, 2.0], 2)];
-        assert!(StatisticsReference::fit(&two).is_none(), "channel counts differ");
+        assert!(StatisticsReference::fit(&two, StatisticsSpread::Mad).is_none(), "channel counts differ");
         // One constant channel in every run: scale 1, a spread > 0, finite evidence.
         let flat: Vec<RunMoments> = (0..4).map(|_| RunMoments::of(&[5.0; 12], F)).collect();
-        let r = StatisticsReference::fit(&flat).unwrap();
+        let r = StatisticsReference::fit(&flat, StatisticsSpread::Mad).unwrap();
         assert!(r.is_consistent(F) && r.scale == vec![1.0; F]);
         assert!(r.evidence(&RunMoments::of(&[5.0, 5.0, 6.0], F)).iter().all(|z| z.is_finite()));
         let mut bad = reference();

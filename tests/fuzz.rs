@@ -216,10 +216,10 @@ fn base_bundle() -> &'static [u8] {
             channel_info: ChannelTable::default(),
             calibration: ReferenceScores::new(vec!["r".into()], &[vec![0.5, 1.0, 2.0]], &[vec![0.1, 0.2, 0.3]]),
             // Whole-run statistics, so the mutations reach them too.
-            statistics: StatisticsReference::fit(&[
-                RunMoments::of(&run.values, 3),
-                RunMoments::of(&run.values[..60], 3),
-            ]),
+            statistics: StatisticsReference::fit(
+                &[RunMoments::of(&run.values, 3), RunMoments::of(&run.values[..60], 3)],
+                checkup::statistics::StatisticsSpread::Mad,
+            ),
             // A second ensemble member, so the mutations reach the member sections too.
             members: vec![MemberHeader {
                 seed: 2,

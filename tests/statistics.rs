@@ -31,9 +31,22 @@ fn the_run_score_is_the_sequence_score_times_the_statistics_score_to_the_balance
     let mut idx = ds.indices(Split::Train);
     idx.extend(ds.indices(Split::Knn));
     let f = ds.channels.len();
-    let own = StatisticsReference::fit(&idx.iter().map(|&i| RunMoments::of(&ds.runs[i].values, f)).collect::<Vec<_>>());
+    let own = StatisticsReference::fit(
+        &idx.iter().map(|&i| RunMoments::of(&ds.runs[i].values, f)).collect::<Vec<_>>(),
+        det.config().score.statistics_spread,
+    );
     assert_eq!(det.bundle.header.statistics, own);
     assert_eq!(own.as_ref().map(|s| s.runs), Some(9));
+    // `score.statistics_spread = "tail"` (as `evaluate --set` re-fits it): the same runs' fit
+    // with the tail spread, every spread at least the MAD one.
+    let mut tail = Detector::load(&model).unwrap();
+    tail.set_score_overrides(&["score.statistics_spread=tail"]).unwrap();
+    tail.calibrate(&ds).unwrap();
+    let moments: Vec<RunMoments> = idx.iter().map(|&i| RunMoments::of(&ds.runs[i].values, f)).collect();
+    let tail_fit = StatisticsReference::fit(&moments, checkup::statistics::StatisticsSpread::Tail).unwrap();
+    assert_eq!(tail.bundle.header.statistics.as_ref(), Some(&tail_fit));
+    let mad = own.as_ref().unwrap();
+    assert!(tail_fit.spread.iter().zip(&mad.spread).all(|(t, m)| t >= m));
 
     // Member i's power p_i = b_i / d: b_i the spread of ln s_seq over member i's reference runs
     // (each scored from its stored s_f), d the spread of ln s_stat over the train and knn runs,

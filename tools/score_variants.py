@@ -628,6 +628,8 @@ def ensemble_variants():
             out.append(np.maximum(seq_stuck(c), 1e-6) * np.maximum(st, 1e-6) ** w)
         return np.mean(out, axis=0)
 
+    for q in [0.9, 0.95]:
+        E[f"balanced std5 tail{q:g} l1"] = lambda cs, q=q: balanced(cs, 1.0, lambda c: top_mean(_calib_stats_std5(c, tail=q), 3))
     for lam in [0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 2.0]:
         E[f"balanced std5 l{lam:g}"] = lambda cs, lam=lam: balanced(cs, lam, lambda c: top_mean(_calib_stats_std5(c), 3))
         E[f"balanced std l{lam:g}"] = lambda cs, lam=lam: balanced(cs, lam, lambda c: top_mean(calib_stats_std(c), 3))
@@ -652,10 +654,23 @@ def _stats_std5(c):
     return c._cache[key]
 
 
-def _calib_stats_std5(c):
+def _calib_stats_std5(c, tail=None):
+    """With `tail = q`: each entry's spread is at least its reference runs' central q-interval
+    width over that of a normal distribution (a tail-aware spread: a statistic whose normal runs
+    mostly sit at one value with a tail, such as a maximum set by a rare start-up transient, is
+    not measured in units of its mode's narrow MAD alone)."""
     st = _stats_std5(c)
     m = c.refmask("all")
-    return np.stack([robust_z(st[:, :, j], m) for j in range(st.shape[2])], 2).reshape(len(st), -1)
+    out = []
+    for j in range(st.shape[2]):
+        kw = {}
+        if tail is not None:
+            from scipy.stats import norm
+
+            lo, hi = np.quantile(st[m][:, :, j], [(1 - tail) / 2, (1 + tail) / 2], axis=0)
+            kw["sd_min"] = (hi - lo) / (2 * norm.ppf((1 + tail) / 2))
+        out.append(robust_z(st[:, :, j], m, **kw))
+    return np.stack(out, 2).reshape(len(st), -1)
 
 
 def knn_loo(x, refm, k=5):

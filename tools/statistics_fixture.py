@@ -54,6 +54,37 @@ ref_scores = np.array([np.sort((np.abs(x - centre) / spread).ravel())[::-1][:3].
 lr = np.log(np.maximum(ref_scores, 1e-6))
 print("score spread d =", float(1.4826 * np.median(np.abs(lr - np.median(lr)))))
 
+# score.statistics_spread = "tail": each spread at least the reference runs' central 95 %
+# interval (NumPy's default linear quantiles) over 2 * 1.959964 (scipy.stats.norm.ppf(0.975)).
+# The reference runs again, with one start-up spike in the last run's channel 0 (its maximum is
+# then one run's excursion, the case the tail spread is for).
+def fit_tail(runs):
+    a = np.concatenate(runs)
+    m, s = a.mean(0), a.std(0)
+    s = np.where(s > 1e-9, s, 1.0)
+
+    def fe(v):
+        z = (v - m) / s
+        rough = np.log(np.abs(np.diff(z, axis=0)).mean(0) + 1e-3)
+        return np.stack([z.mean(0), np.log(z.std(0) + 1e-3), z.min(0), z.max(0), rough], 1)
+
+    Xt = np.array([fe(v) for v in runs])
+    c = np.median(Xt, 0)
+    md = 1.4826 * np.median(np.abs(Xt - c), 0)
+    pl = np.median(md, 0)
+    sp = np.maximum(np.sqrt((len(runs) * md**2 + n0 * pl**2) / (len(runs) + n0)), 0.05 * np.maximum(pl, 1e-12))
+    lo, hi = np.quantile(Xt, [0.025, 0.975], axis=0)
+    return fe, c, sp, np.maximum(sp, (hi - lo) / (2 * 1.959963984540054))
+
+
+spiked = [run(r, 7 + r) for r in range(6)]
+spiked[5][2, 0] += np.float32(4.0)
+spiked = [v.astype(np.float64) for v in spiked]
+fe, c_t, mad_t, tail_t = fit_tail(spiked)
+print("spiked: mad spread of the maximum [F] =", [float(v) for v in mad_t[:, 3]])
+print("spiked: tail spread of the maximum [F] =", [float(v) for v in tail_t[:, 3]])
+print("spiked: tail evidence [F,5] =", [float(v) for v in (np.abs(fe(query) - c_t) / tail_t).ravel()])
+
 
 # Stuck sensors: the held fraction h_f (longest stretch of exactly repeated values / T), its
 # median and spread max(1.4826 MAD, 0.05) over the reference runs, and the one-sided evidence of
