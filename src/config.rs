@@ -541,7 +541,7 @@ settings! {
         /// interval over 3.92, so a statistic with rare normal excursions, such as a maximum set
         /// by a start-up transient, is not measured against its mode alone) (README, "Detection
         /// quality").
-        statistics_spread: StatisticsSpread = StatisticsSpread::Mad,
+        statistics_spread: StatisticsSpread = StatisticsSpread::Tail,
         /// With a calibrated score: a channel that holds one exact value for longer than the train
         /// and knn runs do (a frozen or dead sensor) counts as that channel's evidence (README,
         /// "Detection quality").

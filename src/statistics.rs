@@ -23,7 +23,7 @@
 //!   `d = 1.4826 · MAD`, shrunk towards the median `p_j` of `d` over the channels of the same
 //!   statistic with the weight of `3` pseudo-runs, `d' = sqrt((R d² + 3 p_j²) / (R + 3))`, and
 //!   floored at `0.05 · p_j` (with four reference runs a spread alone is mostly noise). With
-//!   `score.statistics_spread = "tail"` the spread is also at least `(q97.5 - q2.5) / 3.92` of the
+//!   `score.statistics_spread = "tail"` (the default) the spread is also at least `(q97.5 - q2.5) / 3.92` of the
 //!   reference runs' values ([`StatisticsSpread::Tail`]).
 //! - **Evidence** `z[f, j] = |x[f, j] - c| / d'` (two-sided), and the statistics score
 //!   `s_stat` = the mean of the `top_channels` largest `z` (eq. 5's reduction).
