@@ -446,6 +446,25 @@ mod tests {
 
     const F: usize = 3;
 
+    /// `tools/statistics_fixture.py`'s "evidence [F,5]" of the query against the reference runs.
+    const NUMPY_EVIDENCE: [f64; F * N_STATS] = [
+        0.0039152793178837625,
+        1.2594215211315667,
+        0.1892482986672363,
+        0.4232364225220733,
+        1.5128728660588098,
+        75.44342950955271,
+        15.333844621336217,
+        112.44423963836185,
+        119.51669180781887,
+        11.026279495478805,
+        3.2568108082536966,
+        0.42630733060119924,
+        3.8441115852508756,
+        3.6014918387907744,
+        1.5095706891010183,
+    ];
+
     /// The input of `tools/statistics_fixture.py`.
     fn run(r: usize, t_len: usize) -> Vec<f32> {
         let mut v = Vec::with_capacity(t_len * F);
@@ -493,23 +512,7 @@ mod tests {
             2.4042175220303856,
             -0.6207388463605069,
         ];
-        let z = [
-            0.0039152793178837625,
-            1.2594215211315667,
-            0.1892482986672363,
-            0.4232364225220733,
-            1.5128728660588098,
-            75.44342950955271,
-            15.333844621336217,
-            112.44423963836185,
-            119.51669180781887,
-            11.026279495478805,
-            3.2568108082536966,
-            0.42630733060119924,
-            3.8441115852508756,
-            3.6014918387907744,
-            1.5095706891010183,
-        ];
+        let z = NUMPY_EVIDENCE;
         let r = reference();
         let q = query();
         let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * b.abs().max(1e-2);
@@ -544,23 +547,15 @@ mod tests {
             assert!(close(max_spread(&mad, c), numpy_mad[c]), "mad {c}: {}", max_spread(&mad, c));
             assert!(close(max_spread(&tail, c), numpy_tail[c]), "tail {c}: {}", max_spread(&tail, c));
         }
-        let z = [
+        // Channel 0's five statistics from numpy; the spike leaves channels 1 and 2 as they were.
+        let mut z = NUMPY_EVIDENCE;
+        z[..N_STATS].copy_from_slice(&[
             0.003097999624779837,
             0.27196106715735036,
             0.1411157678485198,
             0.03747048163112865,
             0.26315608200020074,
-            75.44342950955271,
-            15.333844621336217,
-            112.44423963836185,
-            119.51669180781887,
-            11.026279495478805,
-            3.2568108082536966,
-            0.42630733060119924,
-            3.8441115852508756,
-            3.6014918387907744,
-            1.5095706891010183,
-        ];
+        ]);
         for (i, (a, b)) in tail.evidence(&query()).iter().zip(z).enumerate() {
             assert!(close(*a, b), "evidence {i}: {a} vs numpy {b}");
         }
