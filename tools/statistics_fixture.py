@@ -24,24 +24,37 @@ query[:, 2] += np.float32(0.4)  # float32 arithmetic, as in Rust
 ref = [v.astype(np.float64) for v in ref]
 query = query.astype(np.float64)
 
-allv = np.concatenate(ref)
-mu, sd = allv.mean(0), allv.std(0)
-sd = np.where(sd > 1e-9, sd, 1.0)
+n0 = 3.0
 
 
-def feats(v):
-    z = (v - mu) / sd
-    rough = np.log(np.abs(np.diff(z, axis=0)).mean(0) + 1e-3)  # mean absolute step
-    return np.stack([z.mean(0), np.log(z.std(0) + 1e-3), z.min(0), z.max(0), rough], 1)  # [F, 5]
+def fit(runs, tail=False):
+    """The reference of `runs`: the feature function (standardised on all their samples), the
+    statistics X [R, F, 5], their centre and spread [F, 5] (with `tail`, at least the central
+    95 % interval, NumPy's default linear quantiles, over 2 * 1.959964 = 2 *
+    scipy.stats.norm.ppf(0.975))."""
+    allv = np.concatenate(runs)
+    mu, sd = allv.mean(0), allv.std(0)
+    sd = np.where(sd > 1e-9, sd, 1.0)
+
+    def feats(v):
+        z = (v - mu) / sd
+        rough = np.log(np.abs(np.diff(z, axis=0)).mean(0) + 1e-3)  # mean absolute step
+        return np.stack([z.mean(0), np.log(z.std(0) + 1e-3), z.min(0), z.max(0), rough], 1)  # [F, 5]
+
+    X = np.array([feats(v) for v in runs])  # [R, F, 5]
+    n = X.shape[0]
+    centre = np.median(X, 0)
+    mad = 1.4826 * np.median(np.abs(X - centre), 0)  # [F, 5]
+    pooled = np.median(mad, 0)  # [5]: per statistic over channels
+    spread = np.sqrt((n * mad**2 + n0 * pooled**2) / (n + n0))
+    spread = np.maximum(spread, 0.05 * np.maximum(pooled, 1e-12))
+    if tail:
+        lo, hi = np.quantile(X, [0.025, 0.975], axis=0)
+        spread = np.maximum(spread, (hi - lo) / (2 * 1.959963984540054))
+    return feats, X, centre, spread
 
 
-X = np.array([feats(v) for v in ref])  # [R, F, 5]
-n, n0 = X.shape[0], 3.0
-centre = np.median(X, 0)
-mad = 1.4826 * np.median(np.abs(X - centre), 0)  # [F, 5]
-pooled = np.median(mad, 0)  # [5]: per statistic over channels
-spread = np.sqrt((n * mad**2 + n0 * pooled**2) / (n + n0))
-spread = np.maximum(spread, 0.05 * np.maximum(pooled, 1e-12))
+feats, X, centre, spread = fit(ref)
 z = np.abs(feats(query) - centre) / spread
 top = np.sort(z.ravel())[::-1][:3].mean()
 # Shortest round-trip decimal forms (Python's float repr), as the Rust test writes them.
@@ -54,33 +67,13 @@ ref_scores = np.array([np.sort((np.abs(x - centre) / spread).ravel())[::-1][:3].
 lr = np.log(np.maximum(ref_scores, 1e-6))
 print("score spread d =", float(1.4826 * np.median(np.abs(lr - np.median(lr)))))
 
-# score.statistics_spread = "tail": each spread at least the reference runs' central 95 %
-# interval (NumPy's default linear quantiles) over 2 * 1.959964 (scipy.stats.norm.ppf(0.975)).
-# The reference runs again, with one start-up spike in the last run's channel 0 (its maximum is
-# then one run's excursion, the case the tail spread is for).
-def fit_tail(runs):
-    a = np.concatenate(runs)
-    m, s = a.mean(0), a.std(0)
-    s = np.where(s > 1e-9, s, 1.0)
-
-    def fe(v):
-        z = (v - m) / s
-        rough = np.log(np.abs(np.diff(z, axis=0)).mean(0) + 1e-3)
-        return np.stack([z.mean(0), np.log(z.std(0) + 1e-3), z.min(0), z.max(0), rough], 1)
-
-    Xt = np.array([fe(v) for v in runs])
-    c = np.median(Xt, 0)
-    md = 1.4826 * np.median(np.abs(Xt - c), 0)
-    pl = np.median(md, 0)
-    sp = np.maximum(np.sqrt((len(runs) * md**2 + n0 * pl**2) / (len(runs) + n0)), 0.05 * np.maximum(pl, 1e-12))
-    lo, hi = np.quantile(Xt, [0.025, 0.975], axis=0)
-    return fe, c, sp, np.maximum(sp, (hi - lo) / (2 * 1.959963984540054))
-
-
+# score.statistics_spread = "tail": the reference runs again, with one start-up spike in the
+# last run's channel 0 (its maximum is then one run's excursion, the case the tail spread is for).
 spiked = [run(r, 7 + r) for r in range(6)]
 spiked[5][2, 0] += np.float32(4.0)
 spiked = [v.astype(np.float64) for v in spiked]
-fe, c_t, mad_t, tail_t = fit_tail(spiked)
+_, _, _, mad_t = fit(spiked)
+fe, _, c_t, tail_t = fit(spiked, tail=True)
 print("spiked: mad spread of the maximum [F] =", [float(v) for v in mad_t[:, 3]])
 print("spiked: tail spread of the maximum [F] =", [float(v) for v in tail_t[:, 3]])
 print("spiked: tail evidence [F,5] =", [float(v) for v in (np.abs(fe(query) - c_t) / tail_t).ravel()])
