@@ -119,29 +119,21 @@ pub fn run(a: Args) -> Result<ExitCode> {
             return Ok(ExitCode::from(2));
         }
         PresetArg::Fleet => {
-            let pb = common::bar(0, "simulating [{bar:30}] {pos}/{len} runs ({elapsed}, eta {eta})");
             let defaults = sim::fleet::FleetOptions::default();
-            let weeks = a.weeks.unwrap_or(defaults.weeks);
-            let onset_week = a.onset_week.unwrap_or(defaults.onset_week);
-            let commissioning_weeks = a.commissioning_weeks.unwrap_or(defaults.commissioning_weeks);
-            if onset_week >= weeks {
-                eprintln!("error: --onset-week {onset_week}: must be below --weeks ({weeks})");
-                return Ok(ExitCode::from(2));
-            }
-            if !(1..=onset_week).contains(&commissioning_weeks) {
-                eprintln!(
-                    "error: --commissioning-weeks {commissioning_weeks}: must be 1 to the onset week ({onset_week}), the commissioning runs are the normal training data"
-                );
-                return Ok(ExitCode::from(2));
-            }
             let opts = sim::fleet::FleetOptions {
-                weeks,
-                onset_week,
-                commissioning_weeks,
+                weeks: a.weeks.unwrap_or(defaults.weeks),
+                onset_week: a.onset_week.unwrap_or(defaults.onset_week),
+                commissioning_weeks: a.commissioning_weeks.unwrap_or(defaults.commissioning_weeks),
                 maker_runs: a.maker_runs.unwrap_or(defaults.maker_runs),
                 maker_reference: a.maker_reference || defaults.maker_reference,
                 ..defaults
             };
+            // The options' own check, its field named as the flag that sets it.
+            if let Err(sim::SimError::InvalidSpec { field, reason }) = opts.check() {
+                eprintln!("error: --{} {reason}", field.replace('_', "-"));
+                return Ok(ExitCode::from(2));
+            }
+            let pb = common::bar(0, "simulating [{bar:30}] {pos}/{len} runs ({elapsed}, eta {eta})");
             let s = sim::fleet::write_fleet(&opts, a.seed, &a.out, &|d, t| {
                 pb.set_length(t as u64);
                 pb.set_position(d as u64);

@@ -109,35 +109,49 @@ fn season_of(unix: f64) -> Season {
     }
 }
 
+impl FleetOptions {
+    /// Checks the options against each other; the error's `field` names the option at fault
+    /// (`robots`, `weeks`, `runs_per_week`, `onset_week`, `commissioning_weeks`), so the CLI can
+    /// name its flag.
+    pub fn check(&self) -> Result<(), SimError> {
+        let bad = |field, reason: String| Err(SimError::InvalidSpec { field, reason });
+        let most = if self.maker_runs > 0 { MAKER_INSTANCE - 1 } else { 6 };
+        if !(1..=most).contains(&self.robots) || !(1..=self.robots).contains(&self.degrading) {
+            return bad(
+                "robots",
+                format!(
+                    "{} robots (1..={most}{}), degrading robot {} must be one of them",
+                    self.robots,
+                    if self.maker_runs > 0 { "; instance 6 is the maker's" } else { "" },
+                    self.degrading
+                ),
+            );
+        }
+        if self.weeks == 0 {
+            return bad("weeks", format!("{}: must be at least 1", self.weeks));
+        }
+        if self.runs_per_week == 0 {
+            return bad("runs_per_week", format!("{}: must be at least 1", self.runs_per_week));
+        }
+        if self.onset_week >= self.weeks {
+            return bad("onset_week", format!("{}: must be below the weeks ({})", self.onset_week, self.weeks));
+        }
+        if self.commissioning_weeks == 0 || self.commissioning_weeks > self.onset_week {
+            return bad(
+                "commissioning_weeks",
+                format!(
+                    "{}: must be 1 to the onset week ({}), the commissioning runs are the normal training data",
+                    self.commissioning_weeks, self.onset_week
+                ),
+            );
+        }
+        Ok(())
+    }
+}
+
 /// The fleet's runs in time order (by start, then robot). Deterministic in `seed`.
 pub fn fleet_runs(opts: &FleetOptions, seed: u64) -> Result<Vec<FleetRun>, SimError> {
-    let most = if opts.maker_runs > 0 { MAKER_INSTANCE - 1 } else { 6 };
-    if !(1..=most).contains(&opts.robots) || !(1..=opts.robots).contains(&opts.degrading) {
-        return Err(SimError::InvalidSpec {
-            field: "fleet",
-            reason: format!(
-                "{} robots (1..={most}{}), degrading robot {} must be one of them",
-                opts.robots,
-                if opts.maker_runs > 0 { "; instance 6 is the maker's" } else { "" },
-                opts.degrading
-            ),
-        });
-    }
-    if opts.weeks == 0 || opts.runs_per_week == 0 || opts.onset_week >= opts.weeks {
-        return Err(SimError::InvalidSpec {
-            field: "fleet",
-            reason: format!("{} weeks, {} runs a week, onset week {}", opts.weeks, opts.runs_per_week, opts.onset_week),
-        });
-    }
-    if opts.commissioning_weeks == 0 || opts.commissioning_weeks > opts.onset_week {
-        return Err(SimError::InvalidSpec {
-            field: "fleet",
-            reason: format!(
-                "{} commissioning weeks: must be 1..={} (the onset week), the commissioning runs are the normal training data",
-                opts.commissioning_weeks, opts.onset_week
-            ),
-        });
-    }
+    opts.check()?;
     let mut out = Vec::new();
     for robot in 1..=opts.robots {
         let mut rng = stream(seed, 0xF1EE7 + robot as u64);
