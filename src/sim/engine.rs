@@ -46,7 +46,7 @@ pub fn run(spec: &RunSpec) -> Result<SimRun, SimError> {
     let pp = PlantParams::new(&inst, &env, spec, &effects);
 
     let mut init = stream(spec.seed, S_INIT);
-    let y0 = spec.start_offset_sd_m * gauss(&mut init);
+    let y0 = 0.03 * gauss(&mut init);
     let psi0 = 0.003 * gauss(&mut init);
     let mut plant = Plant::new(&pp, &env, y0, psi0);
     for th in &mut plant.theta {

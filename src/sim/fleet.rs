@@ -7,14 +7,7 @@
 //!   [`FleetOptions::start_unix`], two runs a week at a random hour of the working day; the
 //!   season follows the calendar month, the weather is dry or wet (wet more often in autumn and
 //!   winter), one of the site's three checkup tracks (those of the presets' training runs), and
-//!   the wear of a robot just maintained (0-0.05): a checkup run follows maintenance. A fleet
-//!   robot drives itself onto its start pose at its home site, so its lateral start offset is
-//!   that of RTK positioning ([`STAGED_BY_ROBOT_M`], 1 cm sd) where the presets' robots, set on
-//!   a test track's line by hand, start within [`super::STAGED_BY_HAND_M`] (3 cm). Measured with
-//!   the hand-set spread on a second-year fleet: the healthy robots' highest scores were the runs
-//!   that started furthest off the path (the 7 highest of 208 all more than 5 cm off as the GPS
-//!   saw it, Spearman 0.36 between score and offset), the pull-away correction setting the
-//!   largest curvature and steering command of an otherwise calm run.
+//!   the wear of a robot just maintained (0-0.05): a checkup run follows maintenance.
 //! * The degrading robot: from `onset_week` on, steering play `max_severity * (w - onset) /
 //!   (weeks - 1 - onset)` mm in week `w`; its runs are labelled anomalous from the onset.
 //! * Commissioning: every robot's runs of the first [`FleetOptions::commissioning_weeks`] weeks
@@ -38,7 +31,7 @@ use std::path::Path;
 use rand::Rng;
 
 use super::noise::{mix64, stream, uniform};
-use super::spec::{CHECKUP_DURATION_S, Corner, Defect, DefectKind, Label, RunSpec, STAGED_BY_ROBOT_M, Season, Split};
+use super::spec::{CHECKUP_DURATION_S, Corner, Defect, DefectKind, Label, RunSpec, Season, Split};
 use super::write::run_names;
 use super::{RunFormat, SimError, Summary, Trajectory, Weather, write_runs};
 use crate::fsutil::write_atomic;
@@ -200,7 +193,6 @@ pub fn fleet_runs(opts: &FleetOptions, seed: u64) -> Result<Vec<FleetRun>, SimEr
                         wear,
                         track: rng.random_range(0..HOME_TRACKS),
                         defect,
-                        start_offset_sd_m: STAGED_BY_ROBOT_M,
                         group: format!("robot-{robot}"),
                         seed: mix64(seed ^ mix64(0xF1_0000 + n)),
                     },
@@ -255,7 +247,6 @@ pub fn maker_specs(n: usize, seed: u64, reference: bool) -> Vec<RunSpec> {
                 wear: uniform(&mut rng, 0.0, 0.05),
                 track: rng.random_range(0..HOME_TRACKS),
                 defect: None,
-                start_offset_sd_m: STAGED_BY_ROBOT_M,
                 group: "maker".into(),
                 seed: mix64(seed ^ mix64(0x3A6E_0000 + i as u64)),
             }

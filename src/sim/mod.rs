@@ -101,8 +101,8 @@ mod tests;
 pub use channels::{CHANNELS, Channel, N_CHANNELS, channel_index, idx};
 pub use preset::{Preset, preset_specs};
 pub use spec::{
-    CHECKUP_DURATION_S, Corner, Defect, DefectKind, Label, N_INSTANCES, N_TRACKS, RunSpec, SAMPLE_DT, STAGED_BY_HAND_M,
-    STAGED_BY_ROBOT_M, Season, Split, Trajectory, Weather,
+    CHECKUP_DURATION_S, Corner, Defect, DefectKind, Label, N_INSTANCES, N_TRACKS, RunSpec, SAMPLE_DT, Season, Split,
+    Trajectory, Weather,
 };
 pub use write::{RunFormat, Summary, write_dataset, write_dataset_as, write_runs, write_runs_as};
 

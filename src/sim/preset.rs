@@ -16,8 +16,7 @@
 use super::SimError;
 use super::noise::{mix64, stream, uniform};
 use super::spec::{
-    CHECKUP_DURATION_S, Defect, DefectKind, Label, N_TRACKS, RunSpec, STAGED_BY_HAND_M, Season, Split, Trajectory,
-    Weather,
+    CHECKUP_DURATION_S, Defect, DefectKind, Label, N_TRACKS, RunSpec, Season, Split, Trajectory, Weather,
 };
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -144,7 +143,6 @@ impl Builder {
             wear,
             track: c.track,
             defect,
-            start_offset_sd_m: STAGED_BY_HAND_M,
             group: group.to_string(),
             seed,
         });

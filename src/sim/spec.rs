@@ -151,14 +151,6 @@ pub const N_INSTANCES: u8 = 6;
 pub const N_TRACKS: u8 = 8;
 /// Duration of the checkup run in seconds.
 pub const CHECKUP_DURATION_S: f64 = 25.0;
-
-/// Lateral start offset (sd, m) of a robot set on a test track's start line by hand: the
-/// presets' runs.
-pub const STAGED_BY_HAND_M: f64 = 0.03;
-
-/// Lateral start offset (sd, m) of a robot that drives itself onto its start pose with RTK GNSS
-/// (about 2 cm at two sd): the fleet's runs at its home site.
-pub const STAGED_BY_ROBOT_M: f64 = 0.01;
 /// Output sample period in seconds (100 Hz).
 pub const SAMPLE_DT: f64 = 0.01;
 
@@ -182,12 +174,6 @@ pub struct RunSpec {
     /// Track position on the test site, 0..8: road roughness profile, slope, GPS multipath.
     pub track: u8,
     pub defect: Option<Defect>,
-    /// Standard deviation of the robot's lateral offset from the path when the run starts, m.
-    /// [`STAGED_BY_HAND_M`] on a test track, where the robot is set on the start line by eye;
-    /// [`STAGED_BY_ROBOT_M`] at a fleet's home site, where the robot drives itself onto its start
-    /// pose with RTK GNSS. The path follower corrects the offset as the robot pulls away, so
-    /// the offset sets the largest curvature and steering command of an otherwise calm run.
-    pub start_offset_sd_m: f64,
     /// Short label of the test condition (e.g. `i3-rain-winter`), used to group runs in reports.
     pub group: String,
     /// Seed of everything random in this run (noise, weather details, state of charge).
@@ -210,7 +196,6 @@ impl RunSpec {
             wear: 0.2,
             track: 0,
             defect: None,
-            start_offset_sd_m: STAGED_BY_HAND_M,
             group: format!("i{instance}-dry-spring"),
             seed,
         }
@@ -229,9 +214,6 @@ impl RunSpec {
         }
         if !(self.duration_s.is_finite() && (1.0..=600.0).contains(&self.duration_s)) {
             return bad("duration_s", format!("{} is not in 1..=600 s", self.duration_s));
-        }
-        if !(self.start_offset_sd_m.is_finite() && (0.0..=0.5).contains(&self.start_offset_sd_m)) {
-            return bad("start_offset_sd_m", format!("{} is not in 0..=0.5 m", self.start_offset_sd_m));
         }
         if !(self.wear.is_finite() && (0.0..=1.0).contains(&self.wear)) {
             return bad("wear", format!("{} is not in 0..=1", self.wear));

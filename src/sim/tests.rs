@@ -350,7 +350,6 @@ fn physics_stays_finite_for_random_specs() {
                 severity: uniform(&mut rng, 0.0, kind.severity_limit()),
                 corner: kind.corners()[rng.random_range(0..kind.corners().len())],
             }),
-            start_offset_sd_m: uniform(&mut rng, 0.0, 0.1),
             group: String::new(),
             seed: rng.random(),
         };
@@ -363,36 +362,6 @@ fn physics_stays_finite_for_random_specs() {
     let mut bad = RunSpec::checkup(1, 1);
     bad.instance = 0;
     assert!(matches!(simulate(&bad), Err(SimError::InvalidSpec { .. })));
-    for sd in [f64::NAN, -0.01, 0.6] {
-        let mut bad = RunSpec::checkup(1, 1);
-        bad.start_offset_sd_m = sd;
-        assert!(matches!(simulate(&bad), Err(SimError::InvalidSpec { field: "start_offset_sd_m", .. })), "{sd}");
-    }
-}
-
-#[test]
-fn the_start_offset_sets_the_pull_away_correction() {
-    // Over the same seeds, a robot set on the line by hand starts further off the path (as its
-    // GPS measures it) than one that drives itself onto its start pose, and the path follower's
-    // correction as it pulls away (the largest demanded curvature of the first 3 s) is larger.
-    let (mut hand, mut robot) = (Vec::new(), Vec::new());
-    for seed in 0..32 {
-        let mut spec = RunSpec::checkup(1, seed);
-        spec.duration_s = 4.0;
-        for (sd, out) in [(STAGED_BY_HAND_M, &mut hand), (STAGED_BY_ROBOT_M, &mut robot)] {
-            spec.start_offset_sd_m = sd;
-            let r = sim(&spec);
-            let dev = r.channel(idx::PATH_DEV)[0].abs() as f64;
-            let curv = win(&r, idx::DESIRED_CURV, 0.0, 3.0).iter().fold(0.0f64, |m, v| m.max(v.abs()));
-            out.push((dev, curv));
-        }
-    }
-    let mean =
-        |v: &[(f64, f64)], k: usize| v.iter().map(|p| if k == 0 { p.0 } else { p.1 }).sum::<f64>() / v.len() as f64;
-    let (dev, curv) = (mean(&hand, 0) / mean(&robot, 0), mean(&hand, 1) / mean(&robot, 1));
-    // Measured: 1.55 and 1.30 (the GPS error at standstill is corrected too, and is the same).
-    assert!(dev > 1.3, "start offset {hand:?} vs {robot:?}");
-    assert!(curv > 1.15, "pull-away curvature {hand:?} vs {robot:?}");
 }
 
 #[test]
