@@ -1,7 +1,7 @@
 //! Several models on one run (the paper's Fig. 3): each model analyses the run, one channel is
 //! chosen (the user's, or the one whose `s_f` differs most between the models), and its signal,
 //! each model's reconstruction and per-step ratio, `s_f` and verdict fill a
-//! [`CompareReport`](crate::report::CompareReport).
+//! [`crate::report::CompareReport`].
 //!
 //! [`representative_runs`] picks the runs `checkup experiment` draws this page for: a typical
 //! normal run, and the most and the least clearly detected defect.

@@ -2,7 +2,7 @@
 //! default, so a run is fully described by one small file plus the `--set section.key=value`
 //! overrides given on the command line.
 //!
-//! **One key, one declaration.** Every key is declared once, in the [`settings!`] block below:
+//! **One key, one declaration.** Every key is declared once, in the `settings!` block below:
 //! its section, name, type, default, doc text, range rule and (where the tuner searches it) its
 //! search-space alias. Everything else is derived from that one list: the section structs and
 //! their `Default`, TOML parsing, `--set`, unknown-key, type and range errors, the commented

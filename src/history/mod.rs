@@ -1,6 +1,6 @@
 //! Every robot's run history (`checkup score|watch --history DB`, `checkup history DB`): the
 //! scored runs of a fleet kept in one SQLite file ([`db`]), and per robot the runs over time, a
-//! trend of the score and of each channel and subsystem ([`trend`]), and a flag when a robot's
+//! trend of the score and of each channel and subsystem ([`mod@trend`]), and a flag when a robot's
 //! score is **rising** — a defect developing — before it crosses the threshold.
 //!
 //! The trend of a robot is taken over its last [`TrendOptions::window`] runs (time in days):

@@ -19,7 +19,7 @@
 //! * [`to_bf16_rows`] rounds fp32 rows to bf16 (round to nearest even), the activation operand.
 //! * [`gemm_bf16`] is the product, in 32 x 32 output blocks of four tiles: the `unsafe` parts are
 //!   the tile instructions (inline assembly; Rust has no stable AMX intrinsics), confined to
-//!   [`tile_kernel`], whose bounds are checked by its safe caller.
+//!   `tile_kernel`, whose bounds are checked by its safe caller.
 //!
 //! Checked against fp32 products in the tests below (same result as rounding the operands to
 //! bf16 and multiplying in f64) and, through the whole model, against the fp32 path in

@@ -476,7 +476,7 @@ macro_rules! dispatch {
 }
 
 dispatch! {
-    /// Fused GRU step forward for `b` rows (see [`gates_fwd_impl`] for shapes).
+    /// Fused GRU step forward for `b` rows (see `gates_fwd_impl` for shapes).
     pub fn gates_fwd => gates_fwd_impl(
         b: usize, hdim: usize, gi: &[f32], gi_ld: usize, gh: &[f32], b_hh: &[f32],
         h_prev: &[f32], h_out: &mut [f32], cache: Option<GateCache>,
@@ -484,7 +484,7 @@ dispatch! {
 }
 
 dispatch! {
-    /// Fused GRU step backward for `b` rows (see [`gates_bwd_impl`] for shapes).
+    /// Fused GRU step backward for `b` rows (see `gates_bwd_impl` for shapes).
     pub fn gates_bwd => gates_bwd_impl(
         b: usize, hdim: usize, dh: &[f32], h_prev: &[f32], r: &[f32], z: &[f32], n: &[f32],
         hn: &[f32], dgi: &mut [f32], dgh: &mut [f32], dh_prev: &mut [f32],

@@ -218,7 +218,7 @@ fn commissioning_split(j: usize) -> Split {
 
 /// The split of the maker's `i`-th run with [`FleetOptions::maker_reference`]: its round of
 /// the four seasons (`i / 4`) and that round's dry or wet twin form a pair (`i / 8`), split as
-/// the commissioning runs ([`commissioning_split`]: two pairs `train`, one `knn`, one `val`), so
+/// the commissioning runs (`commissioning_split`: two pairs `train`, one `knn`, one `val`), so
 /// each split that gets a pair has every season on a dry and a wet road.
 pub fn maker_split(i: usize, reference: bool) -> Split {
     if reference { commissioning_split(i / (2 * Season::ALL.len())) } else { Split::Train }

@@ -22,7 +22,7 @@
 //! objective that always fails would loop forever: [`Study::optimize`] takes a failure limit.
 //!
 //! Dead workers, two ways (both on open and on every `ask`, under the study's write lock):
-//! * RUNNING trials whose owner process is known to be dead (same host; see [`super::owner`])
+//! * RUNNING trials whose owner process is known to be dead (same host; see `tune::owner`)
 //!   are marked FAILED at once;
 //! * with [`StudyOptions::heartbeat_timeout`], RUNNING trials of any host whose heartbeat is
 //!   older than the timeout are marked FAILED, as Optuna's RDB storage does with its heartbeat
@@ -40,7 +40,7 @@
 //! Layout: table `studies` (name, direction, search space as JSON), `trials` (one row per trial:
 //! state, value, attributes as JSON, times, heartbeat, owner, message), `trial_params` (one row
 //! per parameter) and `trial_intermediate` (one row per reported step); see
-//! [`super::schema`].
+//! `tune::schema`.
 
 use std::cell::RefCell;
 use std::collections::BTreeMap;

@@ -9,7 +9,7 @@
 //! Two ways to build l and g ([`TpeSettings::multivariate`]):
 //! * **multivariate** (the default, as in Optuna 5): one joint estimator over all parameters,
 //!   whose kernels are products over the parameters of one observation's kernels
-//!   ([`super::parzen::JointParzen`]); candidates are drawn and judged as whole points, so the
+//!   (`tune::parzen::JointParzen`); candidates are drawn and judged as whole points, so the
 //!   sampler can follow a valley that couples parameters (a learning rate that must fall as the
 //!   KL weight rises). Bandwidths follow Optuna 5's rule (neighbour gaps among the
 //!   observations, the prior not among them).

@@ -2,7 +2,7 @@
 //! come in several channel groups, each with its own time master and rate.
 //!
 //! [`Mdf4::parse`] reads the file's structure (groups, channels, units, conversions) and
-//! [`Mdf4::signals`] names the numeric channels; [`read`] decodes the selected ones and brings
+//! [`Mdf4::signals`] names the numeric channels; [`Mdf4::decode`] decodes the selected ones and brings
 //! them onto one time grid ([`super::resample`]).
 //!
 //! What is read: sorted and unsorted data groups (record ids of 1, 2, 4 or 8 bytes; VLSD
