@@ -22,7 +22,14 @@ mkdir -p "$out"
 [ -f "$out/results.tsv" ] || printf 'seed\tmodel\tepochs\ttrain_s\tval_auroc\ttest_auroc\tval_f1\ttest_f1\ttest_tpr\ttest_fpr\ttest_groups\n' >"$out/results.tsv"
 for seed in $seeds; do
     data=$out/sim-paper-$seed
-    [ -d "$data" ] || "$checkup" simulate --preset paper --seed "$seed" --out "$data" >/dev/null
+    # Simulated into a temporary folder and renamed when complete, so an interrupted run leaves
+    # no half data set; one left by an older version of this script (no manifest.csv) is redone.
+    if [ ! -f "$data/manifest.csv" ]; then
+        rm -rf "$data.tmp"
+        "$checkup" simulate --preset paper --seed "$seed" --out "$data.tmp" >/dev/null
+        rm -rf "$data"
+        mv "$data.tmp" "$data"
+    fi
     for cfg in ts:std ps:pt ps:ft; do
         scaler=${cfg%%:*} strategy=${cfg#*:}
         name=stl_${scaler}_${strategy}
@@ -34,9 +41,11 @@ for seed in $seeds; do
         start=$(date +%s)
         "$checkup" train --data "$data" --preset paper --set train.strategy="$strategy" --set train.scaler="$sc" \
             --set train.max_windows_per_epoch="$windows" --set train.seed="$seed" "$@" \
-            --out "$m/model.checkup.tmp" >"$m/train.log" 2>&1
+            --out "$m/model.checkup.tmp" >"$m/train.log" 2>&1 ||
+            { echo "$seed $name: training failed, see $m/train.log" >&2; exit 2; }
         secs=$(( $(date +%s) - start ))
-        "$checkup" evaluate --model "$m/model.checkup.tmp" --data "$data" --json >"$m/eval.json" 2>"$m/eval.err"
+        "$checkup" evaluate --model "$m/model.checkup.tmp" --data "$data" --json >"$m/eval.json" 2>"$m/eval.err" ||
+            { echo "$seed $name: evaluation failed, see $m/eval.err" >&2; exit 2; }
         mv "$m/model.checkup.tmp" "$m/model.checkup"
         python3 - "$seed" "$name" "$secs" "$m" >>"$out/results.tsv" <<'EOF'
 import json, re, sys
