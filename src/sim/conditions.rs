@@ -34,6 +34,16 @@ pub fn track_params(track: u8) -> TrackParams {
     TrackParams { slope_xy, roughness_gd, joint_spacing_m, joint_depth_m, gps_multipath }
 }
 
+/// State of charge the pack starts a run with, drawn uniformly from this range. A checkup run
+/// is driven after maintenance, with the robot charged: the charger stops at full, and idling and
+/// driving to the start line take up to a fifth of the pack. With a wider range (it was
+/// 0.35-1.0, a whole test day's worth) the pack's open-circuit voltage varied by 7.4 V between
+/// normal runs, more than the 4 V a fully shorted cell takes off it, so no detector could tell
+/// the battery defect from an emptier pack by its voltage: the detector's reconstruction error of
+/// the pack voltage in the most severe battery runs of the small preset was no higher than in
+/// normal runs (README, "The simulator").
+pub const START_SOC: (f64, f64) = (0.8, 1.0);
+
 /// Everything about the environment of one run.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Environment {
@@ -78,7 +88,7 @@ pub fn environment(spec: &RunSpec, rng: &mut ChaCha8Rng) -> Environment {
     let mu = mu_base * (1.0 - 0.003 * (20.0 - ambient_c).max(0.0)) * (1.0 + 0.025 * gauss(rng));
     let wind_dir = uniform(rng, 0.0, std::f64::consts::TAU);
     let air_density = 101_325.0 / (287.05 * (ambient_c + 273.15));
-    let soc0 = uniform(rng, 0.35, 1.0);
+    let soc0 = uniform(rng, START_SOC.0, START_SOC.1);
     let battery_temp0_c = ambient_c + uniform(rng, 0.0, 12.0);
     Environment {
         mu,

@@ -271,6 +271,31 @@ fn shorted_cell_lowers_voltage_and_sags_more_under_load() {
     assert!((3.3..4.5).contains(&offset[3]), "{offset:?}");
 }
 
+/// A shorted cell must be tellable from an emptier pack: checkup runs start charged
+/// ([`conditions::START_SOC`]), so at severity 0.8 the rest voltage lies below that of every
+/// normal run over instances, seasons and weather (with the earlier 0.35-1.0 start range this
+/// fails: defect runs up to 50.75 V, normal runs from 47.28 V).
+#[test]
+fn shorted_cell_rest_voltage_lies_below_every_normal_run() {
+    let rest = |r: &SimRun| mean(&win(r, idx::BATTERY_V, 0.0, 0.9));
+    let seasons = [Season::Winter, Season::Spring, Season::Summer, Season::Autumn];
+    let mut lowest_normal = f64::INFINITY;
+    let mut highest_defect = f64::NEG_INFINITY;
+    for k in 0..24u64 {
+        let mut s = base(1 + (k % 6) as u8, 500 + k);
+        s.season = seasons[(k % 4) as usize];
+        s.weather = if k % 3 == 0 { Weather::Wet } else { Weather::Dry };
+        lowest_normal = lowest_normal.min(rest(&sim(&s)));
+        let mut d = with_defect(&s, DefectKind::Battery, 0.8, Corner::Fl);
+        d.seed += 1000;
+        highest_defect = highest_defect.max(rest(&sim(&d)));
+    }
+    assert!(
+        highest_defect < lowest_normal,
+        "defect runs up to {highest_defect:.2} V, normal runs from {lowest_normal:.2} V"
+    );
+}
+
 #[test]
 fn normal_variability_across_instances_weather_seasons_and_target() {
     // Instances: the ratio of front to rear wheel speed at cruise reflects each robot's tire
