@@ -706,6 +706,20 @@ impl Config {
         out
     }
 
+    /// The keys of the `sections` (e.g. `"model"`) whose values differ between `self` and
+    /// `other`, as `section.key = ours / theirs`, leaving out the keys named in `except`
+    /// (`section.key`). Unset optional keys show as `unset`.
+    pub fn differing_keys(&self, other: &Config, sections: &[&str], except: &[&str]) -> Vec<String> {
+        let text = |v: Option<Value>| v.map(|v| toml_text(&v)).unwrap_or_else(|| "unset".into());
+        KEYS.iter()
+            .filter(|k| sections.contains(&k.section) && !except.contains(&k.full().as_str()))
+            .filter_map(|k| {
+                let (a, b) = (self.value_of(k.section, k.key), other.value_of(k.section, k.key));
+                (a != b).then(|| format!("{} = {} / {}", k.full(), text(a), text(b)))
+            })
+            .collect()
+    }
+
     /// Writes [`Config::to_toml_string`] to `path` atomically.
     pub fn save(&self, path: &Path) -> Result<(), ConfigError> {
         write_bytes_atomic(path, self.to_toml_string().as_bytes())

@@ -591,6 +591,39 @@ impl Detector {
     /// hears every phase, epoch and batch; when it stops training, the best weights so far are
     /// kept and the detector is completed from them (reference set, threshold).
     pub fn fit(ds: &Dataset, config: &Checked, sink: &dyn Sink) -> Result<(Detector, FitReport), DetectorError> {
+        Detector::fit_from(ds, config, None, sink)
+    }
+
+    /// The `ft` strategy (paper section 5) without repeating its pre-training: fine-tunes each
+    /// member of `pretrained`, a detector trained with `train.strategy = "pt"`, on the `train`
+    /// split, then completes the detector as [`Detector::fit`] does. `ft`'s pre-training phase
+    /// is exactly what `pt` trains (the same runs, options and seed), so on the data set and
+    /// configuration `pretrained` was trained with (and the same thread count) the result is the
+    /// model `fit` with `ft` trains, bit for bit, in the time of the fine-tuning alone.
+    ///
+    /// `config` must ask for `ft` and agree with `pretrained`'s configuration on every `[model]`
+    /// key (but `model.precision`, which is inference only) and every `[train]` key (but
+    /// `train.strategy` and `train.threads`); the error lists the keys that differ. The channels
+    /// must be `pretrained`'s, in its order, and the model keeps `pretrained`'s scaler, the units
+    /// it was pre-trained in. A `pretrained` that was interrupted, or pre-trained on another
+    /// data set (allowed: a fleet's unlabelled runs, one robot's normal runs), is noted.
+    /// `provenance.training_seconds` counts the pre-training too.
+    pub fn fit_finetuned(
+        ds: &Dataset,
+        config: &Checked,
+        pretrained: &Detector,
+        sink: &dyn Sink,
+    ) -> Result<(Detector, FitReport), DetectorError> {
+        Detector::fit_from(ds, config, Some(pretrained), sink)
+    }
+
+    /// [`Detector::fit`] from fresh models, or [`Detector::fit_finetuned`] from `pretrained`'s.
+    fn fit_from(
+        ds: &Dataset,
+        config: &Checked,
+        pretrained: Option<&Detector>,
+        sink: &dyn Sink,
+    ) -> Result<(Detector, FitReport), DetectorError> {
         let t_start = Instant::now();
         let mut notes = Vec::new();
         let mut note = |m: String| {
@@ -606,7 +639,15 @@ impl Detector {
         if config.train.scaler == ScalerFit::Pretrain && !ds.has_split(Split::Pretrain) {
             note("no pretrain split: the ps scaler is fit on train + knn".to_string());
         }
-        let scaler = Detector::fit_scaler(ds, config)?;
+        let scaler = match pretrained {
+            None => Detector::fit_scaler(ds, config)?,
+            Some(p) => {
+                for m in check_pretrained(ds, config, p)? {
+                    note(m);
+                }
+                p.bundle.header.scaler.clone()
+            }
+        };
         let scaled: Vec<Vec<f32>> = ds.runs.iter().map(|r| scaler.transform(&r.values)).collect::<Result<_, _>>()?;
         let total = config.model.ensemble;
         let mut trained = Vec::with_capacity(total);
@@ -620,7 +661,19 @@ impl Detector {
             } else {
                 let mut topts = config.train_options();
                 topts.seed = seed;
-                let (model, history, stop) = train_member(ds, &scaled, config, &topts, sink)?;
+                let (start, done, todo) = match pretrained {
+                    None => (
+                        GruVae::new(config.model_shape(ds.channels.len()), seed)?,
+                        Vec::new(),
+                        phases(config.train.strategy),
+                    ),
+                    Some(p) => {
+                        let h = &p.bundle.header;
+                        let done = if index == 0 { h.phases.clone() } else { h.members[index - 1].phases.clone() };
+                        (p.bundle.members()[index].model.clone(), done, &phases(Strategy::Ft)[1..])
+                    }
+                };
+                let (model, history, stop) = train_member(ds, &scaled, start, done, todo, &topts, sink)?;
                 trained.push((model, history));
                 stopped = stop;
             }
@@ -654,7 +707,8 @@ impl Detector {
         h.phases = histories.pop().unwrap_or_default();
         h.provenance.interrupted = stopped == Some(Stop::Interrupted);
         h.provenance.threads = topts.threads;
-        h.provenance.training_seconds = t_start.elapsed().as_secs_f64();
+        h.provenance.training_seconds =
+            t_start.elapsed().as_secs_f64() + pretrained.map_or(0.0, |p| p.bundle.header.provenance.training_seconds);
         h.provenance.trained_at_unix =
             std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
         let val_auroc = auroc_of(&val);
@@ -778,18 +832,19 @@ impl Detector {
     }
 }
 
-/// Trains one member (every phase of the strategy) from a fresh model seeded with `topts.seed`:
-/// the model, its phases' histories, and why the sink stopped it, if it did.
+/// Trains one member through the phases `todo` from `model` (fresh, seeded with `topts.seed`, or
+/// pre-trained), after the phases `history` already holds: the model, every phase's history, and
+/// why the sink stopped it, if it did.
 fn train_member(
     ds: &Dataset,
     scaled: &[Vec<f32>],
-    config: &Checked,
+    mut model: GruVae,
+    mut history: Vec<TrainingPhase>,
+    todo: &[(Phase, Split)],
     topts: &train::TrainOptions,
     sink: &dyn Sink,
 ) -> Result<(GruVae, Vec<TrainingPhase>, Option<Stop>), DetectorError> {
-    let mut model = GruVae::new(config.model_shape(ds.channels.len()), topts.seed)?;
-    let mut history = Vec::new();
-    for (phase, split) in phases(config.train.strategy) {
+    for (phase, split) in todo {
         let runs: Vec<&[f32]> = ds.indices(*split).into_iter().map(|i| scaled[i].as_slice()).collect();
         if let ControlFlow::Break(stop) = sink.event(&Event::Phase { phase: *phase, runs: runs.len() }) {
             return Ok((model, history, Some(stop)));
@@ -807,6 +862,64 @@ fn train_member(
         }
     }
     Ok((model, history, None))
+}
+
+/// Whether `pretrained` can start `config`'s fine-tuning on `ds` ([`Detector::fit_finetuned`]):
+/// an error naming what does not fit, else the notes to give.
+fn check_pretrained(ds: &Dataset, config: &Checked, pretrained: &Detector) -> Result<Vec<String>, DetectorError> {
+    let theirs = pretrained.config();
+    let h = &pretrained.bundle.header;
+    if config.train.strategy != Strategy::Ft {
+        return Err(DetectorError::Invalid(format!(
+            "fine-tuning a pre-trained model needs train.strategy = \"ft\", the configuration has \"{}\"",
+            config.train.strategy
+        )));
+    }
+    if theirs.train.strategy != Strategy::Pt {
+        return Err(DetectorError::Invalid(format!(
+            "the pre-trained model was trained with train.strategy = \"{}\", not \"pt\": only a pre-training is fine-tuned",
+            theirs.train.strategy
+        )));
+    }
+    let differ =
+        config.differing_keys(theirs, &["model", "train"], &["model.precision", "train.strategy", "train.threads"]);
+    if !differ.is_empty() {
+        return Err(DetectorError::Invalid(format!(
+            "the configuration differs from the pre-trained model's (this / pre-trained): {}",
+            differ.join(", ")
+        )));
+    }
+    if h.channels != ds.channels {
+        return Err(DetectorError::Invalid(format!(
+            "the data set's {} channels are not the pre-trained model's {} in its order (first difference: {})",
+            ds.channels.len(),
+            h.channels.len(),
+            h.channels
+                .iter()
+                .zip(&ds.channels)
+                .find(|(a, b)| a != b)
+                .map(|(a, b)| format!("`{b}` where the model has `{a}`"))
+                .unwrap_or_else(|| "one list is longer".into())
+        )));
+    }
+    let have = pretrained.bundle.members().len();
+    if have != config.model.ensemble {
+        return Err(DetectorError::Invalid(format!(
+            "the pre-trained model holds {have} of its {} ensemble members (its training was interrupted): pre-train it again",
+            config.model.ensemble
+        )));
+    }
+    let mut notes = Vec::new();
+    if h.provenance.interrupted {
+        notes.push("the pre-trained model's training was interrupted: fine-tuning its best weights so far".into());
+    }
+    if h.provenance.manifest_sha256 != sha256_hex(&ds.manifest.raw) {
+        notes.push(format!(
+            "the model was pre-trained on another data set ({}); its scaler is kept",
+            h.provenance.dataset
+        ));
+    }
+    Ok(notes)
 }
 
 /// The `train` runs that training with `seed` holds out for early stopping

@@ -8,7 +8,8 @@
 //! * The **protocol** tunes the four standard configurations `stl_ts_std`, `stl_ps_std`,
 //!   `stf_ts_std`, `stf_ps_std` (each its own study in one SQLite file), trains each with its best
 //!   parameters, trains the pre-trained (`pt`) and fine-tuned (`ft`) counterparts of the `ps`
-//!   ones with those parameters, and evaluates all on val and test (threshold from val). A data
+//!   ones with those parameters (`ft` fine-tunes the `pt` model, [`Detector::fit_finetuned`]:
+//!   its pre-training would be the same), and evaluates all on val and test (threshold from val). A data
 //!   set without a `pretrain` split has the four `std` rows (its `ps` scaler is fit on train + knn). Every finished piece is on disk
 //!   (study file, model bundles, per-model evaluation JSON), so a rerun resumes.
 
@@ -434,11 +435,22 @@ pub fn run_protocol(
             return Err(ExperimentError::Interrupted);
         }
         let t0 = Instant::now();
-        let (det, rep) = Detector::fit(ds, &cfg, sink)?;
+        // ft's pre-training is pt's model (same runs, parameters and seed, trained just before
+        // or kept from an earlier run): fine-tune it instead of pre-training again. The row's
+        // time still counts the pre-training.
+        let (det, rep, earlier) = if v.strategy == Strategy::Ft {
+            let pt = Variant { strategy: Strategy::Pt, ..v };
+            let pt = Detector::load(&out.join("models").join(format!("{}.checkup", pt.name())))?;
+            let (det, rep) = Detector::fit_finetuned(ds, &cfg, &pt, sink)?;
+            (det, rep, pt.bundle.header.provenance.training_seconds)
+        } else {
+            let (det, rep) = Detector::fit(ds, &cfg, sink)?;
+            (det, rep, 0.0)
+        };
         if rep.stopped.is_some() {
             return Err(ExperimentError::Interrupted);
         }
-        let train_seconds = t0.elapsed().as_secs_f64();
+        let train_seconds = t0.elapsed().as_secs_f64() + earlier;
         det.save(&model_path)?;
         let scored = det.score_dataset(ds, &[Split::Val, Split::Test], &|_, _| {})?;
         let e: Evaluation = evaluate_scores(scored, det.threshold().map(|t| t.value));
@@ -569,8 +581,8 @@ pub fn estimate_seconds(ds: &Dataset, base: &Config, space: &SearchSpace, trials
     // Per mode: ts and ps tuning, each then retrained once.
     let mut total = 2.0 * 2.0 * (ts + epoch(train_w) + infer);
     if ds.has_split(Split::Pretrain) {
-        // Per mode: pt (pre-training) and ft (pre-training + fine-tuning).
-        total += 2.0 * (epoch(pre_w) + epoch(pre_w) + epoch(train_w) + 2.0 * infer);
+        // Per mode: pt (pre-training) and ft (fine-tuning pt's model).
+        total += 2.0 * (epoch(pre_w) + epoch(train_w) + 2.0 * infer);
     }
     total
 }

@@ -185,6 +185,16 @@ fn experiment_rows(pretrain: bool) -> Vec<String> {
         let page = std::fs::read_to_string(figs.join(format!("compare_{pick}")).join("compare.html")).unwrap();
         assert!(compared.iter().all(|m| page.contains(&format!("{m} (s_f = "))), "{pick}: not every model drawn");
     }
+    if pretrain {
+        // Each ft model fine-tunes its pt model: the pre-training phase is the pt model's own
+        // record, epoch times included (a second pre-training would not repeat those).
+        for mode in ["stl", "stf"] {
+            let load = |name: &str| checkup::bundle::Bundle::load(&out.join("models").join(name)).unwrap();
+            let (pt, ft) = (load(&format!("{mode}_ps_pt.checkup")), load(&format!("{mode}_ps_ft.checkup")));
+            assert_eq!(ft.header.phases.len(), 2, "{mode}");
+            assert_eq!(ft.header.phases[0], pt.header.phases[0], "{mode}: ft pre-trained anew");
+        }
+    }
     rows
 }
 

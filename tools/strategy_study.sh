@@ -6,7 +6,8 @@
 # WINDOWS windows per epoch (0 = full passes), and evaluate each on val and test. One line per
 # model goes to OUT/results.tsv: seed, strategy, epochs, training seconds, val and test AUROC
 # and F1, test TPR / FPR, and per test defect group detected/anomalous (+: its most severe run
-# detected).
+# detected). stl_ps_ft fine-tunes the stl_ps_pt model (`train --pretrained`): its epochs are the
+# fine-tuning's, its time the pre-training's and the fine-tuning's.
 #
 #   tools/strategy_study.sh OUT "SEEDS" WINDOWS [--set k=v ...]
 #   tools/strategy_study.sh /tmp/ss "0 1" 20000 --set model.window=20 --set model.hidden=128 --set train.lr=1e-3
@@ -38,12 +39,19 @@ for seed in $seeds; do
         mkdir -p "$m"
         sc=train
         [ "$scaler" = ps ] && sc=pretrain
+        # ft fine-tunes the pt model (trained just before with the same settings): its
+        # pre-training would be the same. Its time is the pt model's plus the fine-tuning.
+        pre=() pre_s=0
+        if [ "$strategy" = ft ]; then
+            pre=(--pretrained "$out/$seed-stl_ps_pt/model.checkup")
+            pre_s=$(awk -F'\t' -v s="$seed" '$1 == s && $2 == "stl_ps_pt" { print $4 }' "$out/results.tsv" | tail -1)
+        fi
         start=$(date +%s)
         "$checkup" train --data "$data" --preset paper --set train.strategy="$strategy" --set train.scaler="$sc" \
-            --set train.max_windows_per_epoch="$windows" --set train.seed="$seed" "$@" \
+            --set train.max_windows_per_epoch="$windows" --set train.seed="$seed" "$@" "${pre[@]}" \
             --out "$m/model.checkup.tmp" >"$m/train.log" 2>&1 ||
             { echo "$seed $name: training failed, see $m/train.log" >&2; exit 2; }
-        secs=$(( $(date +%s) - start ))
+        secs=$(( $(date +%s) - start + ${pre_s:-0} ))
         "$checkup" evaluate --model "$m/model.checkup.tmp" --data "$data" --json >"$m/eval.json" 2>"$m/eval.err" ||
             { echo "$seed $name: evaluation failed, see $m/eval.err" >&2; exit 2; }
         mv "$m/model.checkup.tmp" "$m/model.checkup"

@@ -1,4 +1,5 @@
-//! `checkup train --data DIR [--config FILE] [--set key=value]... --out MODEL [--report DIR]`
+//! `checkup train --data DIR [--config FILE] [--set key=value]... --out MODEL [--report DIR]
+//! [--pretrained PT_MODEL]`
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -24,6 +25,11 @@ pub struct Args {
     /// Also write an HTML report of the training curves into this folder.
     #[arg(long)]
     pub report: Option<PathBuf>,
+    /// With `--set train.strategy=ft`: fine-tune this model, trained with
+    /// `train.strategy=pt` and otherwise the same [model] and [train] settings, instead of
+    /// pre-training again (on the same data the result is the ft model, bit for bit).
+    #[arg(long, value_name = "PT_MODEL")]
+    pub pretrained: Option<PathBuf>,
     /// No progress output.
     #[arg(long, short)]
     pub quiet: bool,
@@ -40,7 +46,15 @@ pub fn run(a: Args) -> Result<ExitCode> {
     }
     let _lock = fsutil::OutputLock::acquire(&a.out).with_context(|| format!("cannot write {}", a.out.display()))?;
     let ds = Dataset::load(&a.data, &LoadOptions { read: cfg.read_options(), splits: None })?;
-    let (det, _report) = Detector::fit(&ds, &cfg, &Progress::new(a.quiet))?;
+    let progress = Progress::new(a.quiet);
+    let (det, _report) = match &a.pretrained {
+        None => Detector::fit(&ds, &cfg, &progress)?,
+        Some(p) => {
+            let pt = Detector::load(p).with_context(|| format!("cannot use the pre-trained model {}", p.display()))?;
+            Detector::fit_finetuned(&ds, &cfg, &pt, &progress)
+                .with_context(|| format!("cannot fine-tune {}", p.display()))?
+        }
+    };
     det.save(&a.out)?;
     let h = &det.bundle.header;
     let curve = report::build::training_curve(&h.phases);

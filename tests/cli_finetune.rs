@@ -1,0 +1,74 @@
+//! `checkup train --pretrained PT_MODEL`: the ft strategy fine-tuned from a pt model equals the
+//! ft model trained from scratch, and a pre-trained model that does not fit is refused (exit 2,
+//! the file and the keys named).
+
+mod common;
+
+use checkup::bundle::Bundle;
+use common::*;
+
+#[test]
+fn finetuning_a_pt_model_gives_the_ft_model_bit_for_bit() {
+    let d = tempfile::tempdir().unwrap();
+    let data = write_dataset(&d.path().join("data"), true);
+    let (pt, ft, ftp) = (d.path().join("pt.checkup"), d.path().join("ft.checkup"), d.path().join("ftp.checkup"));
+    // Two members, so the second member's pre-training is taken from the bundle's member list.
+    let two = ["--set", "model.ensemble=2", "--set", "train.scaler=pretrain"];
+    train(&data, &pt, &[&two[..], &["--set", "train.strategy=pt"]].concat());
+    train(&data, &ft, &[&two[..], &["--set", "train.strategy=ft"]].concat());
+    let ptp = pt.display().to_string();
+    train(&data, &ftp, &[&two[..], &["--set", "train.strategy=ft", "--pretrained", &ptp]].concat());
+    let (a, b, p) = (Bundle::load(&ft).unwrap(), Bundle::load(&ftp).unwrap(), Bundle::load(&pt).unwrap());
+    assert_eq!(a.model.params, b.model.params);
+    assert_eq!(a.more.len(), 1);
+    assert_eq!(a.more[0].model.params, b.more[0].model.params);
+    assert_ne!(a.more[0].model.params, p.more[0].model.params, "the second member was fine-tuned");
+    assert_eq!(a.reference.errors(), b.reference.errors());
+    assert_eq!(a.header.threshold, b.header.threshold);
+    // Both phases are recorded, the pre-training's from the pt model.
+    let names: Vec<&str> = b.header.phases.iter().map(|p| p.name.as_str()).collect();
+    assert_eq!(names, a.header.phases.iter().map(|p| p.name.as_str()).collect::<Vec<_>>());
+    assert_eq!(b.header.phases[0].history.len(), p.header.phases[0].history.len());
+    assert_eq!(b.header.members[0].phases.len(), 2);
+    for (x, y) in b.header.phases.iter().zip(&a.header.phases) {
+        let losses = |ph: &checkup::bundle::TrainingPhase| ph.history.iter().map(|e| e.train_loss).collect::<Vec<_>>();
+        assert_eq!(losses(x), losses(y));
+    }
+    assert!(b.header.provenance.training_seconds >= p.header.provenance.training_seconds);
+    let run = data.join("runs/test_4.csv");
+    let (sa, sb) = (
+        stdout(&checkup(&["score", "--model", ft.to_str().unwrap(), "--json", run.to_str().unwrap()])),
+        stdout(&checkup(&["score", "--model", ftp.to_str().unwrap(), "--json", run.to_str().unwrap()])),
+    );
+    assert!(sa.contains("s_sample"), "{sa}");
+    assert_eq!(sa.replace(ft.to_str().unwrap(), ""), sb.replace(ftp.to_str().unwrap(), ""));
+}
+
+#[test]
+fn a_pretrained_model_that_does_not_fit_is_refused_with_exit_2() {
+    let d = tempfile::tempdir().unwrap();
+    let data = write_dataset(&d.path().join("data"), true);
+    let (pt, std_model) = (d.path().join("pt.checkup"), d.path().join("std.checkup"));
+    train(&data, &pt, &["--set", "train.strategy=pt"]);
+    train(&data, &std_model, &[]);
+    let out = d.path().join("out.checkup");
+    let attempt = |model: &std::path::Path, extra: &[&str]| {
+        let mut args = strings(&["train", "--data", data.to_str().unwrap(), "--out", out.to_str().unwrap(), "-q"]);
+        args.extend(tiny_sets());
+        args.extend(strings(extra));
+        args.extend(strings(&["--pretrained", model.to_str().unwrap()]));
+        let o = checkup_s(&args);
+        assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+        assert!(stderr(&o).contains(model.to_str().unwrap()), "{}", stderr(&o));
+        stderr(&o)
+    };
+    let e = attempt(&pt, &["--set", "train.strategy=std"]);
+    assert!(e.contains("train.strategy = \"ft\""), "{e}");
+    let e = attempt(&std_model, &["--set", "train.strategy=ft"]);
+    assert!(e.contains("not \"pt\""), "{e}");
+    let e = attempt(&pt, &["--set", "train.strategy=ft", "--set", "model.hidden=12", "--set", "train.lr=0.01"]);
+    assert!(e.contains("model.hidden = 12 / 8") && e.contains("train.lr = 0.01 / 0.001"), "{e}");
+    let e = attempt(&d.path().join("missing.checkup"), &["--set", "train.strategy=ft"]);
+    assert!(e.contains("missing.checkup"), "{e}");
+    assert!(!out.exists(), "no model is written when fine-tuning is refused");
+}
