@@ -140,6 +140,8 @@ pub struct Member<'a> {
     pub model: &'a GruVae,
     pub reference: &'a KnnReference,
     pub calibration: Option<&'a crate::calibration::ReferenceScores>,
+    /// The member's training phases, in order.
+    pub phases: &'a [TrainingPhase],
 }
 
 pub use crate::model::MAX_MEMBERS;
@@ -186,6 +188,7 @@ impl Bundle {
             model: &self.model,
             reference: &self.reference,
             calibration: h.calibration.as_ref(),
+            phases: &h.phases,
         };
         std::iter::once(first)
             .chain(h.members.iter().zip(&self.more).map(|(m, t)| Member {
@@ -193,6 +196,7 @@ impl Bundle {
                 model: &t.model,
                 reference: &t.reference,
                 calibration: m.calibration.as_ref(),
+                phases: &m.phases,
             }))
             .collect()
     }

@@ -630,23 +630,31 @@ impl Detector {
             let _ = sink.event(&Event::Note(&m));
             notes.push(m);
         };
-        for (_, s) in phases(config.train.strategy) {
+        // The phases still to train: all of the strategy's, or ft's fine-tuning alone (its
+        // pre-training is `pretrained`'s, so its split need not be in `ds`).
+        let todo = match pretrained {
+            None => phases(config.train.strategy),
+            Some(p) => {
+                for m in check_pretrained(ds, config, p)? {
+                    note(m);
+                }
+                &phases(Strategy::Ft)[1..]
+            }
+        };
+        for (_, s) in todo {
             need(ds, *s, &format!("train.strategy = \"{}\"", config.train.strategy))?;
         }
         if let Some(min) = config.read_options().min_len {
             ds.check_min_len(min)?;
         }
-        if config.train.scaler == ScalerFit::Pretrain && !ds.has_split(Split::Pretrain) {
-            note("no pretrain split: the ps scaler is fit on train + knn".to_string());
-        }
         let scaler = match pretrained {
-            None => Detector::fit_scaler(ds, config)?,
-            Some(p) => {
-                for m in check_pretrained(ds, config, p)? {
-                    note(m);
+            None => {
+                if config.train.scaler == ScalerFit::Pretrain && !ds.has_split(Split::Pretrain) {
+                    note("no pretrain split: the ps scaler is fit on train + knn".to_string());
                 }
-                p.bundle.header.scaler.clone()
+                Detector::fit_scaler(ds, config)?
             }
+            Some(p) => p.bundle.header.scaler.clone(),
         };
         let scaled: Vec<Vec<f32>> = ds.runs.iter().map(|r| scaler.transform(&r.values)).collect::<Result<_, _>>()?;
         let total = config.model.ensemble;
@@ -661,16 +669,11 @@ impl Detector {
             } else {
                 let mut topts = config.train_options();
                 topts.seed = seed;
-                let (start, done, todo) = match pretrained {
-                    None => (
-                        GruVae::new(config.model_shape(ds.channels.len()), seed)?,
-                        Vec::new(),
-                        phases(config.train.strategy),
-                    ),
+                let (start, done) = match pretrained {
+                    None => (GruVae::new(config.model_shape(ds.channels.len()), seed)?, Vec::new()),
                     Some(p) => {
-                        let h = &p.bundle.header;
-                        let done = if index == 0 { h.phases.clone() } else { h.members[index - 1].phases.clone() };
-                        (p.bundle.members()[index].model.clone(), done, &phases(Strategy::Ft)[1..])
+                        let m = p.bundle.members()[index];
+                        (m.model.clone(), m.phases.to_vec())
                     }
                 };
                 let (model, history, stop) = train_member(ds, &scaled, start, done, todo, &topts, sink)?;

@@ -72,3 +72,24 @@ fn a_pretrained_model_that_does_not_fit_is_refused_with_exit_2() {
     assert!(e.contains("missing.checkup"), "{e}");
     assert!(!out.exists(), "no model is written when fine-tuning is refused");
 }
+
+#[test]
+fn a_pt_model_fine_tunes_on_a_data_set_without_a_pretrain_split() {
+    // The fleet case: pre-trained on one data set's unlabelled runs, fine-tuned on another's
+    // normal runs, which has no pretrain split of its own.
+    let d = tempfile::tempdir().unwrap();
+    let fleet = write_dataset(&d.path().join("fleet"), true);
+    let robot = write_dataset(&d.path().join("robot"), false);
+    let (pt, ft) = (d.path().join("pt.checkup"), d.path().join("ft.checkup"));
+    train(&fleet, &pt, &["--set", "train.strategy=pt"]);
+    let mut args = strings(&["train", "--data", robot.to_str().unwrap(), "--out", ft.to_str().unwrap()]);
+    args.extend(tiny_sets());
+    args.extend(strings(&["--set", "train.strategy=ft", "--pretrained", pt.to_str().unwrap()]));
+    let o = checkup_s(&args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("pre-trained on another data set"), "{}", stderr(&o));
+    let (p, f) = (Bundle::load(&pt).unwrap(), Bundle::load(&ft).unwrap());
+    assert_eq!(f.header.scaler, p.header.scaler, "the pre-training's units are kept");
+    assert_eq!(f.header.phases[0], p.header.phases[0]);
+    assert_ne!(f.model.params, p.model.params);
+}
