@@ -559,6 +559,13 @@ impl Detector {
         stat_idx.extend(ds.indices(Split::Knn));
         let moments: Vec<RunMoments> = stat_idx.iter().map(|&i| RunMoments::of(&ds.runs[i].values, f)).collect();
         self.bundle.header.statistics = StatisticsReference::fit(&moments, self.config().score.statistics_spread);
+        // A reference run whose own steps are in the KNN reference set (every knn run; the
+        // hold-out runs too where the set was built from the training runs) is scored without
+        // them, as a new run would be: with them, each of its steps finds itself as nearest
+        // neighbour, its expected error contains its own error and its `s_f` comes out far
+        // below a new normal run's (paper preset, W = 20: knn runs 2.3-3.5, training runs
+        // 2.5-11), which pulls the channel centres `m_f` down.
+        let own = own_reference_steps(ds, self.config());
         let mut built = Vec::new();
         for m in self.bundle.members() {
             let mut idx = ds.indices(Split::Knn);
@@ -566,9 +573,13 @@ impl Detector {
             let mut names = Vec::with_capacity(idx.len());
             let mut rows = Vec::with_capacity(idx.len());
             let mut low = Vec::with_capacity(idx.len());
+            // The ranges index the set only if it is the one these runs built (same data set).
+            let own = own.as_ref().filter(|o| o.total == m.reference.len());
             for &i in &idx {
                 let x = self.bundle.header.scaler.transform(&ds.runs[i].values)?;
-                let a = self.analyze_member(&m, &x).map_err(|err| in_run(ds, i, err))?;
+                let loo = own.and_then(|o| o.ranges.get(&i)).and_then(|r| m.reference.without(r.clone()));
+                let member = Member { reference: loo.as_ref().unwrap_or(m.reference), ..m };
+                let a = self.analyze_member(&member, &x).map_err(|err| in_run(ds, i, err))?;
                 names.push(ds.entries[i].name());
                 rows.push(a.score.s_f);
                 low.push(a.score.s_low);
@@ -754,12 +765,10 @@ impl Detector {
             notes.push(m);
         };
         let f = ds.channels.len();
-        let ref_split = if ds.has_split(Split::Knn) {
-            Split::Knn
-        } else {
+        let ref_split = reference_split(ds);
+        if ref_split == Split::Train {
             note("the dataset has no `knn` split: the KNN reference set is built from the training runs (optimistic expected errors)".into());
-            Split::Train
-        };
+        }
         let ref_idx = ds.indices(ref_split);
         let scaled: Vec<Vec<f32>> =
             ref_idx.iter().map(|&i| scaler.transform(&ds.runs[i].values)).collect::<Result<_, _>>()?;
@@ -923,6 +932,39 @@ fn check_pretrained(ds: &Dataset, config: &Checked, pretrained: &Detector) -> Re
         ));
     }
     Ok(notes)
+}
+
+/// The split whose runs' steps make the KNN reference set: `knn`, or `train` where the data set
+/// has no `knn` split.
+fn reference_split(ds: &Dataset) -> Split {
+    if ds.has_split(Split::Knn) { Split::Knn } else { Split::Train }
+}
+
+/// Which steps of the KNN reference set each of its runs contributed.
+struct OwnSteps {
+    /// Run index in the data set → its range of reference points.
+    ranges: std::collections::HashMap<usize, std::ops::Range<usize>>,
+    /// Points in the set these runs build.
+    total: usize,
+}
+
+/// The reference points of each run of [`reference_split`], in the order
+/// [`Detector::assemble`] adds them: a run of `T` rows gives `T - W + 1` scored steps in the
+/// stateless mode (every window's last step), `T` in the stateful one. `None` where a run is
+/// shorter than the window (the set could not have been built from it).
+fn own_reference_steps(ds: &Dataset, config: &Config) -> Option<OwnSteps> {
+    let mut ranges = std::collections::HashMap::new();
+    let mut total = 0;
+    for i in ds.indices(reference_split(ds)) {
+        let t = ds.runs[i].len();
+        let n = match config.model.mode {
+            Mode::Stateless => t.checked_sub(config.model.window)? + 1,
+            Mode::Stateful => t,
+        };
+        ranges.insert(i, total..total + n);
+        total += n;
+    }
+    Some(OwnSteps { ranges, total })
 }
 
 /// The `train` runs that training with `seed` holds out for early stopping

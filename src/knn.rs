@@ -123,6 +123,19 @@ impl KnnReference {
         Ok(KnnReference { l, f, latents, errors, index })
     }
 
+    /// The reference set without the points `range` (one run's own steps), its index rebuilt:
+    /// what a run of the set is scored against, so that it is not its own nearest neighbour
+    /// ([`crate::detector::Detector::calibrate`]). `None` when `range` is out of bounds or
+    /// nothing would be left.
+    pub fn without(&self, range: std::ops::Range<usize>) -> Option<KnnReference> {
+        let n = self.len();
+        if range.start > range.end || range.end > n || range.len() == n {
+            return None;
+        }
+        let cut = |x: &[f32], w: usize| [&x[..range.start * w], &x[range.end * w..]].concat();
+        KnnReference::new(cut(&self.latents, self.l), cut(&self.errors, self.f), self.l, self.f).ok()
+    }
+
     /// Number of reference points `N`.
     pub fn len(&self) -> usize {
         self.latents.len() / self.l
@@ -469,6 +482,31 @@ mod tests {
         let knn = KnnReference::new(vec![1.0; 20], (0..10).map(|i| i as f32).collect(), 2, 1).unwrap();
         assert_eq!(knn.neighbours(&[0.0, 0.0], 3).unwrap(), vec![0, 1, 2]);
         assert_eq!(knn.expected_error(&[5.0, 5.0], 4).unwrap(), vec![1.5]);
+    }
+
+    #[test]
+    fn without_a_range_is_the_set_built_from_the_other_points() {
+        let (l, f, n) = (3, 2, 200);
+        let mut rng = ChaCha8Rng::seed_from_u64(31);
+        let (lat, err) = random_set(&mut rng, n, l, f, false);
+        let knn = KnnReference::new(lat.clone(), err.clone(), l, f).unwrap();
+        let cut = |x: &[f32], w: usize| [&x[..50 * w], &x[120 * w..]].concat();
+        let (lat2, err2) = (cut(&lat, l), cut(&err, f));
+        let loo = knn.without(50..120).unwrap();
+        assert_eq!(loo.len(), n - 70);
+        // A query at one of the removed points finds itself in the full set only; without the
+        // range its neighbours and expected error are the smaller set's, by an independent search.
+        let queries = lat[60 * l..64 * l].to_vec();
+        let got = loo.expected_error(&queries, 5).unwrap();
+        for (qi, q) in queries.chunks(l).enumerate() {
+            let (idx, want) = reference(&lat2, &err2, l, f, q, 5);
+            assert_eq!(&got[qi * f..(qi + 1) * f], &want[..]);
+            assert_eq!(loo.neighbours(q, 5).unwrap(), idx);
+            assert_eq!(knn.neighbours(q, 1).unwrap(), vec![60 + qi], "the full set finds the point itself");
+        }
+        assert!(knn.without(0..n).is_none(), "nothing left");
+        assert!(knn.without(150..n + 1).is_none(), "out of bounds");
+        assert_eq!(knn.without(10..10).unwrap().len(), n);
     }
 
     #[test]
