@@ -23,11 +23,21 @@ pub struct TrackParams {
     pub gps_multipath: f64,
 }
 
+/// Road roughness of the track positions: `Gd = 16e-6 * 2^u` m^3 with `u` drawn uniformly from
+/// this range of octaves (8.0e-6 to 22.6e-6 m^3, all ISO 8608 class A). The checkup run is
+/// driven on a proving ground's paved pads, which are built and kept to one standard. With a
+/// wider range (it was -2.5..1.0, 2.8e-6 to 32e-6 m^3, nearly polished to the class's limit) the
+/// ride vibration (accel_z sd) of one run differed by a factor 2.0 between the smoothest and the
+/// roughest position, more than the mildest worn tire adds, and the small preset's train tracks
+/// (0-2) happened to be three of the roughest four: most test normals on the other positions
+/// scored as anomalous on their smoothness alone (README, "The simulator").
+pub const TRACK_ROUGHNESS_OCTAVES: (f64, f64) = (-1.0, 0.5);
+
 /// Parameters of track position `track`.
 pub fn track_params(track: u8) -> TrackParams {
     let mut r = stream(0x7EAC_0000 ^ track as u64, 0);
     let slope_xy = [0.008 * gauss(&mut r), 0.012 * gauss(&mut r)];
-    let roughness_gd = 16e-6 * (2.0f64).powf(uniform(&mut r, -2.5, 1.0));
+    let roughness_gd = 16e-6 * (2.0f64).powf(uniform(&mut r, TRACK_ROUGHNESS_OCTAVES.0, TRACK_ROUGHNESS_OCTAVES.1));
     let (joint_spacing_m, joint_depth_m) =
         if track % 3 == 2 { (uniform(&mut r, 4.5, 6.5), uniform(&mut r, 0.0015, 0.003)) } else { (0.0, 0.0) };
     let gps_multipath = uniform(&mut r, 1.0, 1.5);

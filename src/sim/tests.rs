@@ -297,6 +297,24 @@ fn shorted_cell_rest_voltage_lies_below_every_normal_run() {
 }
 
 #[test]
+fn ride_vibration_differs_by_less_than_half_between_track_positions() {
+    // The same robot and run on each track position: the vertical acceleration's spread (ride
+    // vibration) of the smoothest and the roughest position stay within a factor 1.5 (1.37
+    // measured; 2.0 with the earlier roughness range), so where a run was driven does not
+    // outweigh what the robot's own condition does to it.
+    let by_track: Vec<f64> = (0..N_TRACKS)
+        .map(|t| {
+            let mut s = base(2, 41);
+            s.track = t;
+            std(&win(&sim(&s), idx::ACCEL_Z, 2.0, 24.0))
+        })
+        .collect();
+    let (lo, hi) = by_track.iter().fold((f64::INFINITY, 0.0f64), |(a, b), &v| (a.min(v), b.max(v)));
+    assert!(hi < 1.5 * lo, "accel_z sd by track position {by_track:?}");
+    assert!(hi > 1.1 * lo, "the positions still differ: {by_track:?}");
+}
+
+#[test]
 fn normal_variability_across_instances_weather_seasons_and_target() {
     // Instances: the ratio of front to rear wheel speed at cruise reflects each robot's tire
     // radii; it differs between robots more than between runs of one robot.
