@@ -511,7 +511,7 @@ settings! {
         top_time_fraction: f64 = 0.5; check float_rule(|v| v > 0.0 && v <= 1.0, "in (0, 1]"),
         /// Number of channels (highest channel scores) averaged into the run score (paper: 3).
         top_channels: usize = 3; check within(1, usize::MAX),
-        /// Threshold rule: "max_f1" (best F1 on labelled runs) or "fpr:<alpha>" (false-positive rate
+        /// Threshold rule: "max_f1" (best F1 on labelled runs) or `"fpr:<alpha>"` (false-positive rate
         /// at most alpha on the normal runs, e.g. "fpr:0.05").
         threshold: ThresholdRule = ThresholdRule::MaxF1; check threshold_rule,
         /// "knn": expected error from the KNN (the paper's full model, eq. 2); "none": e_exp = 1, the
