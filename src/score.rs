@@ -204,7 +204,7 @@ mod tests {
         ScoreParams { top_time_fraction: frac, top_channels: top, error_floor: floor, ..paper() }
     }
 
-    /// The paper's constants (50 %, 3 channels) with the default floor.
+    /// The paper's constants (50 %, 3 channels) with a floor that only guards against zero.
     fn paper() -> ScoreParams {
         ScoreParams {
             top_time_fraction: 0.5,
