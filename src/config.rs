@@ -521,10 +521,10 @@ settings! {
         expected_error: ExpectedError = ExpectedError::None,
         /// Lower clamp of the expected error before dividing (scaled units, so a tenth of a
         /// channel's variance is 0.1), > 0; applies with the KNN only (at most 1 leaves the
-        /// no-KNN score unchanged). An expected error far below the channel's variance makes the
-        /// ratio of eq. 4 blow up on a small absolute error; 0.3 had the best family-averaged
-        /// validation AUROC of the paper's full score (README, "Choosing the defaults").
-        error_floor: f64 = 0.3; check positive(),
+        /// no-KNN score unchanged). The default only guards against zero: larger floors raised
+        /// validation AUROC with the train-fitted scaler but collapsed it with the pretrain-fitted
+        /// one, whose units differ (README, "Choosing the defaults").
+        error_floor: f64 = 1e-12; check positive(),
         /// "reference": rank channels by |ln s_f - its median over the reference runs (knn split +
         /// hold-out training runs)|, so a channel that goes quiet counts and each channel is
         /// measured against its own normal level; "both": the mean of that and the same distance
