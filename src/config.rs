@@ -525,6 +525,13 @@ settings! {
         /// validation AUROC with the train-fitted scaler but collapsed it with the pretrain-fitted
         /// one, whose units differ (README, "Choosing the defaults").
         error_floor: f64 = 1e-12; check positive(),
+        /// Lower clamp of the KNN's expected error as a fraction of the channel's mean error over
+        /// the whole KNN set (the "channel" expected error), in [0, 1]; 0 = none, as in the paper.
+        /// Unlike `error_floor` it is free of the scaler's units, so one value serves models
+        /// scaled on the train and on the pretrain runs: a step whose neighbours happen to be
+        /// reconstructed almost perfectly cannot turn a small absolute error into a large ratio
+        /// (README, "Choosing the defaults").
+        relative_error_floor: f64 = 0.0; check float_rule(|v| (0.0..=1.0).contains(&v), "in [0, 1]"),
         /// "reference": rank channels by |ln s_f - its median over the reference runs (knn split +
         /// hold-out training runs)|, so a channel that goes quiet counts and each channel is
         /// measured against its own normal level; "both": the mean of that and the same distance
@@ -599,6 +606,7 @@ impl Checked {
             top_time_fraction: s.top_time_fraction,
             top_channels: s.top_channels,
             error_floor: s.error_floor,
+            relative_error_floor: s.relative_error_floor,
             expected_error: s.expected_error,
             k: s.k,
         }
@@ -1107,6 +1115,8 @@ expected_error = "none"
             ("[train]\nkl_weight = nan", "train.kl_weight must be >= 0, got NaN"),
             ("[score]\ntop_time_fraction = 0", "score.top_time_fraction must be in (0, 1]"),
             ("[score]\nerror_floor = 0.0", "score.error_floor must be > 0"),
+            ("[score]\nrelative_error_floor = 1.5", "score.relative_error_floor must be in [0, 1]"),
+            ("[score]\nrelative_error_floor = nan", "score.relative_error_floor must be in [0, 1]"),
             ("[score]\nthreshold = \"fpr:1.5\"", "score.threshold must be"),
             ("[score]\nk = 0", "score.k must be in 1..=100000"),
             ("[data]\nsample_rate_hz = -5", "data.sample_rate_hz must be > 0"),

@@ -454,7 +454,9 @@ impl Detector {
         let n = mu.len() / h.model.latent.max(1);
         let p = &self.params;
         Ok(match p.expected_error {
-            ExpectedError::Knn => Some(m.reference.expected_error_threads(mu, p.k, h.config.train.threads)?),
+            ExpectedError::Knn => {
+                Some(m.reference.expected_error_floored(mu, p.k, h.config.train.threads, p.relative_error_floor)?)
+            }
             ExpectedError::Channel => Some(m.reference.channel_mean_error(n)),
             ExpectedError::None => None,
         })

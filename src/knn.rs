@@ -232,6 +232,32 @@ impl KnnReference {
         Ok(out)
     }
 
+    /// [`expected_error_threads`](Self::expected_error_threads), each channel `f` clamped from
+    /// below at `fraction` times its [`channel_mean_error`](Self::channel_mean_error): `[M, F]`.
+    ///
+    /// Eq. 3 divides by the expected error, and a step whose `k` neighbours are reconstructed
+    /// almost perfectly gets an expected error far below the channel's usual one, so a small
+    /// absolute error there becomes a large ratio. Measured against the channel's own mean error
+    /// the clamp does not depend on the scaler's units. `fraction = 0` is the paper's eq. 2.
+    pub fn expected_error_floored(
+        &self,
+        queries: &[f32],
+        k: usize,
+        threads: usize,
+        fraction: f64,
+    ) -> Result<Vec<f32>, KnnError> {
+        let mut out = self.expected_error_threads(queries, k, threads)?;
+        if fraction > 0.0 && self.f > 0 {
+            let floor: Vec<f32> = self.channel_mean_error(1).iter().map(|&m| (fraction * m as f64) as f32).collect();
+            for row in out.chunks_exact_mut(self.f) {
+                for (e, &lo) in row.iter_mut().zip(&floor) {
+                    *e = e.max(lo);
+                }
+            }
+        }
+        Ok(out)
+    }
+
     fn check_queries(&self, queries: &[f32], k: usize) -> Result<(), KnnError> {
         if k == 0 {
             return Err(KnnError::ZeroK);
@@ -533,6 +559,22 @@ mod tests {
         // Query 2.0: 1 and 3 tie at distance 1; k=1 takes the lower index (point 1).
         assert_eq!(knn.neighbours(&[2.0], 1).unwrap(), vec![1]);
         assert_eq!(knn.expected_error(&[2.0], 1).unwrap(), vec![2.0, 20.0]);
+    }
+
+    #[test]
+    fn relative_floor_clamps_each_channel_at_a_fraction_of_its_mean() {
+        // The hand example's set: channel means 3.75 and 37.5.
+        let knn = KnnReference::new(vec![0.0, 1.0, 3.0, 10.0], vec![1.0, 10.0, 2.0, 20.0, 4.0, 40.0, 8.0, 80.0], 1, 2)
+            .unwrap();
+        // Query 0 with k = 1: (1, 10); half the means is (1.875, 18.75), above both.
+        assert_eq!(knn.expected_error_floored(&[0.0], 1, 1, 0.5).unwrap(), vec![1.875, 18.75]);
+        // Query 10: (8, 80) is above the floor and stays.
+        assert_eq!(knn.expected_error_floored(&[10.0], 1, 1, 0.5).unwrap(), vec![8.0, 80.0]);
+        // Fraction 0 is eq. 2 unchanged.
+        assert_eq!(
+            knn.expected_error_floored(&[0.0, 10.0], 1, 1, 0.0).unwrap(),
+            knn.expected_error(&[0.0, 10.0], 1).unwrap()
+        );
     }
 
     #[test]

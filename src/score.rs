@@ -60,6 +60,11 @@ pub struct ScoreParams {
     pub top_channels: usize,
     /// Lower clamp of `e_exp` before dividing.
     pub error_floor: f64,
+    /// Lower clamp of the KNN's `e_exp[t, f]` at this fraction of channel `f`'s mean error over
+    /// the KNN set, in `[0, 1]` (0: none, the paper's eq. 3); applied where `e_exp` is computed
+    /// ([`crate::knn::KnnReference::expected_error_floored`]).
+    #[serde(default)]
+    pub relative_error_floor: f64,
     /// Where `e_exp` comes from.
     pub expected_error: ExpectedError,
     /// Neighbours averaged by the KNN (eq. 2) when `expected_error` is `Knn`.
@@ -210,6 +215,7 @@ mod tests {
             top_time_fraction: 0.5,
             top_channels: 3,
             error_floor: 1e-12,
+            relative_error_floor: 0.0,
             expected_error: ExpectedError::Knn,
             k: 100,
         }
