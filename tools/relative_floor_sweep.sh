@@ -20,8 +20,15 @@ shift
 mkdir -p "$out"
 csv=$out/relative_floor.csv
 [ -f "$csv" ] || echo "dataset,model,fraction,val_auroc,test_auroc,val_f1,test_f1" >"$csv"
-paper=(--set score.expected_error=knn --set score.calibration=none --set score.statistics_weight=0
-    --set score.stuck_sensor=false)
+# SWEEP_SCORE=paper (default): the paper's score; SWEEP_SCORE=default: checkup's default score
+# (calibration, whole-run statistics, stuck sensors) with the KNN's expected error in place of
+# e_exp = 1, and one more row per data set, fraction "none", for the default score as it is.
+case ${SWEEP_SCORE:-paper} in
+paper) paper=(--set score.expected_error=knn --set score.calibration=none --set score.statistics_weight=0
+    --set score.stuck_sensor=false) ;;
+default) paper=(--set score.expected_error=knn) ;;
+*) echo "SWEEP_SCORE must be paper or default" >&2; exit 2 ;;
+esac
 for arg in "$@"; do
     ds=${arg%%@*}
     name=$(basename "$ds")
@@ -36,8 +43,15 @@ for arg in "$@"; do
                 { echo "$name: training failed, see $model.log" >&2; exit 2; }
         fi
     fi
-    for frac in ${SWEEP_FRACTIONS:-0 0.03 0.1 0.3 1}; do
-        j=$("$B" evaluate --model "$model" --data "$ds" --json "${paper[@]}" --set score.relative_error_floor="$frac") ||
+    fracs=${SWEEP_FRACTIONS:-0 0.03 0.1 0.3 1}
+    [ "${SWEEP_SCORE:-paper}" = default ] && fracs="none $fracs"
+    for frac in $fracs; do
+        if [ "$frac" = none ]; then
+            sets=(--set score.expected_error=none)
+        else
+            sets=("${paper[@]}" --set score.relative_error_floor="$frac")
+        fi
+        j=$("$B" evaluate --model "$model" --data "$ds" --json "${sets[@]}") ||
             { echo "$name: evaluation failed ($model, fraction $frac)" >&2; exit 2; }
         row=$(echo "$j" | python3 -c '
 import json, sys
