@@ -526,12 +526,12 @@ settings! {
         /// one, whose units differ (README, "Choosing the defaults").
         error_floor: f64 = 1e-12; check positive(),
         /// Lower clamp of the KNN's expected error as a fraction of the channel's mean error over
-        /// the whole KNN set (the "channel" expected error), in [0, 1]; 0 = none, as in the paper.
-        /// Unlike `error_floor` it is free of the scaler's units, so one value serves models
-        /// scaled on the train and on the pretrain runs: a step whose neighbours happen to be
-        /// reconstructed almost perfectly cannot turn a small absolute error into a large ratio
-        /// (README, "Choosing the defaults").
-        relative_error_floor: f64 = 0.0; check float_rule(|v| (0.0..=1.0).contains(&v), "in [0, 1]"),
+        /// the whole KNN set (the "channel" expected error), in [0, 1]; 0 = none, eq. 2 as in the
+        /// paper (`--preset paper`). Free of the scaler's units, unlike `error_floor`: a step whose
+        /// neighbours are reconstructed almost perfectly cannot turn a small error into a large
+        /// ratio. 1 had the best family-averaged validation AUROC of the KNN score, with the
+        /// train- and the pretrain-fitted scaler (README, "Choosing the defaults").
+        relative_error_floor: f64 = 1.0; check float_rule(|v| (0.0..=1.0).contains(&v), "in [0, 1]"),
         /// "reference": rank channels by |ln s_f - its median over the reference runs (knn split +
         /// hold-out training runs)|, so a channel that goes quiet counts and each channel is
         /// measured against its own normal level; "both": the mean of that and the same distance

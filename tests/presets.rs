@@ -24,6 +24,7 @@ fn the_paper_preset_trains_and_scores_at_a_tiny_size() {
     assert_eq!((c.model.window, c.model.hidden, c.model.latent), (8, 8, 3));
     assert_eq!((c.train.lr, c.train.kl_weight, c.train.batch), (2.508e-5, 0.372, 128));
     assert_eq!(c.score.expected_error, ExpectedError::Knn);
+    assert_eq!(c.score.relative_error_floor, 0.0, "the paper's eq. 2 has no clamp");
     assert_eq!(c.model.ensemble, 1, "one model, as in the paper");
     assert_eq!(
         det.bundle.header.phases.iter().map(|p| p.name.as_str()).collect::<Vec<_>>(),

@@ -19,7 +19,7 @@ fn the_relative_floor_bounds_each_channel_score_by_the_channel_mean_one() {
         let values = det.read_run(&data.join("runs/val_2.csv")).unwrap().values;
         det.analyze_raw(&values).unwrap().score.s_f
     };
-    let paper = score(&["score.expected_error=knn", "score.calibration=none"]);
+    let paper = score(&["score.expected_error=knn", "score.calibration=none", "score.relative_error_floor=0"]);
     let floored = score(&["score.expected_error=knn", "score.calibration=none", "score.relative_error_floor=1"]);
     let channel = score(&["score.expected_error=channel", "score.calibration=none"]);
     for (c, ((p, fl), ch)) in paper.iter().zip(&floored).zip(&channel).enumerate() {
@@ -27,7 +27,7 @@ fn the_relative_floor_bounds_each_channel_score_by_the_channel_mean_one() {
     }
     // The floor binds somewhere: some step's neighbours err less than the channel's mean.
     assert!(floored.iter().zip(&paper).any(|(fl, p)| fl < p), "{floored:?} vs {paper:?}");
-    // Zero is the paper's score, byte for byte.
-    let zero = score(&["score.expected_error=knn", "score.calibration=none", "score.relative_error_floor=0"]);
-    assert_eq!(zero, paper);
+    // The default is the floor at 1.
+    let default = score(&["score.expected_error=knn", "score.calibration=none"]);
+    assert_eq!(default, floored);
 }

@@ -39,8 +39,9 @@ pub struct Args {
     /// Score without the KNN (e_exp = 1): checkup's own variant. Same as --set score.expected_error=none.
     #[arg(long, conflicts_with = "knn")]
     pub no_knn: bool,
-    /// Score with the KNN expected error: the paper's full model (the default config scores
-    /// without it, see checkup.toml). Same as --set score.expected_error=knn.
+    /// Score with the KNN expected error (eq. 2, clamped at score.relative_error_floor; 0 is
+    /// the paper's full model). The default config scores without it, see checkup.toml. Same
+    /// as --set score.expected_error=knn.
     #[arg(long)]
     pub knn: bool,
     /// Override a [score] key or model.precision without retraining (e.g. score.k=20,
