@@ -61,7 +61,7 @@ pub struct ScoreParams {
     /// Lower clamp of `e_exp` before dividing.
     pub error_floor: f64,
     /// Lower clamp of the KNN's `e_exp[t, f]` at this fraction of channel `f`'s mean error over
-    /// the KNN set, in `[0, 1]` (0: none, the paper's eq. 3); applied where `e_exp` is computed
+    /// the KNN set, in `[0, 1]` (0: none, the paper's eq. 2); applied where `e_exp` is computed
     /// ([`crate::knn::KnnReference::expected_error_floored`]).
     #[serde(default)]
     pub relative_error_floor: f64,

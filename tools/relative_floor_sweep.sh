@@ -24,9 +24,9 @@ csv=$out/relative_floor.csv
 # (calibration, whole-run statistics, stuck sensors) with the KNN's expected error in place of
 # e_exp = 1, and one more row per data set, fraction "none", for the default score as it is.
 case ${SWEEP_SCORE:-paper} in
-paper) paper=(--set score.expected_error=knn --set score.calibration=none --set score.statistics_weight=0
+paper) score_sets=(--set score.expected_error=knn --set score.calibration=none --set score.statistics_weight=0
     --set score.stuck_sensor=false) ;;
-default) paper=(--set score.expected_error=knn) ;;
+default) score_sets=(--set score.expected_error=knn) ;;
 *) echo "SWEEP_SCORE must be paper or default" >&2; exit 2 ;;
 esac
 for arg in "$@"; do
@@ -49,7 +49,7 @@ for arg in "$@"; do
         if [ "$frac" = none ]; then
             sets=(--set score.expected_error=none)
         else
-            sets=("${paper[@]}" --set score.relative_error_floor="$frac")
+            sets=("${score_sets[@]}" --set score.relative_error_floor="$frac")
         fi
         j=$("$B" evaluate --model "$model" --data "$ds" --json "${sets[@]}") ||
             { echo "$name: evaluation failed ($model, fraction $frac)" >&2; exit 2; }
