@@ -43,7 +43,7 @@ pub use crate::model::precision::Precision;
 pub use crate::scaler::ScalerFit;
 pub use crate::score::{ExpectedError, ScoreParams};
 pub use crate::statistics::{StatisticsBalance, StatisticsSpread};
-pub use crate::threshold::ThresholdRule;
+pub use crate::threshold::{Midpoint, ThresholdRule};
 pub use crate::train::{Strategy, TrainOptions};
 pub use crate::windows::Mode;
 
@@ -244,7 +244,8 @@ spelled_setting!(
     Calibration,
     Precision,
     StatisticsBalance,
-    StatisticsSpread
+    StatisticsSpread,
+    Midpoint
 );
 
 /// A non-negative integer of the field's type.
@@ -514,6 +515,12 @@ settings! {
         /// Threshold rule: "max_f1" (best F1 on labelled runs) or `"fpr:<alpha>"` (false-positive rate
         /// at most alpha on the normal runs, e.g. "fpr:0.05").
         threshold: ThresholdRule = ThresholdRule::MaxF1; check threshold_rule,
+        /// Where the threshold lies between the two val scores it separates: "geometric" (the
+        /// midpoint of ln s where both are positive, so the verdicts do not depend on the score's
+        /// scale or power) or "arithmetic" ((a + b) / 2); the paper does not say. Geometric was
+        /// level on the real development sets and higher on the simulator's in leave-one-out
+        /// F1 on val (README, "The threshold's midpoint").
+        threshold_midpoint: Midpoint = Midpoint::Geometric,
         /// "knn": expected error from the KNN (the paper's full model, eq. 2); "none": e_exp = 1, the
         /// raw error (checkup's own variant); "channel": e_exp = each channel's mean error over the
         /// KNN set (the KNN with k = all). The KNN set is stored in every model, so

@@ -537,7 +537,8 @@ impl Detector {
         if rechoose_threshold {
             let val: Vec<ScoredRun> = runs.iter().filter(|r| r.split == Split::Val).cloned().collect();
             let (s, l) = labelled(&val);
-            let (t, note) = choose_on_val(&self.config().score.threshold, &s, &l);
+            let (t, note) =
+                choose_on_val(&self.config().score.threshold, self.config().score.threshold_midpoint, &s, &l);
             notes.extend(note);
             notes.push("[score] changed: threshold re-chosen on val".into());
             self.set_threshold(t);
@@ -834,7 +835,7 @@ impl Detector {
                 let _ = sink.event(&Event::RunDone { done, total });
             })?;
             let (s, l) = labelled(&val);
-            let (t, n) = choose_on_val(&config.score.threshold, &s, &l);
+            let (t, n) = choose_on_val(&config.score.threshold, config.score.threshold_midpoint, &s, &l);
             det.bundle.header.threshold = t;
             if let Some(n) = n {
                 note(n);

@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 use crate::baseline::StatsKnn;
 use crate::dataset::{Dataset, ManifestEntry, Split};
 use crate::metrics::BinaryMetrics;
-use crate::threshold::{ThresholdRule, choose_on_val};
+use crate::threshold::{Midpoint, ThresholdRule, choose_on_val};
 
 /// Neighbours of the stats-kNN baseline (`checkup evaluate --baseline stats-knn`).
 pub const BASELINE_K: usize = 5;
@@ -275,12 +275,13 @@ impl Evaluation {
 
 /// The stats-kNN baseline on a dataset: per-channel mean/std/min/max of each run after a scaler
 /// fit on train+knn, anomaly score = mean distance to the `k` nearest train+knn runs; threshold
-/// chosen on val by `rule` (with the detector's fallbacks). Returns the evaluation and a note
-/// when a fallback was taken.
+/// chosen on val by `rule`, each cut at `midpoint` (with the detector's fallbacks). Returns the
+/// evaluation and a note when a fallback was taken.
 pub fn stats_knn(
     ds: &Dataset,
     k: usize,
     rule: &ThresholdRule,
+    midpoint: Midpoint,
 ) -> Result<(Evaluation, Option<String>), crate::baseline::BaselineError> {
     let f = ds.channels.len();
     let refs: Vec<&[f32]> = ds
@@ -300,7 +301,7 @@ pub fn stats_knn(
     }
     let val: Vec<ScoredRun> = runs.iter().filter(|r| r.split == Split::Val).cloned().collect();
     let (s, l) = labelled(&val);
-    let (t, note) = choose_on_val(rule, &s, &l);
+    let (t, note) = choose_on_val(rule, midpoint, &s, &l);
     Ok((evaluate_scores(runs, t.map(|t| t.value)), note))
 }
 

@@ -2,12 +2,26 @@
 //!
 //! Convention of [`crate::metrics`]: a run is anomalous iff `score > threshold`.
 //!
-//! Only cut points *between* observed scores are considered, placed at the midpoint of two
-//! consecutive distinct scores, so the threshold sits as far as possible from the runs it
-//! separates (a new run scoring slightly off a fitted one is classified alike). The cut below the
-//! lowest score and the one above the highest extend past it by half the neighbouring gap (by
-//! half the score's magnitude, or 0.5 at zero, when all scores are equal); this "margin" is the
-//! distance from the cut to the nearest score.
+//! Only cut points *between* observed scores are considered, so the threshold sits as far as
+//! possible from the runs it separates (a new run scoring slightly off a fitted one is classified
+//! alike). Where between two consecutive distinct scores `a < b` the cut lies is the
+//! [`Midpoint`] (`score.threshold_midpoint`; the paper, which places its threshold on validation,
+//! does not say):
+//!
+//! * [`Midpoint::Geometric`] (the default): `sqrt(a · b)` where both are positive, else
+//!   `(a + b) / 2`. checkup's run score is a product of powers (`s_seq · s_stat^p`,
+//!   [`crate::statistics`]) whose normal runs spread over decades, and its calibration measures
+//!   them in `ln s`: the geometric midpoint is the midpoint of `ln s`, so the verdicts do not
+//!   change when the score is rescaled or raised to a power (`c · s^p`, `c, p > 0`), where the
+//!   arithmetic one moves towards the upper score of a wide gap. Measured by leave-one-out on the
+//!   validation runs (README, "The threshold's midpoint"): level with the arithmetic midpoint on
+//!   every real development set, higher on the simulator's.
+//! * [`Midpoint::Arithmetic`]: `(a + b) / 2`.
+//!
+//! The cut below the lowest score and the one above the highest extend past it by half the
+//! neighbouring gap (in `ln s` with the geometric midpoint and positive scores; by half the
+//! score's magnitude, or 0.5 at zero, when all scores are equal); this "margin" is the distance
+//! from the cut to the nearest score.
 //!
 //! * [`ThresholdRule::MaxF1`]: the cut with the highest F1 on the fit set. Ties in F1 go to the
 //!   lower false-positive rate, then the larger margin (a safeguard for a total order: two
@@ -36,6 +50,37 @@ pub enum ThresholdRule {
     /// The lowest cut that keeps the false-positive rate on the normal runs at most `alpha`
     /// (`0 <= alpha <= 1`); needs only normal runs.
     Fpr(f64),
+}
+
+crate::string_enum!(
+    /// Where the cut between two consecutive distinct scores `a < b` lies (module docs).
+    Midpoint {
+        /// `sqrt(a · b)` where `a` and `b` are positive, else `(a + b) / 2`: the midpoint of `ln s`.
+        Geometric => "geometric",
+        /// `(a + b) / 2`.
+        Arithmetic => "arithmetic",
+    }
+);
+
+impl Midpoint {
+    /// The cut strictly between `a < b` (at `a` where no float lies between them).
+    fn between(self, a: f64, b: f64) -> f64 {
+        let t = match self {
+            Midpoint::Geometric if a > 0.0 && b > 0.0 => a.sqrt() * b.sqrt(),
+            _ => a.midpoint(b),
+        };
+        // For adjacent floats the midpoint rounds to a or b; only a keeps "score > t" right.
+        if t > a && t < b { t } else { a }
+    }
+
+    /// `x` moved away from its neighbour `y` by half their gap (in `ln s` where geometric and
+    /// both are positive).
+    fn beyond(self, x: f64, y: f64) -> f64 {
+        match self {
+            Midpoint::Geometric if x > 0.0 && y > 0.0 => x * (x / y).sqrt(),
+            _ => x + (x - y) / 2.0,
+        }
+    }
 }
 
 /// The false-positive rate of the fallback rule, used when `val` has no anomalous run so
@@ -116,15 +161,20 @@ pub enum ThresholdError {
 /// Chooses a threshold on validation scores: by `rule`; when `rule` is `max_f1` and val has no
 /// anomalous run, by `fpr:`[`FALLBACK_FPR`] on its normal runs; without labelled runs, none.
 /// Returns the threshold (if any) and a note when a fallback was taken.
-pub fn choose_on_val(rule: &ThresholdRule, scores: &[f64], labels: &[bool]) -> (Option<Threshold>, Option<String>) {
+pub fn choose_on_val(
+    rule: &ThresholdRule,
+    midpoint: Midpoint,
+    scores: &[f64],
+    labels: &[bool],
+) -> (Option<Threshold>, Option<String>) {
     if scores.is_empty() {
         return (None, Some("no labelled val runs: no threshold, scores are given without a verdict".into()));
     }
-    match choose_threshold(rule, scores, labels) {
+    match choose_threshold(rule, midpoint, scores, labels) {
         Ok(t) => (Some(t), None),
         Err(ThresholdError::NeedBothClasses { n_normal, .. }) if n_normal > 0 => {
             let fallback = ThresholdRule::Fpr(FALLBACK_FPR);
-            let t = choose_threshold(&fallback, scores, labels).ok();
+            let t = choose_threshold(&fallback, midpoint, scores, labels).ok();
             (
                 t,
                 Some(format!(
@@ -136,8 +186,14 @@ pub fn choose_on_val(rule: &ThresholdRule, scores: &[f64], labels: &[bool]) -> (
     }
 }
 
-/// Fits a threshold to run `scores` with `labels` (`true` = anomalous) by `rule`.
-pub fn choose_threshold(rule: &ThresholdRule, scores: &[f64], labels: &[bool]) -> Result<Threshold, ThresholdError> {
+/// Fits a threshold to run `scores` with `labels` (`true` = anomalous) by `rule`, each cut
+/// between two scores at their `midpoint`.
+pub fn choose_threshold(
+    rule: &ThresholdRule,
+    midpoint: Midpoint,
+    scores: &[f64],
+    labels: &[bool],
+) -> Result<Threshold, ThresholdError> {
     if scores.len() != labels.len() {
         return Err(ThresholdError::LengthMismatch { scores: scores.len(), labels: labels.len() });
     }
@@ -154,7 +210,7 @@ pub fn choose_threshold(rule: &ThresholdRule, scores: &[f64], labels: &[bool]) -
             if n_anomalous == 0 || n_normal == 0 {
                 return Err(ThresholdError::NeedBothClasses { n_anomalous, n_normal });
             }
-            max_f1_cut(scores, labels, n_anomalous)
+            max_f1_cut(scores, labels, n_anomalous, midpoint)
         }
         ThresholdRule::Fpr(alpha) => {
             if !(0.0..=1.0).contains(&alpha) {
@@ -164,7 +220,7 @@ pub fn choose_threshold(rule: &ThresholdRule, scores: &[f64], labels: &[bool]) -
                 return Err(ThresholdError::NoNormalRuns { alpha });
             }
             let normal: Vec<f64> = scores.iter().zip(labels).filter(|(_, l)| !**l).map(|(s, _)| *s).collect();
-            fpr_cut(&normal, alpha)
+            fpr_cut(&normal, alpha, midpoint)
         }
     };
     let c = Confusion::at_threshold(scores, labels, value);
@@ -190,34 +246,32 @@ fn distinct_counts(v: &[f64]) -> (Vec<f64>, Vec<usize>) {
 }
 
 /// The `m + 1` cut points for `m >= 1` ascending distinct values `d`, as `(value, margin)`:
-/// cut `i` lies between `d[i-1]` and `d[i]`, cut 0 below `d[0]`, cut `m` above `d[m-1]`, so
-/// "score > cut i" selects exactly the scores equal to `d[i..]`.
-fn cuts(d: &[f64]) -> Vec<(f64, f64)> {
+/// cut `i` lies between `d[i-1]` and `d[i]` (where `midpoint` says), cut 0 below `d[0]`, cut `m`
+/// above `d[m-1]`, so "score > cut i" selects exactly the scores equal to `d[i..]`.
+fn cuts(d: &[f64], midpoint: Midpoint) -> Vec<(f64, f64)> {
     let m = d.len();
-    let edge_gap = |a: f64, b: f64| (b - a) / 2.0;
     let lone = |x: f64| if x == 0.0 { 0.5 } else { x.abs() / 2.0 };
-    let (h_low, h_high) =
-        if m >= 2 { (edge_gap(d[0], d[1]), edge_gap(d[m - 2], d[m - 1])) } else { (lone(d[0]), lone(d[0])) };
+    let (below, above) = if m >= 2 {
+        (midpoint.beyond(d[0], d[1]), midpoint.beyond(d[m - 1], d[m - 2]))
+    } else {
+        (d[0] - lone(d[0]), d[0] + lone(d[0]))
+    };
     let mut out = Vec::with_capacity(m + 1);
     // Below the minimum: it must stay strictly below d[0] even where the half-gap rounds away.
-    let below = d[0] - h_low;
     let below = if below < d[0] && below.is_finite() { below } else { d[0].next_down() };
     out.push((below, d[0] - below));
     for w in d.windows(2) {
         let (a, b) = (w[0], w[1]);
-        // For adjacent floats the midpoint rounds to a or b; only a keeps "score > t" right.
-        let t = a.midpoint(b);
-        let t = if t < b { t } else { a };
+        let t = midpoint.between(a, b);
         out.push((t, (t - a).min(b - t)));
     }
     // Above the maximum: any value >= d[m-1] is right; stay finite for serialisation.
-    let above = d[m - 1] + h_high;
-    let above = if above.is_finite() { above } else { d[m - 1] };
+    let above = if above.is_finite() && above >= d[m - 1] { above } else { d[m - 1] };
     out.push((above, above - d[m - 1]));
     out
 }
 
-fn max_f1_cut(scores: &[f64], labels: &[bool], n_pos: usize) -> f64 {
+fn max_f1_cut(scores: &[f64], labels: &[bool], n_pos: usize, midpoint: Midpoint) -> f64 {
     let (d, _) = distinct_counts(scores);
     let m = d.len();
     // Positives and negatives at each distinct value, then "at or above cut i" by suffix sums.
@@ -235,7 +289,7 @@ fn max_f1_cut(scores: &[f64], labels: &[bool], n_pos: usize) -> f64 {
         neg[i] += neg[i + 1];
     }
     let p = n_pos as u128;
-    let cuts = cuts(&d);
+    let cuts = cuts(&d, midpoint);
     let mut best = 0usize;
     for i in 1..cuts.len() {
         let (tp_b, fp_b) = (pos[best] as u128, neg[best] as u128);
@@ -251,12 +305,12 @@ fn max_f1_cut(scores: &[f64], labels: &[bool], n_pos: usize) -> f64 {
     cuts[best].0
 }
 
-fn fpr_cut(normal: &[f64], alpha: f64) -> f64 {
+fn fpr_cut(normal: &[f64], alpha: f64, midpoint: Midpoint) -> f64 {
     let n = normal.len();
     // The epsilon keeps e.g. 0.29 * 100 = 28.999999999999996 from flooring to 28.
     let allowed = ((alpha * n as f64 + 1e-9).floor() as usize).min(n);
     let (d, counts) = distinct_counts(normal);
-    let cuts = cuts(&d);
+    let cuts = cuts(&d, midpoint);
     // Normals above cut i = those at d[i..]; the first cut with few enough is the smallest.
     let mut above = n;
     for (i, cut) in cuts.iter().enumerate() {
@@ -275,8 +329,46 @@ mod tests {
     const A: bool = true;
     const N: bool = false;
 
+    /// With the arithmetic midpoint, whose cuts the hand-computed values below are.
     fn fit(rule: ThresholdRule, s: &[f64], l: &[bool]) -> Threshold {
-        choose_threshold(&rule, s, l).unwrap()
+        choose_threshold(&rule, Midpoint::Arithmetic, s, l).unwrap()
+    }
+
+    fn fit_geometric(rule: ThresholdRule, s: &[f64], l: &[bool]) -> Threshold {
+        choose_threshold(&rule, Midpoint::Geometric, s, l).unwrap()
+    }
+
+    #[test]
+    fn geometric_midpoint_is_the_midpoint_of_the_log_scores() {
+        // Normal 10 and 40, anomalous 1000: the cut is sqrt(40 * 1000) = 200 (arithmetic: 520).
+        let (s, l) = ([10.0, 40.0, 1000.0], [N, N, A]);
+        let t = fit_geometric(ThresholdRule::MaxF1, &s, &l);
+        assert!((t.value - 200.0).abs() < 1e-12, "{}", t.value);
+        assert_eq!(fit(ThresholdRule::MaxF1, &s, &l).value, 520.0);
+        // Rescaled and raised to a power, the scores keep their verdicts: c * s^p with c = 3,
+        // p = 2.5 puts the cut at c * 200^p, the same place among the runs.
+        let (c, p) = (3.0, 2.5);
+        let sp: Vec<f64> = s.iter().map(|x: &f64| c * x.powf(p)).collect();
+        let tp = fit_geometric(ThresholdRule::MaxF1, &sp, &l);
+        assert!((tp.value / (c * 200f64.powf(p)) - 1.0).abs() < 1e-12, "{}", tp.value);
+        // Edge cuts: half the log gap beyond the extreme scores (fpr 0: above 40 by sqrt(40/10)).
+        let t = fit_geometric(ThresholdRule::Fpr(0.0), &[10.0, 40.0], &[N, N]);
+        assert!((t.value - 80.0).abs() < 1e-12, "{}", t.value);
+        let t = fit_geometric(ThresholdRule::Fpr(1.0), &[10.0, 40.0], &[N, N]);
+        assert!((t.value - 5.0).abs() < 1e-12, "{}", t.value);
+        // A gap that touches zero or a negative score falls back to the arithmetic midpoint.
+        let t = fit_geometric(ThresholdRule::MaxF1, &[-1.0, 0.0, 3.0], &[N, N, A]);
+        assert_eq!(t.value, 1.5);
+        let t = fit_geometric(ThresholdRule::MaxF1, &[-4.0, -1.0], &[N, A]);
+        assert_eq!(t.value, -2.5);
+        // Adjacent floats and huge scores stay strictly between and finite.
+        let a = 1.0f64;
+        let t = fit_geometric(ThresholdRule::MaxF1, &[a, a.next_up()], &[N, A]);
+        assert!(a <= t.value && t.value < a.next_up());
+        let t = fit_geometric(ThresholdRule::Fpr(0.0), &[1.0, f64::MAX], &[N, N]);
+        assert_eq!(t.value, f64::MAX);
+        let t = fit_geometric(ThresholdRule::MaxF1, &[f64::MIN_POSITIVE, 1.0], &[A, N]);
+        assert!(t.value < f64::MIN_POSITIVE && t.value >= 0.0, "{}", t.value);
     }
 
     #[test]
@@ -380,28 +472,31 @@ mod tests {
 
     #[test]
     fn errors_say_what_is_missing() {
-        let e = choose_threshold(&ThresholdRule::MaxF1, &[1.0, 2.0], &[N, N]).unwrap_err();
+        let e = choose_threshold(&ThresholdRule::MaxF1, Midpoint::Arithmetic, &[1.0, 2.0], &[N, N]).unwrap_err();
         assert_eq!(e, ThresholdError::NeedBothClasses { n_anomalous: 0, n_normal: 2 });
         assert!(e.to_string().contains("at least one anomalous and one normal"));
         assert!(matches!(
-            choose_threshold(&ThresholdRule::MaxF1, &[1.0], &[A]),
+            choose_threshold(&ThresholdRule::MaxF1, Midpoint::Arithmetic, &[1.0], &[A]),
             Err(ThresholdError::NeedBothClasses { n_anomalous: 1, n_normal: 0 })
         ));
         assert_eq!(
-            choose_threshold(&ThresholdRule::Fpr(0.05), &[1.0], &[A]).unwrap_err(),
+            choose_threshold(&ThresholdRule::Fpr(0.05), Midpoint::Arithmetic, &[1.0], &[A]).unwrap_err(),
             ThresholdError::NoNormalRuns { alpha: 0.05 }
         );
         assert_eq!(
-            choose_threshold(&ThresholdRule::Fpr(1.5), &[1.0], &[N]).unwrap_err(),
+            choose_threshold(&ThresholdRule::Fpr(1.5), Midpoint::Arithmetic, &[1.0], &[N]).unwrap_err(),
             ThresholdError::BadAlpha(1.5)
         );
-        assert_eq!(choose_threshold(&ThresholdRule::MaxF1, &[], &[]).unwrap_err(), ThresholdError::Empty);
+        assert_eq!(
+            choose_threshold(&ThresholdRule::MaxF1, Midpoint::Arithmetic, &[], &[]).unwrap_err(),
+            ThresholdError::Empty
+        );
         assert!(matches!(
-            choose_threshold(&ThresholdRule::MaxF1, &[1.0, f64::NAN], &[N, A]),
+            choose_threshold(&ThresholdRule::MaxF1, Midpoint::Arithmetic, &[1.0, f64::NAN], &[N, A]),
             Err(ThresholdError::NotFinite { index: 1, .. })
         ));
         assert!(matches!(
-            choose_threshold(&ThresholdRule::MaxF1, &[1.0], &[N, A]),
+            choose_threshold(&ThresholdRule::MaxF1, Midpoint::Arithmetic, &[1.0], &[N, A]),
             Err(ThresholdError::LengthMismatch { scores: 1, labels: 2 })
         ));
     }
@@ -418,6 +513,7 @@ mod tests {
             l[0] = true;
             l[1] = false;
             let t = fit(ThresholdRule::MaxF1, &s, &l);
+            assert_eq!(fit_geometric(ThresholdRule::MaxF1, &s, &l).f1_on_fit, t.f1_on_fit, "{s:?} {l:?}");
             // No threshold at all (tried at every score and just below the minimum) beats it.
             let mut candidates = s.clone();
             candidates.push(s.iter().cloned().fold(f64::INFINITY, f64::min) - 1.0);

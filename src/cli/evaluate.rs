@@ -80,7 +80,9 @@ pub fn run(a: Args) -> Result<ExitCode> {
                 bail!("--knn, --no-knn and --set apply to a model, not to --baseline");
             }
             let ds = Dataset::load(&a.data, &LoadOptions::default())?;
-            let (e, note) = evaluate::stats_knn(&ds, evaluate::BASELINE_K, &checkup::config::ThresholdRule::MaxF1)?;
+            // The default config's threshold rule and midpoint, as a model's would be.
+            let d = checkup::config::Config::default().score;
+            let (e, note) = evaluate::stats_knn(&ds, evaluate::BASELINE_K, &d.threshold, d.threshold_midpoint)?;
             if let Some(n) = note {
                 eprintln!("note: {n}");
             }
