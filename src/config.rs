@@ -1125,6 +1125,10 @@ expected_error = "none"
             ("[score]\nrelative_error_floor = 1.5", "score.relative_error_floor must be in [0, 1]"),
             ("[score]\nrelative_error_floor = nan", "score.relative_error_floor must be in [0, 1]"),
             ("[score]\nthreshold = \"fpr:1.5\"", "score.threshold must be"),
+            (
+                "[score]\nthreshold_midpoint = \"median\"",
+                "score.threshold_midpoint must be one of \"geometric\", \"arithmetic\"",
+            ),
             ("[score]\nk = 0", "score.k must be in 1..=100000"),
             ("[data]\nsample_rate_hz = -5", "data.sample_rate_hz must be > 0"),
             ("[data]\nchannels = [\"a\", \"a\"]", "without duplicates"),

@@ -69,6 +69,31 @@ fn train_score_evaluate_end_to_end() {
         }
     }
     assert!(e["groups"]["test"]["burst"]["recall"].is_number(), "{e}");
+    // The threshold `train` stored lies at the geometric midpoint of the two val scores around
+    // it (score.threshold_midpoint's default); the arithmetic one re-chosen on the same scores
+    // lies in the same gap, at (a + b) / 2.
+    let val: Vec<f64> = e["runs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|r| r["split"] == "val")
+        .map(|r| r["score"].as_f64().unwrap())
+        .collect();
+    let gap = |t: f64| {
+        let below = val.iter().copied().filter(|s| *s <= t).fold(f64::NEG_INFINITY, f64::max);
+        let above = val.iter().copied().filter(|s| *s > t).fold(f64::INFINITY, f64::min);
+        (below, above)
+    };
+    let geometric = e["threshold"].as_f64().unwrap();
+    let (a, b) = gap(geometric);
+    assert!(a > 0.0 && b.is_finite(), "the cut lies between two positive val scores: {val:?} {geometric}");
+    assert!((geometric / (a * b).sqrt() - 1.0).abs() < 1e-12, "{geometric} vs sqrt({a} * {b})");
+    let o = evaluate(&["--set", "score.threshold_midpoint=arithmetic", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let arithmetic = serde_json::from_slice::<serde_json::Value>(&o.stdout).unwrap()["threshold"].as_f64().unwrap();
+    assert_eq!(gap(arithmetic), (a, b));
+    assert!((arithmetic - 0.5 * (a + b)).abs() <= 1e-12 * b, "{arithmetic} vs ({a} + {b}) / 2");
+    assert!(arithmetic > geometric);
     // The ablation and the baseline run too.
     let o = evaluate(&["--no-knn", "--json"]);
     assert!(o.status.success(), "{}", stderr(&o));
