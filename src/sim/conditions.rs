@@ -45,14 +45,17 @@ pub fn track_params(track: u8) -> TrackParams {
 }
 
 /// State of charge the pack starts a run with, drawn uniformly from this range. A checkup run
-/// is driven after maintenance, with the robot charged: the charger stops at full, and idling and
-/// driving to the start line take up to a fifth of the pack. With a wider range (it was
-/// 0.35-1.0, a whole test day's worth) the pack's open-circuit voltage varied by 7.4 V between
-/// normal runs, more than the 4 V a fully shorted cell takes off it, so no detector could tell
-/// the battery defect from an emptier pack by its voltage: the detector's reconstruction error of
-/// the pack voltage in the most severe battery runs of the small preset was no higher than in
-/// normal runs (README, "The simulator").
-pub const START_SOC: (f64, f64) = (0.8, 1.0);
+/// is driven after maintenance, with the robot charged: the charger stops at full, and what
+/// idling and driving to the start line take is small against the 60 Ah pack (the computers
+/// and radios, ~120 W, draw ~2.3 A, 4 % of the pack an hour), so a tenth of the pack covers
+/// hours of waiting. With a wider range (it was 0.35-1.0, a whole test day's worth) the pack's
+/// open-circuit voltage varied by 7.4 V between normal runs, more than the 4 V a fully shorted
+/// cell takes off it, so no detector could tell the battery defect from an emptier pack by its
+/// voltage; with 0.8-1.0 (2.4 V) a shorted cell's rest voltage still lay within 1.2 V of the
+/// emptiest normal pack's, and the whole-run statistics of the small preset's most severe
+/// battery runs were no higher than those of normal runs on an unseen robot (README, "The
+/// simulator").
+pub const START_SOC: (f64, f64) = (0.9, 1.0);
 
 /// Everything about the environment of one run.
 #[derive(Debug, Clone, PartialEq)]

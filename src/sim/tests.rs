@@ -272,9 +272,10 @@ fn shorted_cell_lowers_voltage_and_sags_more_under_load() {
 }
 
 /// A shorted cell must be tellable from an emptier pack: checkup runs start charged
-/// ([`conditions::START_SOC`]), so at severity 0.8 the rest voltage lies below that of every
-/// normal run over instances, seasons and weather (with the earlier 0.35-1.0 start range this
-/// fails: defect runs up to 50.75 V, normal runs from 47.28 V).
+/// ([`conditions::START_SOC`]), so at severity 0.8 the rest voltage lies at least 1.5 V below
+/// that of every normal run over instances, seasons and weather (with the earlier 0.35-1.0 start
+/// range defect runs reach 50.75 V and normal runs start from 47.28 V; with 0.8-1.0 the margin
+/// is 1.13 V: 50.96 against 52.09 V).
 #[test]
 fn shorted_cell_rest_voltage_lies_below_every_normal_run() {
     let rest = |r: &SimRun| mean(&win(r, idx::BATTERY_V, 0.0, 0.9));
@@ -291,7 +292,7 @@ fn shorted_cell_rest_voltage_lies_below_every_normal_run() {
         highest_defect = highest_defect.max(rest(&sim(&d)));
     }
     assert!(
-        highest_defect < lowest_normal,
+        highest_defect + 1.5 < lowest_normal,
         "defect runs up to {highest_defect:.2} V, normal runs from {lowest_normal:.2} V"
     );
 }
