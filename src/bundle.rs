@@ -30,6 +30,12 @@
 //! calibration's reference scores and the KNN reference's dimensions the length of the channel list
 //! (and latent size); the sample rate and threshold finite. Only a regular file of at most
 //! [`MAX_BUNDLE_BYTES`] is read.
+//!
+//! **Keys added to the configuration later.** The embedded configuration fills a key it lacks
+//! with the current default, except the score keys of [`KEYS_OLDER_BUNDLES_LACK`]: a bundle
+//! written before such a key existed gets the value that reproduces how it scored then, so its
+//! scores do not change when they are recomputed (a new default that differs from the old
+//! behaviour would otherwise change them silently).
 
 use std::path::Path;
 
@@ -43,6 +49,35 @@ use crate::model::{GruVae, GruVaeConfig};
 use crate::scaler::StandardScaler;
 use crate::threshold::Threshold;
 use crate::train::EpochRecord;
+
+/// `[score]` keys added after bundles were first written, each with the value that scores a
+/// bundle lacking it as checkup did before the key existed (module docs).
+pub const KEYS_OLDER_BUNDLES_LACK: &[(&str, LegacyValue)] = &[
+    // Eq. 2 unclamped: the KNN's expected error before the relative floor (default 1) existed.
+    ("relative_error_floor", LegacyValue::Number(0.0)),
+    // The threshold between two val scores at their arithmetic midpoint.
+    ("threshold_midpoint", LegacyValue::Text("arithmetic")),
+];
+
+/// A value of [`KEYS_OLDER_BUNDLES_LACK`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum LegacyValue {
+    Number(f64),
+    Text(&'static str),
+}
+
+/// Inserts each of [`KEYS_OLDER_BUNDLES_LACK`] that the header's `config.score` lacks.
+fn fill_keys_older_bundles_lack(header: &mut serde_json::Value) {
+    let Some(score) = header.pointer_mut("/config/score").and_then(|v| v.as_object_mut()) else {
+        return;
+    };
+    for &(key, value) in KEYS_OLDER_BUNDLES_LACK {
+        score.entry(key).or_insert_with(|| match value {
+            LegacyValue::Number(x) => serde_json::json!(x),
+            LegacyValue::Text(t) => serde_json::json!(t),
+        });
+    }
+}
 
 pub const MAGIC: &[u8; 8] = b"CHKUPMDL";
 /// Bumped whenever the layout or the header's meaning changes.
@@ -272,7 +307,10 @@ impl Bundle {
         }
         let bad =
             |section: &'static str, message: String| BundleError::Section { path: path.clone(), section, message };
-        let header: BundleHeader = serde_json::from_slice(sections[0]).map_err(|e| bad("header", e.to_string()))?;
+        let mut header: serde_json::Value =
+            serde_json::from_slice(sections[0]).map_err(|e| bad("header", e.to_string()))?;
+        fill_keys_older_bundles_lack(&mut header);
+        let header: BundleHeader = serde_json::from_value(header).map_err(|e| bad("header", e.to_string()))?;
         header.validate(sections[1].len()).map_err(|m| bad("header", m))?;
         let model =
             GruVae::from_safetensors(header.model, sections[1], origin).map_err(|e| bad("weights", e.to_string()))?;
@@ -631,6 +669,36 @@ mod tests {
         let old = Bundle::from_bytes(&with_header(&bytes, &h), "old").unwrap();
         assert!(old.header.channel_info.is_empty());
         assert_eq!(old.to_bytes(), plain);
+    }
+
+    #[test]
+    fn keys_older_bundles_lack_keep_their_old_behaviour() {
+        use crate::config::Midpoint;
+        let mut b = bundle();
+        b.header.config.score.relative_error_floor = 0.5;
+        b.header.config.score.threshold_midpoint = Midpoint::Geometric;
+        let bytes = b.to_bytes();
+        // Present: kept as written.
+        let back = Bundle::from_bytes(&bytes, "m").unwrap();
+        assert_eq!(back.header.config.score.relative_error_floor, 0.5);
+        assert_eq!(back.header.config.score.threshold_midpoint, Midpoint::Geometric);
+        // Absent (a bundle from before the keys): eq. 2 unclamped and the arithmetic midpoint,
+        // not today's defaults (1 and geometric).
+        let mut h = header_json(&bytes);
+        let score = h.pointer_mut("/config/score").unwrap().as_object_mut().unwrap();
+        for (key, _) in KEYS_OLDER_BUNDLES_LACK {
+            assert!(score.remove(*key).is_some(), "{key} is a [score] key of the bundle");
+        }
+        let old = Bundle::from_bytes(&with_header(&bytes, &h), "old").unwrap();
+        assert_eq!(old.header.config.score.relative_error_floor, 0.0);
+        assert_eq!(old.header.config.score.threshold_midpoint, Midpoint::Arithmetic);
+        assert_ne!(Config::default().score.relative_error_floor, 0.0);
+        assert_ne!(Config::default().score.threshold_midpoint, Midpoint::Arithmetic);
+        // A filled-in value is checked like any other: a crafted one out of range is refused.
+        let mut h = header_json(&bytes);
+        h["config"]["score"]["relative_error_floor"] = serde_json::json!(7.0);
+        let e = Bundle::from_bytes(&with_header(&bytes, &h), "bad").unwrap_err().to_string();
+        assert!(e.contains("relative_error_floor"), "{e}");
     }
 
     /// The error of `bytes` with the header edited by `edit` and the checksum recomputed.
