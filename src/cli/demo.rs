@@ -78,10 +78,10 @@ fn secs(t: Instant) -> String {
     format!("{:.1} s", t.elapsed().as_secs_f64())
 }
 
-/// Windows drawn per training epoch in the demo: at the 50-epoch cap, 200 000 windows, about
-/// 240 s at the 800-1 000 windows/s of a 2-core guest (8 000 took 410 s there; README, "The
-/// simulator").
-const DEMO_WINDOWS_PER_EPOCH: usize = 4000;
+/// Windows drawn per training epoch in the demo: at the 50-epoch cap, 150 000 windows, about
+/// 220 s at the 700-800 windows/s of a slow 2-core guest, where the whole demo took 257 s (with
+/// 4 000, 328 s from a fresh clone; with 8 000, 442 s; README, "The simulator").
+const DEMO_WINDOWS_PER_EPOCH: usize = 3000;
 
 /// Models trained in the demo (the default trains an ensemble of three).
 const DEMO_ENSEMBLE: usize = 1;
@@ -100,9 +100,9 @@ pub fn run(a: Args) -> Result<ExitCode> {
     if !a.cfg.sets("train.seed") {
         cfg.train.seed = a.seed;
     }
-    // The demo must finish within 5 minutes on a 2-core laptop: a fifth of the default's
-    // windows per epoch (measured on the small preset, seeds 0-2: test AUROC 0.850-0.936, README
-    // "The simulator"). A config file or --set overrides it.
+    // The demo must finish within 5 minutes on a 2-core laptop: 15 % of the default's windows
+    // per epoch (measured on the small preset, seeds 0-2: test AUROC 0.879-0.939, README "The
+    // simulator"). A config file or --set overrides it.
     if a.cfg.config.is_none() && !a.cfg.sets("train.max_windows_per_epoch") {
         cfg.train.max_windows_per_epoch = DEMO_WINDOWS_PER_EPOCH;
         eprintln!(
