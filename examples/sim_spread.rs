@@ -15,7 +15,8 @@
 //! (`checkup evaluate --model M --data DIR/train-tracks`): the same question for the sequence
 //! model.
 //!
-//! Variants (default: all): `as-is`, `train-tracks`, `instance-2`, `dry`, `target`, `low-wear`.
+//! Variants (default: all): `as-is`, `train-tracks`, `instance-2`, `dry`, `target`, `low-wear`;
+//! joined by `+` (`instance-2+dry+target`) a variant changes several conditions at once.
 use checkup::config::StatisticsSpread;
 use checkup::sim::*;
 use checkup::statistics::{RunMoments, StatisticsReference};
@@ -92,14 +93,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             .iter()
             .cloned()
             .map(|mut s| {
-                match v.as_str() {
-                    "as-is" => {}
-                    "train-tracks" => s.track %= 3,
-                    "instance-2" => s.instance = 2,
-                    "dry" => s.weather = Weather::Dry,
-                    "target" => s.target = true,
-                    "low-wear" => s.wear = s.wear.min(0.05),
-                    other => panic!("unknown variant {other:?}"),
+                for part in v.split('+') {
+                    match part {
+                        "as-is" => {}
+                        "train-tracks" => s.track %= 3,
+                        "instance-2" => s.instance = 2,
+                        "dry" => s.weather = Weather::Dry,
+                        "target" => s.target = true,
+                        "low-wear" => s.wear = s.wear.min(0.05),
+                        other => panic!("unknown variant {other:?}"),
+                    }
                 }
                 s
             })
