@@ -37,7 +37,7 @@ from score_variants import Ctx, auroc, top_mean, top_mean_time  # noqa: E402
 
 def channel_scores(c, expected, k):
     """[runs, F]: s_f of eq. 4 for every run, with the expected error `expected`."""
-    knn = [i for i, r in enumerate(c.runs) if r.split == "knn"]
+    knn = np.flatnonzero(c.is_knn)
     if expected == "time":
         n = min(r.e_rec.shape[0] for r in c.runs)
         stack = np.array([c.runs[i].e_rec[:n] for i in knn])  # [K, n, F]
@@ -54,7 +54,7 @@ def channel_scores(c, expected, k):
 
 
 def latent_report(c):
-    knn = [i for i, r in enumerate(c.runs) if r.split == "knn"]
+    knn = np.flatnonzero(c.is_knn)
     mu = np.concatenate([c.runs[i].mu for i in knn])
     r2 = []
     for held in knn[:4]:
@@ -80,6 +80,8 @@ def main():
     manifest = os.path.join(a.data or c.idx["dataset"], "manifest.csv")
     if not os.path.isfile(manifest):
         sys.exit(f"{manifest}: no manifest; pass the data set's folder with --data")
+    # The dump's own group is the defect's name for an anomalous run; the manifest's group also
+    # names its conditions (i3-dry-autumn-tire), which is what this table is about.
     with open(manifest) as fh:
         groups = {os.path.splitext(os.path.basename(row["path"]))[0]: row.get("group", "") for row in csv.DictReader(fh)}
     ch = c.idx["channels"]
