@@ -7,7 +7,7 @@
 //! | train | 66 | 12 | normal checkup runs of instances 2 and 4 right after maintenance (wear <= 0.05), all seasons, dry/wet |
 //! | knn | 20 | 6 | normal checkup runs of instances 1 and 3 in normal operation (wear 0.25-0.5), all seasons, dry/wet |
 //! | val | 30 (15/15) | 10 (5/5) | instances 1-3; defects steering and tire only |
-//! | test | 100 (50/50) | 24 (12/12) | instances 1-5, all six defects over a range of severities, all seasons and weathers, including a few normal runs in heavy rain and without target (never seen in train) |
+//! | test | 105 (50/55) | 34 (20/14) | instances 1-5, all six defects over a range of severities and a stuck sensor (`frozen`, checkup's own), all seasons and weathers, including one normal run in heavy rain and one without target (never seen in train) |
 //!
 //! Labelled splits come in groups of runs recorded under the same conditions (same instance,
 //! weather, season, track, target; the defect and its wheel too), as the paper's test set does;
@@ -310,27 +310,42 @@ fn test_split(b: &mut Builder, small: bool) {
         target,
         track: b.rng.random_range(0..N_TRACKS),
     };
-    // Normal groups: (instance, weather, season, target), the same ten in both presets (the
-    // small one has fewer runs per group). Heavy rain and no target are never in train: one
-    // group of each stays in test, as the paper's false positives, and, as in the paper's test
-    // set, they are two of its ten normal groups (the small preset had them as two of six,
-    // a third of its normal runs).
+    // Normal sessions: (instance, weather, season, target), the same ten in both presets (the
+    // small one has fewer runs per session). Heavy rain and no target are never in train; as in
+    // the paper, where such normal runs are classified as anomalies, one run of each stays in
+    // test: the last run of a wet session, driven after the rain set in, and the last of a dry
+    // one, driven without the target. Each is its own group. One each, not a session of five:
+    // a normal run scored above every defect costs 1/50 of test AUROC, so the paper's 0.961
+    // leaves room for at most two, and two sessions of five would cap any score that flags
+    // them, as the paper's does, near 0.80 (README, "The simulator").
     let normal: &[(u8, Weather, Season, bool)] = &[
         (1, Dry, Summer, true),
         (2, Wet, Autumn, true),
         (3, Dry, Winter, true),
-        (4, Rain, Autumn, true),
+        (4, Wet, Autumn, true),
         (5, Dry, Spring, true),
         (1, Wet, Winter, true),
-        (2, Dry, Summer, false),
+        (2, Dry, Summer, true),
         (3, Wet, Spring, true),
         (4, Dry, Summer, true),
         (5, Wet, Winter, true),
     ];
+    // The sessions whose last run is driven in heavy rain (index 3) and without target (6).
+    let last_run = |g: usize, c: Cond| match g {
+        3 => Some(Cond { weather: Rain, ..c }),
+        6 => Some(Cond { target: false, ..c }),
+        _ => None,
+    };
     let per_group = if small { 2 } else { 5 };
-    for &(i, w, s, t) in normal {
+    for (g, &(i, w, s, t)) in normal.iter().enumerate() {
         let c = cond(i, w, s, t, b);
-        b.normal_group(Split::Test, c, per_group, (0.1, 0.6));
+        match last_run(g, c) {
+            Some(odd) => {
+                b.normal_group(Split::Test, c, per_group - 1, (0.1, 0.6));
+                b.normal_group(Split::Test, odd, 1, (0.1, 0.6));
+            }
+            None => b.normal_group(Split::Test, c, per_group, (0.1, 0.6)),
+        }
     }
     // Anomalous groups: (defect, severity range, instance, weather, season).
     let anomalous: &[AnomalousGroup] = if small {
@@ -404,8 +419,19 @@ mod tests {
         let test_kinds: std::collections::BTreeSet<_> =
             s.iter().filter_map(|r| (r.split == Split::Test).then_some(r.defect.map(|d| d.kind)).flatten()).collect();
         assert_eq!(test_kinds.len(), 7);
-        assert!(s.iter().any(|r| r.split == Split::Test && r.label == Label::Normal && r.weather == Weather::Rain));
-        assert!(s.iter().any(|r| r.split == Split::Test && r.label == Label::Normal && !r.target));
+        // One normal run in heavy rain and one without target, each its own group (the paper's
+        // false positives, in the proportion its test AUROC allows).
+        for odd in [|r: &RunSpec| r.weather == Weather::Rain, |r: &RunSpec| !r.target] {
+            let runs: Vec<_> =
+                s.iter().filter(|r| r.split == Split::Test && r.label == Label::Normal && odd(r)).collect();
+            assert_eq!(runs.len(), 1);
+            assert_eq!(
+                s.iter().filter(|q| q.split == Split::Test && q.group == runs[0].group).count(),
+                1,
+                "{}",
+                runs[0].group
+            );
+        }
         assert!(s.iter().filter(|r| r.split != Split::Pretrain).all(|r| r.trajectory == Trajectory::Checkup));
         assert!(s.iter().all(|r| r.validate().is_ok()));
         let trajs: std::collections::BTreeSet<_> = s.iter().map(|r| r.trajectory.name()).collect();
