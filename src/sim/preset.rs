@@ -297,6 +297,15 @@ fn pretrain_run(b: &mut Builder, small: bool) {
     b.push(Split::Pretrain, Label::Unknown, &c, traj, dur, wear, defect, &g);
 }
 
+/// How the last run of a normal test group is driven: as the others, or in heavy rain or without
+/// the target (then as a group of its own).
+#[derive(Debug, Clone, Copy)]
+enum LastRun {
+    Same,
+    HeavyRain,
+    NoTarget,
+}
+
 /// An anomalous test group: defect, severity range, instance, weather, season.
 type AnomalousGroup = (DefectKind, (f64, f64), u8, Weather, Season);
 
@@ -310,36 +319,35 @@ fn test_split(b: &mut Builder, small: bool) {
         target,
         track: b.rng.random_range(0..N_TRACKS),
     };
-    // Normal sessions: (instance, weather, season, target), the same ten in both presets (the
-    // small one has fewer runs per session). Heavy rain and no target are never in train; as in
+    // Normal groups: (instance, weather, season, last run), the same ten in both presets (the
+    // small one has fewer runs per group). Heavy rain and no target are never in train; as in
     // the paper, where such normal runs are classified as anomalies, one run of each stays in
-    // test: the last run of a wet session, driven after the rain set in, and the last of a dry
-    // one, driven without the target. Each is its own group. One each, not a session of five:
-    // a normal run scored above every defect costs 1/50 of test AUROC, so the paper's 0.961
-    // leaves room for at most two, and two sessions of five would cap any score that flags
-    // them, as the paper's does, near 0.80 (README, "The simulator").
-    let normal: &[(u8, Weather, Season, bool)] = &[
-        (1, Dry, Summer, true),
-        (2, Wet, Autumn, true),
-        (3, Dry, Winter, true),
-        (4, Wet, Autumn, true),
-        (5, Dry, Spring, true),
-        (1, Wet, Winter, true),
-        (2, Dry, Summer, true),
-        (3, Wet, Spring, true),
-        (4, Dry, Summer, true),
-        (5, Wet, Winter, true),
+    // test: the last run of a wet group's day, driven after the rain set in, and the last of a
+    // dry one's, driven without the target, each split off as its own group. One each, not a
+    // group of five: a normal run scored above every defect costs 1/50 of test AUROC, so the
+    // paper's 0.961 leaves room for at most two, and two groups of five would cap any score
+    // that flags them, as the paper's does, near 0.80 (README, "The simulator").
+    let normal: &[(u8, Weather, Season, LastRun)] = &[
+        (1, Dry, Summer, LastRun::Same),
+        (2, Wet, Autumn, LastRun::Same),
+        (3, Dry, Winter, LastRun::Same),
+        (4, Wet, Autumn, LastRun::HeavyRain),
+        (5, Dry, Spring, LastRun::Same),
+        (1, Wet, Winter, LastRun::Same),
+        (2, Dry, Summer, LastRun::NoTarget),
+        (3, Wet, Spring, LastRun::Same),
+        (4, Dry, Summer, LastRun::Same),
+        (5, Wet, Winter, LastRun::Same),
     ];
-    // The sessions whose last run is driven in heavy rain (index 3) and without target (6).
-    let last_run = |g: usize, c: Cond| match g {
-        3 => Some(Cond { weather: Rain, ..c }),
-        6 => Some(Cond { target: false, ..c }),
-        _ => None,
-    };
     let per_group = if small { 2 } else { 5 };
-    for (g, &(i, w, s, t)) in normal.iter().enumerate() {
-        let c = cond(i, w, s, t, b);
-        match last_run(g, c) {
+    for &(i, w, s, last) in normal {
+        let c = cond(i, w, s, true, b);
+        let odd = match last {
+            LastRun::Same => None,
+            LastRun::HeavyRain => Some(Cond { weather: Rain, ..c }),
+            LastRun::NoTarget => Some(Cond { target: false, ..c }),
+        };
+        match odd {
             Some(odd) => {
                 b.normal_group(Split::Test, c, per_group - 1, (0.1, 0.6));
                 b.normal_group(Split::Test, odd, 1, (0.1, 0.6));
