@@ -29,7 +29,7 @@ use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
 use crate::model::GruVae;
-use crate::model::vae::{Engine, Norm};
+use crate::model::vae::{Engine, LossSums, Norm};
 pub use crate::progress::EpochRecord;
 use crate::progress::{Event, Sink, Stop};
 use crate::windows::{self, LaneSchedule, Mode, WindowRef};
@@ -224,6 +224,7 @@ pub fn train(
     Ok(TrainOutcome { model, history, best_epoch: best.1, stopped_early, stopped, holdout_runs: hold })
 }
 
+#[derive(Default)]
 struct EpochStats {
     loss: f64,
     recon: f64,
@@ -232,6 +233,36 @@ struct EpochStats {
     windows: usize,
     /// The sink stopped the epoch after a batch.
     stopped: Option<Stop>,
+}
+
+impl EpochStats {
+    /// Tells the sink that `epoch` starts with `batches` batches; breaks (and records the stop)
+    /// when the sink stops it.
+    fn start(&mut self, epoch: usize, batches: usize, sink: &dyn Sink) -> ControlFlow<()> {
+        self.stop_on(sink.event(&Event::EpochStart { epoch, batches }))
+    }
+
+    /// Adds one batch of `windows` windows, its loss sums normalised by `norm` (the batch's
+    /// shape), and tells the sink; breaks (and records the stop) when the sink stops the epoch.
+    fn add_batch(&mut self, windows: usize, norm: Norm, sums: &LossSums, sink: &dyn Sink) -> ControlFlow<()> {
+        let loss = norm.loss(sums);
+        self.loss += loss;
+        self.recon += norm.mse(sums);
+        self.kl += norm.kl(sums);
+        self.batches += 1;
+        self.windows += windows;
+        self.stop_on(sink.event(&Event::Batch { done: self.batches, loss }))
+    }
+
+    fn stop_on(&mut self, flow: ControlFlow<Stop>) -> ControlFlow<()> {
+        match flow {
+            ControlFlow::Break(stop) => {
+                self.stopped = Some(stop);
+                ControlFlow::Break(())
+            }
+            ControlFlow::Continue(()) => ControlFlow::Continue(()),
+        }
+    }
 }
 
 struct Ctx<'a> {
@@ -262,9 +293,8 @@ impl Ctx<'_> {
         let mut rng = windows::epoch_rng(o.seed ^ SALT_NOISE, epoch as u64);
         let n_batches = order.len().div_ceil(o.batch);
         let l = model.config.latent;
-        let mut st = EpochStats { loss: 0.0, recon: 0.0, kl: 0.0, batches: 0, windows: 0, stopped: None };
-        if let ControlFlow::Break(stop) = sink.event(&Event::EpochStart { epoch, batches: n_batches }) {
-            st.stopped = Some(stop);
+        let mut st = EpochStats::default();
+        if st.start(epoch, n_batches, sink).is_break() {
             return st;
         }
         for chunk in order.chunks(o.batch) {
@@ -273,15 +303,7 @@ impl Ctx<'_> {
             normals(&mut rng, &mut self.eps, b * o.window * l);
             let r = eng.step(model, &self.batch_buf, b, o.window, Some(&self.eps), None, o.kl_weight, true);
             adam.step(&mut model.params, &eng.grads);
-            let norm = Norm::new(b, o.window, self.f, o.kl_weight);
-            let loss = norm.loss(&r.sums);
-            st.loss += loss;
-            st.recon += norm.mse(&r.sums);
-            st.kl += norm.kl(&r.sums);
-            st.batches += 1;
-            st.windows += b;
-            if let ControlFlow::Break(stop) = sink.event(&Event::Batch { done: st.batches, loss }) {
-                st.stopped = Some(stop);
+            if st.add_batch(b, Norm::new(b, o.window, self.f, o.kl_weight), &r.sums, sink).is_break() {
                 break;
             }
         }
@@ -301,7 +323,7 @@ impl Ctx<'_> {
             n += b;
         }
         let norm = Norm::new(n, o.window, self.f, o.kl_weight);
-        norm.loss(&crate::model::vae::LossSums { sse, kl })
+        norm.loss(&LossSums { sse, kl })
     }
 
     /// One TBPTT epoch: lanes of whole runs (shuffled run order), state carried between windows
@@ -321,9 +343,8 @@ impl Ctx<'_> {
         order.shuffle(&mut windows::epoch_rng(o.seed, epoch as u64));
         let sched = LaneSchedule::new(&order, self.lens, o.window, o.batch);
         let mut rng = windows::epoch_rng(o.seed ^ SALT_NOISE, epoch as u64);
-        let mut st = EpochStats { loss: 0.0, recon: 0.0, kl: 0.0, batches: 0, windows: 0, stopped: None };
-        if let ControlFlow::Break(stop) = sink.event(&Event::EpochStart { epoch, batches: sched.steps().len() }) {
-            st.stopped = Some(stop);
+        let mut st = EpochStats::default();
+        if st.start(epoch, sched.steps().len(), sink).is_break() {
             return st;
         }
         let mut carry = LaneCarry::new(model, o.batch);
@@ -333,15 +354,7 @@ impl Ctx<'_> {
             let r = eng.step(model, &self.batch_buf, b, o.window, Some(&self.eps), Some(&h0), o.kl_weight, true);
             adam.step(&mut model.params, &eng.grads);
             carry.scatter(&r.h_final);
-            let norm = Norm::new(b, o.window, self.f, o.kl_weight);
-            let loss = norm.loss(&r.sums);
-            st.loss += loss;
-            st.recon += norm.mse(&r.sums);
-            st.kl += norm.kl(&r.sums);
-            st.batches += 1;
-            st.windows += b;
-            if let ControlFlow::Break(stop) = sink.event(&Event::Batch { done: st.batches, loss }) {
-                st.stopped = Some(stop);
+            if st.add_batch(b, Norm::new(b, o.window, self.f, o.kl_weight), &r.sums, sink).is_break() {
                 break;
             }
         }
@@ -362,7 +375,7 @@ impl Ctx<'_> {
             kl += r.sums.kl;
             n += b;
         }
-        Norm::new(n, o.window, self.f, o.kl_weight).loss(&crate::model::vae::LossSums { sse, kl })
+        Norm::new(n, o.window, self.f, o.kl_weight).loss(&LossSums { sse, kl })
     }
 }
 
