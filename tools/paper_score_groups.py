@@ -19,6 +19,13 @@ per manifest group of the val and test splits the median and range of the run sc
 channels most often among their top three.
 
     python3 tools/paper_score_groups.py DUMP [--k 100] [--expected knn|time|both] [--data DATASET]
+        [--drop SUBSTRING ...] [--reference-from-knn-runs]
+
+`--drop brake_` leaves every channel whose name contains `brake_` out of eq. 4's top three (the
+model and its ratios are unchanged). `--reference-from-knn-runs` builds eq. 2's reference set from
+the dump's own knn runs instead of the model's stored one: the GRU-VAE's weights do not depend on
+the knn split, so a model dumped on a data set whose knn runs were simulated differently is scored
+as if it had been trained on that data set.
 
 Needs numpy and scikit-learn, and tools/score_variants.py beside it.
 """
@@ -75,7 +82,22 @@ def main():
     ap.add_argument("--expected", choices=["knn", "time", "both"], default="both")
     ap.add_argument("--data", help="the data set's folder (default: the one the dump names, which "
                     "dump_outputs records as given, so relative to where it ran)")
+    ap.add_argument("--drop", nargs="*", default=[], metavar="SUBSTRING",
+                    help="leave channels whose name contains any of these out of the top three")
+    ap.add_argument("--reference-from-knn-runs", action="store_true",
+                    help="eq. 2's reference set from the dump's knn runs, not the model's stored one")
     a = ap.parse_args()
+    if a.reference_from_knn_runs:
+        import score_variants
+
+        stored = score_variants.load_dump
+
+        def from_knn_runs(d):
+            idx, runs, _, _ = stored(d)
+            knn = [r for r in runs if r.split == "knn"]
+            return idx, runs, np.concatenate([r.mu for r in knn]), np.concatenate([r.e_rec for r in knn])
+
+        score_variants.load_dump = from_knn_runs
     c = Ctx(a.dump)
     manifest = os.path.join(a.data or c.idx["dataset"], "manifest.csv")
     if not os.path.isfile(manifest):
@@ -88,6 +110,9 @@ def main():
     latent_report(c)
     for expected in (["knn", "time"] if a.expected == "both" else [a.expected]):
         s = channel_scores(c, expected, a.k)
+        for j, name in enumerate(ch):
+            if any(d in name for d in a.drop):
+                s[:, j] = -np.inf  # never among the top three
         score = top_mean(s, 3)
         aur = " ".join(f"{sp} AUROC {auroc(score[c.split == sp], c.y[c.split == sp]):.3f}" for sp in ["val", "test"])
         print(f"\nexpected error: {expected}; {aur}")
