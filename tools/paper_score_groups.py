@@ -87,18 +87,7 @@ def main():
     ap.add_argument("--reference-from-knn-runs", action="store_true",
                     help="eq. 2's reference set from the dump's knn runs, not the model's stored one")
     a = ap.parse_args()
-    if a.reference_from_knn_runs:
-        import score_variants
-
-        stored = score_variants.load_dump
-
-        def from_knn_runs(d):
-            idx, runs, _, _ = stored(d)
-            knn = [r for r in runs if r.split == "knn"]
-            return idx, runs, np.concatenate([r.mu for r in knn]), np.concatenate([r.e_rec for r in knn])
-
-        score_variants.load_dump = from_knn_runs
-    c = Ctx(a.dump)
+    c = Ctx(a.dump, reference_from_knn_runs=a.reference_from_knn_runs)
     manifest = os.path.join(a.data or c.idx["dataset"], "manifest.csv")
     if not os.path.isfile(manifest):
         sys.exit(f"{manifest}: no manifest; pass the data set's folder with --data")
@@ -107,12 +96,13 @@ def main():
     with open(manifest) as fh:
         groups = {os.path.splitext(os.path.basename(row["path"]))[0]: row.get("group", "") for row in csv.DictReader(fh)}
     ch = c.idx["channels"]
+    dropped = [j for j, name in enumerate(ch) if any(d in name for d in a.drop)]
+    if len(ch) - len(dropped) < 3:
+        ap.error(f"--drop {' '.join(a.drop)}: leaves {len(ch) - len(dropped)} of {len(ch)} channels, fewer than the top three")
     latent_report(c)
     for expected in (["knn", "time"] if a.expected == "both" else [a.expected]):
         s = channel_scores(c, expected, a.k)
-        for j, name in enumerate(ch):
-            if any(d in name for d in a.drop):
-                s[:, j] = -np.inf  # never among the top three
+        s[:, dropped] = -np.inf  # never among the top three
         score = top_mean(s, 3)
         aur = " ".join(f"{sp} AUROC {auroc(score[c.split == sp], c.y[c.split == sp]):.3f}" for sp in ["val", "test"])
         print(f"\nexpected error: {expected}; {aur}")

@@ -88,8 +88,14 @@ def auroc(scores, labels):
 class Ctx:
     """Everything the variants need for one dump."""
 
-    def __init__(self, d):
+    def __init__(self, d, reference_from_knn_runs=False):
+        """`reference_from_knn_runs`: eq. 2's reference set from the dump's own knn runs instead
+        of the one stored in the model (for data whose knn split differs from the model's)."""
         self.idx, self.runs, self.ref_lat, self.ref_err = load_dump(d)
+        if reference_from_knn_runs:
+            knn = [r for r in self.runs if r.split == "knn"]
+            self.ref_lat = np.concatenate([r.mu for r in knn])
+            self.ref_err = np.concatenate([r.e_rec for r in knn])
         self.F = self.idx["F"]
         rs = self.runs
         self.split = np.array([r.split for r in rs])
