@@ -1613,14 +1613,17 @@ mod tests {
 
     fn heartbeats_keep_a_slow_trial_alive_and_silence_fails_it(b: Backend) {
         let Some(st) = store(b, "heartbeats_keep_a_slow_trial_alive_and_silence_fails_it") else { return };
-        let options = StudyOptions { heartbeat_timeout: Some(Duration::from_millis(400)), ..Default::default() };
+        // A timeout of 1 s, beaten every 250 ms: wide enough that a loaded 2-core machine (the
+        // store's server among the busy processes) does not miss four beats in a row; the trial
+        // outlasts it, so only the beats keep it alive.
+        let options = StudyOptions { heartbeat_timeout: Some(Duration::from_millis(1000)), ..Default::default() };
         let s = open_with(&st.location, options);
         let sum = s
             .optimize(
                 1,
                 0,
                 |_, t| {
-                    std::thread::sleep(Duration::from_millis(1200));
+                    std::thread::sleep(Duration::from_millis(1500));
                     // Another worker asks meanwhile: the beaten trial is not stale.
                     let other = open_with(&st.location, options);
                     let o = other.ask(None).unwrap().unwrap();
@@ -1638,7 +1641,7 @@ mod tests {
             .unwrap();
         assert_eq!(sum.complete, 1);
         // Trial #1 (another host's, nobody beats it) times out.
-        std::thread::sleep(Duration::from_millis(500));
+        std::thread::sleep(Duration::from_millis(1100));
         assert_eq!(s.ask(None).unwrap().unwrap().number, 2);
         let t1 = s.trial(1).unwrap();
         assert_eq!(t1.state, TrialState::Failed);
