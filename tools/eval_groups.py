@@ -9,7 +9,7 @@ Prints every group of the split (manifest column `group`) with its runs' scores 
 order, then the split's AUROC with all runs and with each `--leave-out` applied on its own and
 all of them together. `KEY=VALUE` leaves out the runs whose manifest column KEY is VALUE (e.g.
 `defect=damper`); `KEY=VALUE:normal` only the normal ones among them (e.g. `instance=5:normal`,
-a robot's normal runs, its defects kept). It reports; it chooses nothing.
+a robot's normal runs, its defects kept). It reports; it chooses nothing. Standard library only.
 """
 import argparse
 import json
