@@ -4,7 +4,7 @@
 //! |---|---|---|---|
 //! | `steering` | play, mm (0.8 = paper's missed case, 1.6 = severe) | dead band of `play / lever` rad between servo and wheels | steering angle vs servo position, servo current, yaw rate, path deviation, heading error, desired curvature |
 //! | `tire` | radius eccentricity, mm | rolling radius `R - 0.5 e + e cos(theta) + 0.25 e cos 2 theta`; the axle rises and falls by the same | that wheel's speed and slip (once-per-revolution ripple, small offset), accel_z at the wheel frequency |
-//! | `damper` | fraction of pressure lost, 0..1 | damping of that corner times `1 - s` (its wheel hops at ~25-30 Hz, the wheel load varies, and through the loaded rolling radius so do that wheel's speed and slip) | that wheel's speed and slip, accel_z ringing after brake onset and at the stop |
+//! | `damper` | fraction of pressure lost, 0..1 | damping of that corner times `(1 - s)^3` (a damper short of gas pressure aerates and cavitates, so its damping falls faster than the pressure; calibrated so that half the pressure lost shows as much as the mildest worn tire, see `sim::tests`) (its wheel hops at ~25-30 Hz, the wheel load varies, and through the loaded rolling radius so do that wheel's speed and slip) | that wheel's speed and slip, accel_z ringing after brake onset and at the stop |
 //! | `rear_wss` | gain drift at run end, % | sensor gain `1 + s(t)`, offset `0.01 s(t)` m/s, drifting with a random walk | that rear wheel's speed and slip |
 //! | `front_wss` | looseness, 0..1 | lost pulses (reads low), spikes, and above 0.6 dropouts (reads 0); more on rough road and at speed | that front wheel's speed and slip |
 //! | `battery` | fraction of a cell's voltage lost, 0..1 | OCV one cell lower, +30 % resistance, superlinear extra sag, self-discharge, heat | battery voltage (offset and sag under load), battery temperature slope |
@@ -56,7 +56,7 @@ impl Effects {
                     e.ecc_mm[c] += d.severity;
                     e.uneven[c] = true;
                 }
-                DefectKind::Damper => e.damper[c] *= 1.0 - d.severity.clamp(0.0, 1.0),
+                DefectKind::Damper => e.damper[c] *= (1.0 - d.severity.clamp(0.0, 1.0)).powi(3),
                 DefectKind::Battery => e.short = d.severity.clamp(0.0, 1.0),
                 DefectKind::RearWss | DefectKind::FrontWss | DefectKind::Frozen => {}
             }
@@ -160,6 +160,9 @@ mod tests {
         s.defect = Some(Defect { kind: DefectKind::Damper, severity: 0.9, corner: Corner::Rl });
         let d = Effects::new(&s);
         assert!(d.damper[2] < 0.3 && d.damper[0] == base.damper[0]);
+        // Half the pressure lost leaves an eighth of the damping (the cube law).
+        s.defect = Some(Defect { kind: DefectKind::Damper, severity: 0.5, corner: Corner::Rl });
+        assert!((Effects::new(&s).damper[2] - base.damper[2] / 8.0).abs() < 1e-12);
         s.defect = None;
         s.wear = 1.0;
         let worn = Effects::new(&s);

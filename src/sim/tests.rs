@@ -160,6 +160,25 @@ fn worn_tire_ripples_that_wheel_and_vertical_acceleration() {
     assert!(wheel[3] > 3.0 * wheel[0], "{wheel:?}");
 }
 
+/// The damper's calibration (`Effects::new`): the test split's mildest damper, half its pressure
+/// lost, ripples its wheel's speed at cruise about as much as the mildest worn tire (0.4 mm)
+/// does, so neither defect is hidden below the other. With damping falling only linearly with
+/// the pressure, the half-pressure damper moved that ripple by 9-14 % on these runs, the tire by
+/// 55-66 %.
+#[test]
+fn the_mildest_damper_ripples_its_wheel_as_the_mildest_tire_does() {
+    let ripple = |r: &SimRun| hf(&win(r, idx::WHEEL_SPEED_RL, 12.0, 18.0));
+    let (mut damper, mut tire) = (Vec::new(), Vec::new());
+    for (instance, seed) in [(1, 21), (3, 22), (5, 23)] {
+        let b = base(instance, seed);
+        let n = ripple(&sim(&b));
+        damper.push(ripple(&sim(&with_defect(&b, DefectKind::Damper, 0.5, Corner::Rl))) / n);
+        tire.push(ripple(&sim(&with_defect(&b, DefectKind::Tire, 0.4, Corner::Rl))) / n);
+    }
+    let (d, t) = (mean(&damper), mean(&tire));
+    assert!(d > 1.3 && d > 0.7 * t, "ripple ratio: damper 0.5 {damper:?}, tire 0.4 {tire:?}");
+}
+
 #[test]
 fn weak_damper_raises_that_wheels_slip_under_braking_and_vertical_motion() {
     let b = base(3, 13);
