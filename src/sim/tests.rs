@@ -38,6 +38,11 @@ fn hf(x: &[f64]) -> f64 {
     (d.iter().map(|v| v * v).sum::<f64>() / d.len().max(1) as f64).sqrt()
 }
 
+/// High-frequency content of channel `c` at cruise (12-18 s), where a wheel's ripple shows.
+fn cruise_ripple(run: &SimRun, c: usize) -> f64 {
+    hf(&win(run, c, 12.0, 18.0))
+}
+
 /// Per-channel change of `b` against `a`, RMS difference over the run divided by the channel's
 /// spread in `a` (plus a floor of its resolution): how much a defect moved each channel.
 fn changes(a: &SimRun, b: &SimRun) -> Vec<f64> {
@@ -167,7 +172,7 @@ fn worn_tire_ripples_that_wheel_and_vertical_acceleration() {
 /// 55-66 %.
 #[test]
 fn the_mildest_damper_ripples_its_wheel_as_the_mildest_tire_does() {
-    let ripple = |r: &SimRun| hf(&win(r, idx::WHEEL_SPEED_RL, 12.0, 18.0));
+    let ripple = |r: &SimRun| cruise_ripple(r, idx::WHEEL_SPEED_RL);
     let (mut damper, mut tire) = (Vec::new(), Vec::new());
     for (instance, seed) in [(1, 21), (3, 22), (5, 23)] {
         let b = base(instance, seed);
@@ -204,9 +209,8 @@ fn weak_damper_raises_that_wheels_slip_under_braking_and_vertical_motion() {
             assert!(m.0 - m0.0 > 2.0 * (m.2 - m0.2).abs(), "{m:?} vs {m0:?}");
             // Its wheel hops: the load, so the loaded rolling radius, so the measured speed
             // ripple at cruise (the paper: "the slip of the corresponding wheel").
-            let ripple = |r: &SimRun, c: usize| hf(&win(r, c, 12.0, 18.0));
-            let (own, other) = (ripple(&r, idx::WHEEL_SPEED_RL), ripple(&r, idx::WHEEL_SPEED_RR));
-            let (own0, other0) = (ripple(&n, idx::WHEEL_SPEED_RL), ripple(&n, idx::WHEEL_SPEED_RR));
+            let (own, other) = (cruise_ripple(&r, idx::WHEEL_SPEED_RL), cruise_ripple(&r, idx::WHEEL_SPEED_RR));
+            let (own0, other0) = (cruise_ripple(&n, idx::WHEEL_SPEED_RL), cruise_ripple(&n, idx::WHEEL_SPEED_RR));
             assert!(
                 own > 1.5 * own0 && other < 1.2 * other0,
                 "ripple {own} vs {own0}, other wheel {other} vs {other0}"
