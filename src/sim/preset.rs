@@ -7,7 +7,7 @@
 //! | train | 66 | 12 | normal checkup runs of instances 2 and 4 right after maintenance (wear <= 0.05), all seasons, dry/wet |
 //! | knn | 20 | 6 | normal checkup runs of instances 1 and 3 in normal operation (wear 0.25-0.5), all seasons, dry/wet |
 //! | val | 30 (15/15) | 10 (5/5) | instances 1-3; defects steering and tire only |
-//! | test | 105 (50/55) | 34 (20/14) | instances 1-5, all six defects over a range of severities and a stuck sensor (`frozen`, checkup's own), all seasons and weathers, including one normal run in heavy rain and one without target (never seen in train) |
+//! | test | 105 (50/55) | 34 (20/14) | instances 1-5, all six defects and a stuck sensor (`frozen`, checkup's own) in groups of five runs at one severity each (small: two runs ramping from milder to more severe), all seasons and weathers, including one normal run in heavy rain and one without target (never seen in train) |
 //!
 //! Labelled splits come in groups of runs recorded under the same conditions (same instance,
 //! weather, season, track, target; the defect and its wheel too), as the paper's test set does;
@@ -367,19 +367,27 @@ fn test_split(b: &mut Builder, small: bool) {
             (DefectKind::Frozen, (0.5, 0.8), 2, Dry, Autumn),
         ]
     } else {
+        // The paper's test groups are "batches of five samples recorded under similar
+        // conditions", and "tests conducted under similar conditions lead to similar anomaly
+        // scores": a defect induced once and driven five times. So each group here holds one
+        // severity, and severity varies between a defect's two groups, as the paper's steering
+        // play does (0.8 mm missed, 1.6 mm found). The others sit at the middle of the ranges
+        // their groups spanned when each group ramped from its mildest to its most severe run
+        // (README, "The simulator": one severity per test group). The small preset keeps its
+        // ramps, so that the demo shows the most severe run of each defect type.
         &[
-            (DefectKind::Steering, (0.7, 0.9), 1, Dry, Spring),
-            (DefectKind::Steering, (1.4, 1.8), 1, Dry, Spring),
-            (DefectKind::Tire, (0.4, 0.8), 2, Wet, Summer),
-            (DefectKind::Tire, (1.0, 1.6), 3, Dry, Autumn),
-            (DefectKind::Damper, (0.5, 0.75), 4, Dry, Spring),
-            (DefectKind::Damper, (0.8, 0.95), 5, Wet, Winter),
-            (DefectKind::RearWss, (1.5, 8.0), 2, Dry, Winter),
-            (DefectKind::FrontWss, (0.3, 1.0), 3, Wet, Summer),
-            (DefectKind::Battery, (0.4, 0.7), 4, Dry, Autumn),
-            (DefectKind::Battery, (0.75, 1.0), 5, Dry, Summer),
+            (DefectKind::Steering, (0.8, 0.8), 1, Dry, Spring),
+            (DefectKind::Steering, (1.6, 1.6), 1, Dry, Spring),
+            (DefectKind::Tire, (0.6, 0.6), 2, Wet, Summer),
+            (DefectKind::Tire, (1.3, 1.3), 3, Dry, Autumn),
+            (DefectKind::Damper, (0.625, 0.625), 4, Dry, Spring),
+            (DefectKind::Damper, (0.875, 0.875), 5, Wet, Winter),
+            (DefectKind::RearWss, (4.75, 4.75), 2, Dry, Winter),
+            (DefectKind::FrontWss, (0.65, 0.65), 3, Wet, Summer),
+            (DefectKind::Battery, (0.55, 0.55), 4, Dry, Autumn),
+            (DefectKind::Battery, (0.875, 0.875), 5, Dry, Summer),
             // Checkup's own addition to the paper's test set: a stuck sensor.
-            (DefectKind::Frozen, (0.2, 0.8), 3, Dry, Autumn),
+            (DefectKind::Frozen, (0.5, 0.5), 3, Dry, Autumn),
         ]
     };
     let per_group = if small { 2 } else { 5 };
@@ -452,6 +460,41 @@ mod tests {
                 assert_eq!((q.instance, q.weather, q.season, q.target), (r.instance, r.weather, r.season, r.target));
             }
         }
+    }
+
+    #[test]
+    fn paper_test_groups_hold_one_severity_each_and_two_groups_order_a_defect() {
+        for seed in [0, 1] {
+            let s = preset_specs(Preset::Paper, seed);
+            let mut groups: BTreeMap<&str, Vec<Defect>> = BTreeMap::new();
+            for r in s.iter().filter(|r| r.split == Split::Test) {
+                if let Some(d) = r.defect {
+                    groups.entry(r.group.as_str()).or_default().push(d);
+                }
+            }
+            assert_eq!(groups.len(), 11);
+            let mut by_kind: BTreeMap<String, Vec<f64>> = BTreeMap::new();
+            for (g, ds) in &groups {
+                assert_eq!(ds.len(), 5, "{g}");
+                assert!(ds.iter().all(|d| *d == ds[0]), "{g}: one defect, wheel and severity: {ds:?}");
+                by_kind.entry(ds[0].kind.to_string()).or_default().push(ds[0].severity);
+            }
+            // The paper's steering play: 0.8 mm (missed) and 1.6 mm (found).
+            assert_eq!(by_kind["steering"], vec![0.8, 1.6]);
+            for kind in ["tire", "damper", "battery"] {
+                let v = &by_kind[kind];
+                assert!(v.len() == 2 && v[0] != v[1], "{kind}: two groups at two severities: {v:?}");
+            }
+        }
+        // The small preset keeps its ramps: its most severe run of a defect type is the demo's
+        // check.
+        let s = preset_specs(Preset::Small, 0);
+        let steering: Vec<f64> = s
+            .iter()
+            .filter(|r| r.split == Split::Test)
+            .filter_map(|r| r.defect.filter(|d| d.kind == DefectKind::Steering).map(|d| d.severity))
+            .collect();
+        assert_eq!(steering, vec![1.4, 2.0]);
     }
 
     #[test]
