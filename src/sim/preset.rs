@@ -371,10 +371,10 @@ fn test_split(b: &mut Builder, small: bool) {
         // conditions", and "tests conducted under similar conditions lead to similar anomaly
         // scores": a defect induced once and driven five times. So each group here holds one
         // severity, and severity varies between a defect's two groups, as the paper's steering
-        // play does (0.8 mm missed, 1.6 mm found). The others sit at the middle of the ranges
-        // their groups spanned when each group ramped from its mildest to its most severe run
-        // (README, "The simulator": one severity per test group). The small preset keeps its
-        // ramps, so that the demo shows the most severe run of each defect type.
+        // play does (0.8 mm missed, 1.6 mm found). The others lie in the middle of a mild-to-
+        // severe range for their group, e.g. tire 0.4-0.8 and 1.0-1.6 mm (README, "The
+        // simulator": one severity per test group). The small preset ramps each group from
+        // milder to more severe, so that the demo shows the most severe run of each type.
         &[
             (DefectKind::Steering, (0.8, 0.8), 1, Dry, Spring),
             (DefectKind::Steering, (1.6, 1.6), 1, Dry, Spring),
