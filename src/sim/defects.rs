@@ -3,7 +3,7 @@
 //! | defect | severity | physical change | channels it shows in |
 //! |---|---|---|---|
 //! | `steering` | play, mm (0.8 = paper's missed case, 1.6 = severe) | dead band of `play / lever` rad between servo and wheels | steering angle vs servo position, servo current, yaw rate, path deviation, heading error, desired curvature |
-//! | `tire` | radius eccentricity, mm | rolling radius `R - 0.5 e + e cos(theta) + 0.25 e cos 2 theta`; the axle rises and falls by the same | that wheel's speed and slip (once-per-revolution ripple, small offset), accel_z at the wheel frequency |
+//! | `tire` | radius eccentricity, mm | rolling radius `R - 1.25 e + e cos(theta) + 0.25 e cos 2 theta` (wear only removes rubber, so the peak stays at `R`); the axle rises and falls by the same | that wheel's speed and slip (once-per-revolution ripple, and an offset of `1.25 e / R`), accel_z at the wheel frequency |
 //! | `damper` | fraction of pressure lost, 0..1 | damping of that corner times `(1 - s)^3` (a damper short of gas pressure aerates and cavitates, so its damping falls faster than the pressure; calibrated so that half the pressure lost shows as much as the mildest worn tire, see `sim::tests`; its wheel hops at ~25-30 Hz, the wheel load varies, and through the loaded rolling radius so do that wheel's speed and slip) | that wheel's speed and slip, accel_z ringing after brake onset and at the stop |
 //! | `rear_wss` | gain drift at run end, % | sensor gain `1 + s(t)`, offset `0.01 s(t)` m/s, drifting with a random walk | that rear wheel's speed and slip |
 //! | `front_wss` | looseness, 0..1 | lost pulses (reads low), spikes, and above 0.6 dropouts (reads 0); more on rough road and at speed | that front wheel's speed and slip |

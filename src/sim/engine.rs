@@ -3,6 +3,7 @@
 
 use super::SimError;
 use super::SimRun;
+use super::brakes::run_dead_travel;
 use super::channels::{CHANNELS, N_CHANNELS, idx};
 use super::conditions::{RoadProfile, environment};
 use super::control::{ControlParams, PathFollower, SpeedController, SpeedEstimator};
@@ -32,6 +33,7 @@ const S_FAULT: u64 = 17;
 const S_WIND: u64 = 18;
 const S_ROAD_T: u64 = 19;
 const S_POSE: u64 = 20;
+const S_RIG: u64 = 21;
 
 /// Simulates `spec`; see [`super::simulate`].
 pub fn run(spec: &RunSpec) -> Result<SimRun, SimError> {
@@ -43,7 +45,8 @@ pub fn run(spec: &RunSpec) -> Result<SimRun, SimError> {
     let length: f64 = plan.v_ref.iter().sum::<f64>() * SAMPLE_DT * 1.3 + 20.0;
     let road = RoadProfile::generate(&env.track, spec.track, length, spec.seed);
     let effects = Effects::new(spec);
-    let pp = PlantParams::new(&inst, &env, spec, &effects);
+    let mut pp = PlantParams::new(&inst, &env, spec, &effects);
+    pp.brake.dead_travel = run_dead_travel(pp.brake.dead_travel, &mut stream(spec.seed, S_RIG));
 
     let mut init = stream(spec.seed, S_INIT);
     let y0 = 0.03 * gauss(&mut init);

@@ -231,10 +231,15 @@ pub fn preset_specs(preset: Preset, seed: u64) -> Vec<RunSpec> {
         b.normal_group(Split::Val, c, per_group, (0.1, 0.5));
     }
     if small {
+        // The paper preset's ranges, from its mildest (the 0.8 mm play, a 0.5 mm tire): the
+        // threshold lies between the val normals and the mildest val defect, so a val set of
+        // severe defects alone set it far above the normal runs, above the test split's novel
+        // defects (the demo missed its most severe battery run on seeds 0 and 4 with 1.2-2.0
+        // mm and 1.0-1.6 mm; README, "The simulator").
         let c = b.cond(&[1, 2, 3], DRY_WET, Season::ALL);
-        b.defect_group(Split::Val, c, 3, DefectKind::Steering, (1.2, 2.0));
+        b.defect_group(Split::Val, c, 3, DefectKind::Steering, (0.8, 2.0));
         let c = b.cond(&[1, 2, 3], DRY_WET, Season::ALL);
-        b.defect_group(Split::Val, c, 2, DefectKind::Tire, (1.0, 1.6));
+        b.defect_group(Split::Val, c, 2, DefectKind::Tire, (0.5, 1.6));
     } else {
         let c = b.cond(&[1, 2, 3], DRY_WET, Season::ALL);
         b.defect_group(Split::Val, c, 5, DefectKind::Steering, (0.8, 2.0));

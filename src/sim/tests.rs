@@ -165,6 +165,26 @@ fn worn_tire_ripples_that_wheel_and_vertical_acceleration() {
     assert!(wheel[3] > 3.0 * wheel[0], "{wheel:?}");
 }
 
+/// Wear only removes rubber (`vehicle::UNEVEN_WEAR_MEAN_LOSS`): a worn tire's mean radius lies
+/// 1.25 e below its new one, so at cruise its wheel reads faster than the other front wheel by
+/// about `1.25 e / R` (3.6 % at 1.3 mm on the 45 mm tire; 1.4 % with the loss at 0.5 e, within
+/// four of the robots' own 0.4 % spread of tire radii).
+#[test]
+fn worn_tire_reads_fast_by_its_mean_radius_loss() {
+    let b = base(3, 14);
+    let ratio =
+        |r: &SimRun| mean(&win(r, idx::WHEEL_SPEED_FR, 9.0, 18.0)) / mean(&win(r, idx::WHEEL_SPEED_FL, 9.0, 18.0));
+    let n = ratio(&sim(&b));
+    let gain: Vec<f64> = [0.6, 1.3]
+        .iter()
+        .map(|&sev| ratio(&sim(&with_defect(&b, DefectKind::Tire, sev, Corner::Fr))) / n - 1.0)
+        .collect();
+    let expect = |sev: f64| 1.25 * sev / 45.0;
+    for (g, sev) in gain.iter().zip([0.6, 1.3]) {
+        assert!((0.8 * expect(sev)..1.4 * expect(sev)).contains(g), "{sev} mm: {gain:?}");
+    }
+}
+
 /// The damper's calibration (`Effects::new`): the test split's mildest damper, half its pressure
 /// lost, ripples its wheel's speed at cruise about as much as the mildest worn tire (0.4 mm)
 /// does, so neither defect is hidden below the other. With damping falling only linearly with
@@ -184,10 +204,12 @@ fn the_mildest_damper_ripples_its_wheel_as_the_mildest_tire_does() {
     assert!(d > 1.3 && d > 0.7 * t, "ripple ratio: damper 0.5 {damper:?}, tire 0.4 {tire:?}");
 }
 
+/// A weak damper's wheel slips more under the firm brake and the platform rings more at the stop,
+/// the more pressure it has lost: on the mean over eight runs (seeds 13-20), since one run's
+/// braking slip can level off between 0.75 and 0.95 (the wheel hop saturates: 5 of 16 runs with
+/// the run-to-run dead travel of `brakes::DEAD_TRAVEL_RUN_SD`, 2 of 16 with it fixed).
 #[test]
 fn weak_damper_raises_that_wheels_slip_under_braking_and_vertical_motion() {
-    let b = base(3, 13);
-    let n = sim(&b);
     // Braking phase and the stop.
     let metric = |r: &SimRun| {
         (
@@ -196,26 +218,31 @@ fn weak_damper_raises_that_wheels_slip_under_braking_and_vertical_motion() {
             hf(&win(r, idx::SLIP_RR, 19.2, 22.0)),
         )
     };
-    let m0 = metric(&n);
-    let mut slip = vec![m0.0];
-    let mut az = vec![m0.1];
-    for sev in [0.5, 0.75, 0.95] {
-        let r = sim(&with_defect(&b, DefectKind::Damper, sev, Corner::Rl));
-        let m = metric(&r);
-        slip.push(m.0);
-        az.push(m.1);
-        if sev == 0.95 {
-            // That wheel's slip moves more than its neighbour's.
-            assert!(m.0 - m0.0 > 2.0 * (m.2 - m0.2).abs(), "{m:?} vs {m0:?}");
-            // Its wheel hops: the load, so the loaded rolling radius, so the measured speed
-            // ripple at cruise (the paper: "the slip of the corresponding wheel").
-            let (own, other) = (cruise_ripple(&r, idx::WHEEL_SPEED_RL), cruise_ripple(&r, idx::WHEEL_SPEED_RR));
-            let (own0, other0) = (cruise_ripple(&n, idx::WHEEL_SPEED_RL), cruise_ripple(&n, idx::WHEEL_SPEED_RR));
-            assert!(
-                own > 1.5 * own0 && other < 1.2 * other0,
-                "ripple {own} vs {own0}, other wheel {other} vs {other0}"
-            );
-            assert_signature(&n, &r, &[idx::SLIP_RL, idx::ACCEL_Z, idx::WHEEL_SPEED_RL], 1.5, "damper");
+    let sevs = [0.0, 0.5, 0.75, 0.95];
+    let (mut slip, mut az) = (vec![0.0; sevs.len()], vec![0.0; sevs.len()]);
+    let seeds = 13..21u64;
+    for seed in seeds.clone() {
+        let b = base(3, seed);
+        let n = sim(&b);
+        let m0 = metric(&n);
+        for (k, &sev) in sevs.iter().enumerate() {
+            let r = if sev == 0.0 { n.clone() } else { sim(&with_defect(&b, DefectKind::Damper, sev, Corner::Rl)) };
+            let m = metric(&r);
+            slip[k] += m.0 / seeds.clone().count() as f64;
+            az[k] += m.1 / seeds.clone().count() as f64;
+            if sev == 0.95 && seed == 13 {
+                // That wheel's slip moves more than its neighbour's.
+                assert!(m.0 - m0.0 > 2.0 * (m.2 - m0.2).abs(), "{m:?} vs {m0:?}");
+                // Its wheel hops: the load, so the loaded rolling radius, so the measured speed
+                // ripple at cruise (the paper: "the slip of the corresponding wheel").
+                let (own, other) = (cruise_ripple(&r, idx::WHEEL_SPEED_RL), cruise_ripple(&r, idx::WHEEL_SPEED_RR));
+                let (own0, other0) = (cruise_ripple(&n, idx::WHEEL_SPEED_RL), cruise_ripple(&n, idx::WHEEL_SPEED_RR));
+                assert!(
+                    own > 1.5 * own0 && other < 1.2 * other0,
+                    "ripple {own} vs {own0}, other wheel {other} vs {other0}"
+                );
+                assert_signature(&n, &r, &[idx::SLIP_RL, idx::ACCEL_Z, idx::WHEEL_SPEED_RL], 1.5, "damper");
+            }
         }
     }
     assert_increasing(&slip, "slip under braking");
@@ -336,6 +363,24 @@ fn ride_vibration_differs_by_less_than_half_between_track_positions() {
     let (lo, hi) = by_track.iter().fold((f64::INFINITY, 0.0f64), |(a, b), &v| (a.min(v), b.max(v)));
     assert!(hi < 1.5 * lo, "accel_z sd by track position {by_track:?}");
     assert!(hi > 1.1 * lo, "the positions still differ: {by_track:?}");
+}
+
+#[test]
+fn a_robots_standstill_brake_pressure_varies_from_run_to_run() {
+    // The servo's rest position and the pads' clearance move the dead travel from run to run
+    // (`brakes::DEAD_TRAVEL_RUN_SD`), so one robot's pressure at the 40 % hold before the start
+    // is not one exact value: σ 0.5-1 bar over a robot's runs, against the sensor's 0.05 bar
+    // noise (0.02 bar with the dead travel fixed per robot). The robots' own dead travels still
+    // set them apart: robot 5's hold lies above robot 4's by ~2 bar.
+    let hold = |inst: u8, seed: u64| mean(&win(&sim(&base(inst, seed)), idx::BRAKE_P_FRONT, 0.05, 0.6));
+    let runs: Vec<f64> = (0..8).map(|s| hold(2, 60 + s)).collect();
+    assert!((0.4..1.5).contains(&std(&runs)), "robot 2's hold pressures {runs:?}");
+    assert_eq!(hold(2, 60), runs[0], "the same run holds the same pressure");
+    let (r4, r5) = (
+        mean(&(0..8).map(|s| hold(4, 70 + s)).collect::<Vec<_>>()),
+        mean(&(0..8).map(|s| hold(5, 70 + s)).collect::<Vec<_>>()),
+    );
+    assert!(r5 - r4 > 1.0, "robot 4 {r4} robot 5 {r5}");
 }
 
 #[test]

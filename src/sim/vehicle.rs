@@ -32,6 +32,12 @@ pub const IMU_POS: [f64; 2] = [0.45, 0.25];
 /// Change of the effective rolling radius per unit of extra tire deflection (about 1/3 for a
 /// solid tire: the contact patch lengthens, the radius to the ground point shortens less).
 const LOADED_RADIUS_FACTOR: f64 = 0.33;
+/// Mean rolling-radius loss of an unevenly worn tire per unit of its eccentricity `e`. Its
+/// radius around the wheel is `R - 1.25 e + e (cos θ + 0.25 cos 2θ)`: wear only removes rubber,
+/// so the profile's peak (1.25 e) sits at the new radius `R` and the mean lies 1.25 e below it.
+/// The wheel then turns faster than its neighbours by `1.25 e / R` (3.6 % at 1.3 mm on the 45 mm
+/// tire), which is the slip the paper finds among a worn tire's most anomalous channels.
+pub const UNEVEN_WEAR_MEAN_LOSS: f64 = 1.25;
 
 /// All physical parameters of one run's robot.
 #[derive(Debug, Clone)]
@@ -112,8 +118,10 @@ impl PlantParams {
         let mut ecc = [0.0; 4];
         for i in 0..4 {
             let e = fx.ecc_mm[i] * 1e-3;
-            // Uneven wear removes rubber: the mean radius drops with the eccentricity.
-            let wear_loss = if fx.uneven[i] { 0.5 * e } else { 0.0 };
+            // Uneven wear only removes rubber: the worn tire's largest radius is at most its
+            // new one, so its mean radius drops by the profile's peak, 1.25 e (the peak of
+            // `cos + 0.25 cos 2`), below the instance's own radius.
+            let wear_loss = if fx.uneven[i] { UNEVEN_WEAR_MEAN_LOSS * e } else { 0.0 };
             radius[i] = inst.tire_radius_m[i] - wear_loss;
             ecc[i] = e;
         }
