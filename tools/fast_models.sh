@@ -1,0 +1,104 @@
+#!/usr/bin/env bash
+# The fast models of the README's simulator section ("A worn tire's mean radius, the dead travel
+# of each run, and the small preset's val defects"), over simulator and training seeds: for
+# each simulator SEED, simulate the paper preset (`PRESET`, default paper), then for each
+# training seed T train stl_ps_ft, stl_ts_std, stl_ps_pt and stf_ps_ft with the paper's full
+# score (`--preset paper`) at W = 20, H = 128, lr 1e-3, beta 0.01, 3 000 windows per epoch, one
+# thread, and evaluate each on val and test with the paper's score and with checkup's default
+# score (the same weights). One line per model goes to OUT/results.tsv; the means over the
+# training seeds are printed at the end, one line per model and simulator seed.
+#
+#   tools/fast_models.sh OUT "SEEDS" "TRAIN_SEEDS" [--set k=v ...]
+#   tools/fast_models.sh /tmp/fm "0 1" "0 1 2"
+#   MODELS="ft std" tools/fast_models.sh /tmp/fm "0 1" "0" --set train.max_windows_per_epoch=20000
+#
+# Extra `--set`s apply to every model (after the fast settings, so they override them). A rerun
+# skips the models already in OUT (delete a model's .checkup to retrain it). Two jobs at a time
+# (`JOBS`, default 2), each on one thread: on a 2-core AMD EPYC guest with AVX-512 an `ft` model
+# trains in ~50 s, `std` in ~30 s.
+set -euo pipefail
+[ $# -ge 3 ] || { echo "usage: $0 OUT \"SEEDS\" \"TRAIN_SEEDS\" [--set k=v ...]" >&2; exit 2; }
+here=$(cd "$(dirname "$0")/.." && pwd)
+checkup=${CHECKUP:-$here/target/release/checkup}
+[ -x "$checkup" ] || { echo "$checkup: not built (cargo build --release)" >&2; exit 2; }
+out=$1 seeds=$2 tseeds=$3
+shift 3
+preset=${PRESET:-paper}
+models=${MODELS:-ft std pt stf}
+jobs=${JOBS:-2}
+mkdir -p "$out"
+for seed in $seeds; do
+    data=$out/sim-$preset-$seed
+    # Simulated into a temporary folder and renamed when complete, so an interrupted run leaves
+    # no half data set.
+    if [ ! -f "$data/manifest.csv" ]; then
+        rm -rf "$data.tmp"
+        "$checkup" simulate --preset "$preset" --seed "$seed" --out "$data.tmp" >/dev/null
+        mv "$data.tmp" "$data"
+    fi
+done
+
+# The settings of one model kind.
+kind_sets() {
+    case $1 in
+        ft) echo "" ;;
+        std) echo "--set train.strategy=std --set train.scaler=train" ;;
+        pt) echo "--set train.strategy=pt" ;;
+        stf) echo "--set model.mode=stateful" ;;
+        *) echo "unknown model kind $1 (ft, std, pt, stf)" >&2; return 2 ;;
+    esac
+}
+
+# AUROC of one split from `checkup evaluate`'s table.
+auroc() { awk -v s="$2" '$1 == s { print $2; exit }' "$1"; }
+
+one() {
+    local seed=$1 t=$2 kind=$3
+    local data=$out/sim-$preset-$seed m=$out/$kind-s$seed-t$t
+    if [ ! -f "$m.checkup" ]; then
+        # shellcheck disable=SC2046
+        "$checkup" train --quiet --data "$data" --out "$m.tmp.checkup" --preset paper \
+            --set model.window=20 --set model.hidden=128 --set train.lr=1e-3 \
+            --set train.kl_weight=0.01 --set train.max_windows_per_epoch=3000 --set train.threads=1 \
+            --set train.seed="$t" $(kind_sets "$kind") $EXTRA >"$m.train.log" 2>&1
+        mv "$m.tmp.checkup.losses.csv" "$m.checkup.losses.csv"
+        mv "$m.tmp.checkup" "$m.checkup"
+    fi
+    "$checkup" evaluate --model "$m.checkup" --data "$data" >"$m.paper.txt"
+    "$checkup" evaluate --model "$m.checkup" --data "$data" --set score.expected_error=none \
+        --set score.relative_error_floor=1 --set score.calibration=reference \
+        --set score.statistics_weight=1 --set score.stuck_sensor=true >"$m.default.txt"
+    local secs
+    secs=$(awk '/^model .* s\)$/ { print $(NF - 1) }' "$m.train.log" | tail -1)
+    printf '%s\t%s\t%s\t%s\t%s\t%s\t%s\t%s\n' "$seed" "$t" "$kind" "${secs:-}" \
+        "$(auroc "$m.paper.txt" val)" "$(auroc "$m.paper.txt" test)" \
+        "$(auroc "$m.default.txt" val)" "$(auroc "$m.default.txt" test)" >"$m.tsv"
+}
+export -f one kind_sets auroc
+# The extra `--set k=v` arguments, word-split again in `one` (they hold no spaces).
+EXTRA="$*"
+export checkup out preset EXTRA
+
+list=()
+for seed in $seeds; do
+    for t in $tseeds; do
+        for kind in $models; do
+            kind_sets "$kind" >/dev/null
+            list+=("$seed $t $kind")
+        done
+    done
+done
+printf '%s\n' "${list[@]}" | xargs -P "$jobs" -L 1 bash -c 'one "$@"' one ||
+    { echo "a model failed: see $out/*.train.log" >&2; exit 1; }
+
+{
+    printf 'sim_seed\ttrain_seed\tmodel\ttrain_s\tval_auroc_paper\ttest_auroc_paper\tval_auroc_default\ttest_auroc_default\n'
+    for seed in $seeds; do for t in $tseeds; do for kind in $models; do
+        cat "$out/$kind-s$seed-t$t.tsv"
+    done; done; done
+} >"$out/results.tsv"
+echo "results: $out/results.tsv"
+echo "mean over training seeds ($tseeds): sim seed, model, test AUROC paper's score (val), default score"
+awk -F'\t' 'NR > 1 { k = $1 "\t" $3; n[k]++; vp[k] += $5; tp[k] += $6; td[k] += $8 }
+    END { for (k in n) printf "%s\t%.3f (%.3f)\t%.3f\n", k, tp[k] / n[k], vp[k] / n[k], td[k] / n[k] }' \
+    "$out/results.tsv" | sort
