@@ -218,18 +218,22 @@ fn weak_damper_raises_that_wheels_slip_under_braking_and_vertical_motion() {
             hf(&win(r, idx::SLIP_RR, 19.2, 22.0)),
         )
     };
-    let sevs = [0.0, 0.5, 0.75, 0.95];
-    let (mut slip, mut az) = (vec![0.0; sevs.len()], vec![0.0; sevs.len()]);
+    let sevs = [0.5, 0.75, 0.95];
     let seeds = 13..21u64;
-    for seed in seeds.clone() {
+    let share = 1.0 / seeds.clone().count() as f64;
+    // Index 0: the normal run; then one per severity.
+    let (mut slip, mut az) = (vec![0.0; sevs.len() + 1], vec![0.0; sevs.len() + 1]);
+    for seed in seeds {
         let b = base(3, seed);
         let n = sim(&b);
         let m0 = metric(&n);
+        slip[0] += share * m0.0;
+        az[0] += share * m0.1;
         for (k, &sev) in sevs.iter().enumerate() {
-            let r = if sev == 0.0 { n.clone() } else { sim(&with_defect(&b, DefectKind::Damper, sev, Corner::Rl)) };
+            let r = sim(&with_defect(&b, DefectKind::Damper, sev, Corner::Rl));
             let m = metric(&r);
-            slip[k] += m.0 / seeds.clone().count() as f64;
-            az[k] += m.1 / seeds.clone().count() as f64;
+            slip[k + 1] += share * m.0;
+            az[k + 1] += share * m.1;
             if sev == 0.95 && seed == 13 {
                 // That wheel's slip moves more than its neighbour's.
                 assert!(m.0 - m0.0 > 2.0 * (m.2 - m0.2).abs(), "{m:?} vs {m0:?}");
