@@ -483,6 +483,12 @@ settings! {
         batch: usize = 128; check within(1, MAX_BATCH); tune "batch",
         /// Adam learning rate, > 0.
         lr: f64 = 1e-3; check positive(); tune "lr",
+        /// Adam learning rate of the fine-tuning phase (strategy "ft"), >= 0; 0 = `lr`, as in the
+        /// paper, which fine-tunes with the hyper-parameters of its standard model.
+        finetune_lr: f64 = 0.0; check non_negative(),
+        /// Maximum number of epochs of the fine-tuning phase (strategy "ft"), 0..=100000; 0 =
+        /// `max_epochs`.
+        finetune_max_epochs: usize = 0; check within(0, MAX_EPOCHS),
         /// Weight of the KL divergence in the loss, >= 0.
         kl_weight: f64 = 0.1; check non_negative(); tune "kl_weight",
         /// Maximum number of epochs, 1..=100000 (paper: 50).

@@ -20,7 +20,7 @@ use std::time::Instant;
 
 use crate::bundle::{Bundle, BundleHeader, Member, MemberHeader, MemberTensors, Provenance, TrainingPhase, sha256_hex};
 use crate::calibration::{Calibration, ReferenceScores, with_stuck_evidence};
-use crate::config::{Checked, Config};
+use crate::config::{Checked, Config, TrainSection};
 use crate::data::{DataError, ReadOptions, Run, read_run};
 use crate::dataset::{Dataset, DatasetError, LoadOptions, Split};
 use crate::evaluate::{Evaluation, ScoredRun, auroc_of, evaluate_scores, labelled};
@@ -690,7 +690,7 @@ impl Detector {
                         (m.model.clone(), m.phases.to_vec())
                     }
                 };
-                let (model, history, stop) = train_member(ds, &scaled, start, done, todo, &topts, sink)?;
+                let (model, history, stop) = train_member(ds, &scaled, start, done, todo, &topts, &config.train, sink)?;
                 trained.push((model, history));
                 stopped = stop;
             }
@@ -857,6 +857,7 @@ fn train_member(
     mut history: Vec<TrainingPhase>,
     todo: &[(Phase, Split)],
     topts: &train::TrainOptions,
+    section: &TrainSection,
     sink: &dyn Sink,
 ) -> Result<(GruVae, Vec<TrainingPhase>, Option<Stop>), DetectorError> {
     for (phase, split) in todo {
@@ -864,7 +865,7 @@ fn train_member(
         if let ControlFlow::Break(stop) = sink.event(&Event::Phase { phase: *phase, runs: runs.len() }) {
             return Ok((model, history, Some(stop)));
         }
-        let out = train::train(model, &runs, topts, sink)?;
+        let out = train::train(model, &runs, &phase_options(*phase, topts, section), sink)?;
         model = out.model;
         history.push(TrainingPhase {
             name: phase.to_string(),
@@ -877,6 +878,21 @@ fn train_member(
         }
     }
     Ok((model, history, None))
+}
+
+/// The training options of one phase: `topts`, with `train.finetune_lr` and
+/// `train.finetune_max_epochs` in the fine-tuning phase where they are set (> 0).
+fn phase_options(phase: Phase, topts: &train::TrainOptions, section: &TrainSection) -> train::TrainOptions {
+    let mut o = topts.clone();
+    if phase == Phase::Finetune {
+        if section.finetune_lr > 0.0 {
+            o.lr = section.finetune_lr;
+        }
+        if section.finetune_max_epochs > 0 {
+            o.max_epochs = section.finetune_max_epochs;
+        }
+    }
+    o
 }
 
 /// Whether `pretrained` can start `config`'s fine-tuning on `ds` ([`Detector::fit_finetuned`]):
@@ -896,8 +912,11 @@ fn check_pretrained(ds: &Dataset, config: &Checked, pretrained: &Detector) -> Re
             theirs.train.strategy
         )));
     }
-    let differ =
-        config.differing_keys(theirs, &["model", "train"], &["model.precision", "train.strategy", "train.threads"]);
+    let differ = config.differing_keys(
+        theirs,
+        &["model", "train"],
+        &["model.precision", "train.strategy", "train.threads", "train.finetune_lr", "train.finetune_max_epochs"],
+    );
     if !differ.is_empty() {
         return Err(DetectorError::Invalid(format!(
             "the configuration differs from the pre-trained model's (this / pre-trained): {}",

@@ -93,3 +93,34 @@ fn a_pt_model_fine_tunes_on_a_data_set_without_a_pretrain_split() {
     assert_eq!(f.header.phases[0], p.header.phases[0]);
     assert_ne!(f.model.params, p.model.params);
 }
+
+#[test]
+fn the_finetuning_keys_change_the_finetuning_phase_alone() {
+    // `train.finetune_max_epochs` caps the fine-tuning phase and `train.finetune_lr` is its
+    // learning rate; the pre-training is the same, and a pt model fine-tunes with either
+    // (they are not among the keys that must agree).
+    let d = tempfile::tempdir().unwrap();
+    let data = write_dataset(&d.path().join("data"), true);
+    let (pt, ft, slow) = (d.path().join("pt.checkup"), d.path().join("ft.checkup"), d.path().join("slow.checkup"));
+    let base = ["--set", "train.max_epochs=4", "--set", "train.patience=10"];
+    train(&data, &pt, &[&base[..], &["--set", "train.strategy=pt"]].concat());
+    let ptp = pt.display().to_string();
+    let capped = ["--set", "train.strategy=ft", "--set", "train.finetune_max_epochs=2"];
+    train(&data, &ft, &[&base[..], &capped[..], &["--pretrained", &ptp]].concat());
+    let lowered = ["--set", "train.strategy=ft", "--set", "train.finetune_lr=1e-5"];
+    train(&data, &slow, &[&base[..], &lowered[..], &["--pretrained", &ptp]].concat());
+    let (p, f, s) = (Bundle::load(&pt).unwrap(), Bundle::load(&ft).unwrap(), Bundle::load(&slow).unwrap());
+    assert_eq!(f.header.phases[0], p.header.phases[0]);
+    assert_eq!(p.header.phases[0].history.len(), 4, "pre-training keeps train.max_epochs");
+    assert_eq!(f.header.phases[1].name, "finetune");
+    assert_eq!(f.header.phases[1].history.len(), 2, "fine-tuning stops at train.finetune_max_epochs");
+    assert_eq!(s.header.phases[1].history.len(), 4, "0 = train.max_epochs");
+    // A learning rate of 1e-5 moves the weights far less than the default 1e-3 in as many steps.
+    let dist = |a: &Bundle| {
+        a.model.params.iter().zip(&p.model.params).map(|(x, y)| f64::from(x - y).powi(2)).sum::<f64>().sqrt()
+    };
+    let fast = d.path().join("fast.checkup");
+    train(&data, &fast, &[&base[..], &["--set", "train.strategy=ft", "--pretrained", &ptp]].concat());
+    let fast = Bundle::load(&fast).unwrap();
+    assert!(dist(&s) > 0.0 && dist(&s) < 0.1 * dist(&fast), "{} against {}", dist(&s), dist(&fast));
+}
