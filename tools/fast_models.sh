@@ -12,6 +12,13 @@
 #   tools/fast_models.sh /tmp/fm "0 1" "0 1 2"
 #   MODELS="ft std" tools/fast_models.sh /tmp/fm "0 1" "0" --set train.max_windows_per_epoch=20000
 #
+# `PRETRAIN_DEFECTS=drop` trains on a copy of each data set whose pretrain split keeps only the
+# runs without a defect (the manifest's `defect` column is `none`; the run files are linked, not
+# copied), in OUT/sim-PRESET-SEED-clean; its models are named KIND-sSEED-clean-tT:
+#
+#   PRETRAIN_DEFECTS=drop MODELS="ft pt" tools/fast_models.sh /tmp/fm "0 1" "0" \
+#       --set train.max_windows_per_epoch=20000
+#
 # Extra `--set`s apply to every model (after the fast settings, so they override them). A rerun
 # skips the models already in OUT (delete a model's .checkup to retrain it). Two jobs at a time
 # (`JOBS`, default 2), each on one thread: on a 2-core AMD EPYC guest with AVX-512 an `ft` model
@@ -27,6 +34,11 @@ preset=${PRESET:-paper}
 models=${MODELS:-ft std pt stf}
 jobs=${JOBS:-2}
 mkdir -p "$out"
+case ${PRETRAIN_DEFECTS:-keep} in
+    keep) suffix= ;;
+    drop) suffix=-clean ;;
+    *) echo "PRETRAIN_DEFECTS=$PRETRAIN_DEFECTS: expected keep or drop" >&2; exit 2 ;;
+esac
 for seed in $seeds; do
     data=$out/sim-$preset-$seed
     # Simulated into a temporary folder and renamed when complete, so an interrupted run leaves
@@ -35,6 +47,18 @@ for seed in $seeds; do
         rm -rf "$data.tmp"
         "$checkup" simulate --preset "$preset" --seed "$seed" --out "$data.tmp" >/dev/null
         mv "$data.tmp" "$data"
+    fi
+    if [ -n "$suffix" ] && [ ! -f "$data-clean/manifest.csv" ]; then
+        rm -rf "$data-clean.tmp"
+        mkdir -p "$data-clean.tmp"
+        cp "$data/channels.csv" "$data-clean.tmp/"
+        ln -s "$(cd "$data" && pwd)/runs" "$data-clean.tmp/runs"
+        # The header, then every row but a pretrain run with a defect (columns: path, split,
+        # label, instance, defect, ...; checked on the header first).
+        awk -F, 'NR == 1 { if ($2 != "split" || $5 != "defect") exit 1; print; next }
+            !($2 == "pretrain" && $5 != "none")' "$data/manifest.csv" >"$data-clean.tmp/manifest.csv" ||
+            { echo "$data/manifest.csv: not the simulator's columns" >&2; exit 2; }
+        mv "$data-clean.tmp" "$data-clean"
     fi
 done
 
@@ -54,7 +78,7 @@ auroc() { awk -v s="$2" '$1 == s { print $2; exit }' "$1"; }
 
 one() {
     local seed=$1 t=$2 kind=$3
-    local data=$out/sim-$preset-$seed m=$out/$kind-s$seed-t$t
+    local data=$out/sim-$preset-$seed$suffix m=$out/$kind-s$seed$suffix-t$t
     if [ ! -f "$m.checkup" ]; then
         # shellcheck disable=SC2046
         "$checkup" train --quiet --data "$data" --out "$m.tmp.checkup" --preset paper \
@@ -77,7 +101,7 @@ one() {
 export -f one kind_sets auroc
 # The extra `--set k=v` arguments, word-split again in `one` (they hold no spaces).
 EXTRA="$*"
-export checkup out preset EXTRA
+export checkup out preset EXTRA suffix
 
 list=()
 for seed in $seeds; do
@@ -94,7 +118,7 @@ printf '%s\n' "${list[@]}" | xargs -P "$jobs" -L 1 bash -c 'one "$@"' one ||
 {
     printf 'sim_seed\ttrain_seed\tmodel\ttrain_s\tval_auroc_paper\ttest_auroc_paper\tval_auroc_default\ttest_auroc_default\n'
     for seed in $seeds; do for t in $tseeds; do for kind in $models; do
-        cat "$out/$kind-s$seed-t$t.tsv"
+        cat "$out/$kind-s$seed$suffix-t$t.tsv"
     done; done; done
 } >"$out/results.tsv"
 echo "results: $out/results.tsv"
