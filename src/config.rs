@@ -484,9 +484,9 @@ settings! {
         /// Adam learning rate, > 0.
         lr: f64 = 1e-3; check positive(); tune "lr",
         /// Adam learning rate of the fine-tuning phase (strategy "ft"), >= 0; 0 = `lr`, as in the
-        /// paper, which fine-tunes with the hyper-parameters of its standard model. 1e-4 raised the
-        /// simulator's val AUROC of `ft` at lr 1e-3, not above `std` (README, "Trained towards
-        /// convergence").
+        /// paper, which fine-tunes with the hyper-parameters of its standard model. On the simulator,
+        /// 1e-4 under an `lr` of 1e-3 raised the val AUROC of `ft`, though not above `std`'s (README,
+        /// "Trained towards convergence").
         finetune_lr: f64 = 0.0; check non_negative(),
         /// Maximum number of epochs of the fine-tuning phase (strategy "ft"), 0..=100000; 0 =
         /// `max_epochs`.
