@@ -33,12 +33,12 @@ shift 3
 preset=${PRESET:-paper}
 models=${MODELS:-ft std pt stf}
 jobs=${JOBS:-2}
-mkdir -p "$out"
 case ${PRETRAIN_DEFECTS:-keep} in
     keep) suffix= ;;
     drop) suffix=-clean ;;
     *) echo "PRETRAIN_DEFECTS=$PRETRAIN_DEFECTS: expected keep or drop" >&2; exit 2 ;;
 esac
+mkdir -p "$out"
 for seed in $seeds; do
     data=$out/sim-$preset-$seed
     # Simulated into a temporary folder and renamed when complete, so an interrupted run leaves
@@ -48,17 +48,17 @@ for seed in $seeds; do
         "$checkup" simulate --preset "$preset" --seed "$seed" --out "$data.tmp" >/dev/null
         mv "$data.tmp" "$data"
     fi
-    if [ -n "$suffix" ] && [ ! -f "$data-clean/manifest.csv" ]; then
-        rm -rf "$data-clean.tmp"
-        mkdir -p "$data-clean.tmp"
-        cp "$data/channels.csv" "$data-clean.tmp/"
-        ln -s "$(cd "$data" && pwd)/runs" "$data-clean.tmp/runs"
+    if [ -n "$suffix" ] && [ ! -f "$data$suffix/manifest.csv" ]; then
+        rm -rf "$data$suffix.tmp"
+        mkdir -p "$data$suffix.tmp"
+        cp "$data/channels.csv" "$data$suffix.tmp/"
+        ln -s "$(cd "$data" && pwd)/runs" "$data$suffix.tmp/runs"
         # The header, then every row but a pretrain run with a defect (columns: path, split,
         # label, instance, defect, ...; checked on the header first).
         awk -F, 'NR == 1 { if ($2 != "split" || $5 != "defect") exit 1; print; next }
-            !($2 == "pretrain" && $5 != "none")' "$data/manifest.csv" >"$data-clean.tmp/manifest.csv" ||
+            !($2 == "pretrain" && $5 != "none")' "$data/manifest.csv" >"$data$suffix.tmp/manifest.csv" ||
             { echo "$data/manifest.csv: not the simulator's columns" >&2; exit 2; }
-        mv "$data-clean.tmp" "$data-clean"
+        mv "$data$suffix.tmp" "$data$suffix"
     fi
 done
 
