@@ -105,10 +105,12 @@ fn the_finetuning_keys_change_the_finetuning_phase_alone() {
     let base = ["--set", "train.max_epochs=4", "--set", "train.patience=10"];
     train(&data, &pt, &[&base[..], &["--set", "train.strategy=pt"]].concat());
     let ptp = pt.display().to_string();
-    let capped = ["--set", "train.strategy=ft", "--set", "train.finetune_max_epochs=2"];
-    train(&data, &ft, &[&base[..], &capped[..], &["--pretrained", &ptp]].concat());
-    let lowered = ["--set", "train.strategy=ft", "--set", "train.finetune_lr=1e-5"];
-    train(&data, &slow, &[&base[..], &lowered[..], &["--pretrained", &ptp]].concat());
+    // Fine-tunes `pt` into `out` with the extra settings `sets`.
+    let finetune = |out: &std::path::Path, sets: &[&str]| {
+        train(&data, out, &[&base[..], &["--set", "train.strategy=ft"], sets, &["--pretrained", &ptp]].concat())
+    };
+    finetune(&ft, &["--set", "train.finetune_max_epochs=2"]);
+    finetune(&slow, &["--set", "train.finetune_lr=1e-5"]);
     let (p, f, s) = (Bundle::load(&pt).unwrap(), Bundle::load(&ft).unwrap(), Bundle::load(&slow).unwrap());
     assert_eq!(f.header.phases[0], p.header.phases[0]);
     assert_eq!(p.header.phases[0].history.len(), 4, "pre-training keeps train.max_epochs");
@@ -120,7 +122,7 @@ fn the_finetuning_keys_change_the_finetuning_phase_alone() {
         a.model.params.iter().zip(&p.model.params).map(|(x, y)| f64::from(x - y).powi(2)).sum::<f64>().sqrt()
     };
     let fast = d.path().join("fast.checkup");
-    train(&data, &fast, &[&base[..], &["--set", "train.strategy=ft", "--pretrained", &ptp]].concat());
+    finetune(&fast, &[]);
     let fast = Bundle::load(&fast).unwrap();
     assert!(dist(&s) > 0.0 && dist(&s) < 0.1 * dist(&fast), "{} against {}", dist(&s), dist(&fast));
 }
