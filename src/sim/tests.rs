@@ -480,6 +480,29 @@ fn physics_stays_finite_for_random_specs() {
     assert!(matches!(simulate(&bad), Err(SimError::InvalidSpec { .. })));
 }
 
+/// Every heavy-rain straight of the paper preset's pre-training split, on two seeds, stays on
+/// its path: with straights up to 100 km/h in heavy rain, 5 of seed 1's went into a growing
+/// weave and spun (heading error 180 degrees, 15-45 m off the path; `RAIN_STRAIGHT_V_MAX_KMH`).
+#[test]
+fn pretraining_straights_in_heavy_rain_stay_on_their_path() {
+    let mut n = 0;
+    for seed in [0, 1] {
+        for spec in preset_specs(Preset::Paper, seed) {
+            let Trajectory::Straight { v_max_kmh } = spec.trajectory else { continue };
+            if spec.weather != Weather::Rain || spec.split != Split::Pretrain {
+                continue;
+            }
+            assert!(v_max_kmh <= 60.0, "{spec:?}");
+            let r = sim(&spec);
+            let worst = |c: usize| r.channel(c).iter().fold(0.0f32, |m, v| m.max(v.abs()));
+            let (heading, off) = (worst(idx::HEADING_ERR), worst(idx::PATH_DEV));
+            assert!(heading < 10.0 && off < 1.0, "seed {seed}, {spec:?}: {heading} deg, {off} m off the path");
+            n += 1;
+        }
+    }
+    assert!(n >= 6, "only {n} heavy-rain straights");
+}
+
 #[test]
 fn datasets_are_byte_identical_per_seed_and_files_match_memory() {
     let specs: Vec<RunSpec> =
