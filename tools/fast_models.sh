@@ -1,12 +1,13 @@
 #!/usr/bin/env bash
 # The fast models of the README's simulator section ("A worn tire's mean radius, the dead travel
-# of each run, and the small preset's val defects"), over simulator and training seeds: for
-# each simulator SEED, simulate the paper preset (`PRESET`, default paper), then for each
-# training seed T train stl_ps_ft, stl_ts_std, stl_ps_pt and stf_ps_ft (`MODELS`, default
-# "ft std pt stf"; `psstd` is stl_ps_std) with the paper's full score (`--preset paper`) at
-# W = 20, H = 128, lr 1e-3, beta 0.01, 3 000 windows per epoch, one thread, and evaluate each
-# on val and test with the paper's score and with checkup's default score (the same weights). One line per model goes to OUT/results.tsv; the means over the
-# training seeds are printed at the end, one line per model and simulator seed.
+# of each run, and the small preset's val defects"), over simulator and training seeds: for each
+# simulator SEED, simulate the paper preset (`PRESET`, default paper), then for each training seed
+# T train stl_ps_ft, stl_ts_std, stl_ps_pt and stf_ps_ft (`MODELS`, default "ft std pt stf";
+# `psstd` is stl_ps_std) with the paper's full score (`--preset paper`) at W = 20, H = 128, lr
+# 1e-3, beta 0.01, 3 000 windows per epoch, one thread, and evaluate each on val and test with the
+# paper's score and with checkup's default score (the same weights). One line per model goes to
+# OUT/results.tsv; the means over the training seeds are printed at the end, one line per model
+# and simulator seed.
 #
 #   tools/fast_models.sh OUT "SEEDS" "TRAIN_SEEDS" [--set k=v ...]
 #   tools/fast_models.sh /tmp/fm "0 1" "0 1 2"

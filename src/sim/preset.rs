@@ -258,15 +258,14 @@ pub fn preset_specs(preset: Preset, seed: u64) -> Vec<RunSpec> {
 /// Top speed of a pre-training straight run, km/h (drawn from 30 up to this).
 const STRAIGHT_V_MAX_KMH: f64 = 100.0;
 
-/// Top speed of a pre-training straight run in heavy rain, km/h (the same draw mapped onto 30 up
-/// to this). Tests at speed are driven on dry or wet roads (Euro NCAP's AEB protocols require a
-/// dry surface); in standing water the rear-driven robot is at its grip limit already when it
-/// accelerates: with the full range, 5 of the paper preset's 250 pre-training runs on seed 1
-/// (and 1 on seed 0), all heavy-rain straights at 72-96 km/h, went into a growing weave on the
-/// straight and spun (heading error 180 degrees, 15-45 m off the path). A spun run is no test
-/// a robot's log would hold, and those few runs alone set the pre-training scaler's spread of
-/// heading error, path deviation and lateral GPS velocity, 10-30 times that of a checkup run
-/// (README, "The simulator").
+/// Top speed of a pre-training straight run in heavy rain, km/h (drawn from 30 up to this). Tests
+/// at speed are driven on dry or wet roads (Euro NCAP's AEB protocols require a dry surface); in
+/// standing water the rear-driven robot is at its grip limit already when it accelerates: with the
+/// full range, 5 of the paper preset's 250 pre-training runs on seed 1 (and 1 on seed 0), all
+/// heavy-rain straights at 72-96 km/h, went into a growing weave on the straight and spun (heading
+/// error 180 degrees, 15-45 m off the path). A spun run is no test a robot's log would hold, and
+/// those few runs alone set the pre-training scaler's spread of heading error, path deviation and
+/// lateral GPS velocity, 10-30 times that of a checkup run (README, "The simulator").
 const RAIN_STRAIGHT_V_MAX_KMH: f64 = 60.0;
 
 fn pretrain_run(b: &mut Builder, small: bool) {
@@ -284,15 +283,10 @@ fn pretrain_run(b: &mut Builder, small: bool) {
     let (traj, dur) = match kind {
         0 => (Trajectory::Checkup, CHECKUP_DURATION_S),
         1 => {
-            // Drawn on the full range first, so that heavy rain changes this run alone and not
-            // the draws of the runs after it.
-            let v = uniform(r, 30.0, STRAIGHT_V_MAX_KMH);
-            let v = if c.weather == Weather::Rain {
-                30.0 + (v - 30.0) * (RAIN_STRAIGHT_V_MAX_KMH - 30.0) / (STRAIGHT_V_MAX_KMH - 30.0)
-            } else {
-                v
-            };
-            (Trajectory::Straight { v_max_kmh: round3(v) }, dur)
+            // One draw in every weather, so heavy rain changes this run alone and not the draws
+            // of the runs after it.
+            let v_max = if c.weather == Weather::Rain { RAIN_STRAIGHT_V_MAX_KMH } else { STRAIGHT_V_MAX_KMH };
+            (Trajectory::Straight { v_max_kmh: round3(uniform(r, 30.0, v_max)) }, dur)
         }
         2 => {
             let radius_m = round3(uniform(r, 15.0, 60.0));
