@@ -658,6 +658,9 @@ impl Detector {
         for (_, s) in todo {
             need(ds, *s, &format!("train.strategy = \"{}\"", config.train.strategy))?;
         }
+        if config.train.strategy == Strategy::Ft && config.train.finetune_rehearsal > 0.0 {
+            need(ds, Split::Pretrain, "train.finetune_rehearsal > 0")?;
+        }
         if let Some(min) = config.read_options().min_len {
             ds.check_min_len(min)?;
         }
@@ -865,7 +868,15 @@ fn train_member(
         if let ControlFlow::Break(stop) = sink.event(&Event::Phase { phase: *phase, runs: runs.len() }) {
             return Ok((model, history, Some(stop)));
         }
-        let out = train::train(model, &runs, &phase_options(*phase, topts, section), sink)?;
+        // The fine-tuning phase rehearses the pretrain runs where `train.finetune_rehearsal` asks.
+        let rehearsed: Vec<&[f32]> = if *phase == Phase::Finetune && section.finetune_rehearsal > 0.0 {
+            ds.indices(Split::Pretrain).into_iter().map(|i| scaled[i].as_slice()).collect()
+        } else {
+            Vec::new()
+        };
+        let rehearsal =
+            (!rehearsed.is_empty()).then_some(train::Rehearsal { runs: &rehearsed, share: section.finetune_rehearsal });
+        let out = train::train_rehearsing(model, &runs, rehearsal, &phase_options(*phase, topts, section), sink)?;
         model = out.model;
         history.push(TrainingPhase {
             name: phase.to_string(),
@@ -915,7 +926,14 @@ fn check_pretrained(ds: &Dataset, config: &Checked, pretrained: &Detector) -> Re
     let differ = config.differing_keys(
         theirs,
         &["model", "train"],
-        &["model.precision", "train.strategy", "train.threads", "train.finetune_lr", "train.finetune_max_epochs"],
+        &[
+            "model.precision",
+            "train.strategy",
+            "train.threads",
+            "train.finetune_lr",
+            "train.finetune_max_epochs",
+            "train.finetune_rehearsal",
+        ],
     );
     if !differ.is_empty() {
         return Err(DetectorError::Invalid(format!(

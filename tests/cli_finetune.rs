@@ -126,3 +126,40 @@ fn the_finetuning_keys_change_the_finetuning_phase_alone() {
     let fast = Bundle::load(&fast).unwrap();
     assert!(dist(&s) > 0.0 && dist(&s) < 0.1 * dist(&fast), "{} against {}", dist(&s), dist(&fast));
 }
+
+#[test]
+fn finetuning_rehearses_the_pretrain_runs_where_asked() {
+    // `train.finetune_rehearsal` mixes pretrain windows into each fine-tuning epoch: a pt model
+    // fine-tunes with it (it is not among the keys that must agree), the pre-training is the
+    // same, and the fine-tuned weights differ from plain fine-tuning's. A data set without a
+    // pretrain split, and stateful training, are refused with exit 2 naming the key.
+    let d = tempfile::tempdir().unwrap();
+    let data = write_dataset(&d.path().join("data"), true);
+    let (pt, plain, rehearsed) =
+        (d.path().join("pt.checkup"), d.path().join("plain.checkup"), d.path().join("rehearsed.checkup"));
+    train(&data, &pt, &["--set", "train.strategy=pt"]);
+    let ptp = pt.display().to_string();
+    let ft = ["--set", "train.strategy=ft", "--pretrained", &ptp];
+    train(&data, &plain, &ft);
+    train(&data, &rehearsed, &[&ft[..], &["--set", "train.finetune_rehearsal=0.5"]].concat());
+    let (p, a, b) = (Bundle::load(&pt).unwrap(), Bundle::load(&plain).unwrap(), Bundle::load(&rehearsed).unwrap());
+    assert_eq!(b.header.phases[0], p.header.phases[0]);
+    assert_ne!(a.model.params, b.model.params, "rehearsal changes the fine-tuning");
+    assert_eq!(b.header.config.train.finetune_rehearsal, 0.5);
+    let robot = write_dataset(&d.path().join("robot"), false);
+    let out = d.path().join("out.checkup");
+    let refused = |data: &std::path::Path, extra: &[&str]| {
+        let mut args = strings(&["train", "--data", data.to_str().unwrap(), "--out", out.to_str().unwrap(), "-q"]);
+        args.extend(tiny_sets());
+        args.extend(strings(&["--set", "train.strategy=ft", "--set", "train.finetune_rehearsal=0.5"]));
+        args.extend(strings(extra));
+        let o = checkup_s(&args);
+        assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+        stderr(&o)
+    };
+    let e = refused(&robot, &["--pretrained", &ptp]);
+    assert!(e.contains("train.finetune_rehearsal") && e.contains("pretrain"), "{e}");
+    let e = refused(&data, &["--set", "model.mode=stateful"]);
+    assert!(e.contains("train.finetune_rehearsal") && e.contains("stateful"), "{e}");
+    assert!(!out.exists());
+}

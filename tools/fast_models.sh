@@ -20,6 +20,14 @@
 #   PRETRAIN_DEFECTS=drop MODELS="ft pt" tools/fast_models.sh /tmp/fm "0 1" "0" \
 #       --set train.max_windows_per_epoch=20000
 #
+# An `ft` model fine-tunes the `pt` model of its seeds where OUT holds one (`pt-sSEED-tT.checkup`,
+# linked from another OUT), so variants of the fine-tuning share one pre-training:
+#
+#   MODELS="pt" tools/fast_models.sh /tmp/a "0 1" "0 1 2" --set train.max_windows_per_epoch=20000
+#   mkdir /tmp/b && ln -s /tmp/a/sim-paper-* /tmp/a/pt-*.checkup /tmp/b/
+#   MODELS="ft" tools/fast_models.sh /tmp/b "0 1" "0 1 2" --set train.max_windows_per_epoch=20000 \
+#       --set train.finetune_rehearsal=0.5
+#
 # Extra `--set`s apply to every model (after the fast settings, so they override them). A rerun
 # skips the models already in OUT (delete a model's .checkup to retrain it). Two jobs at a time
 # (`JOBS`, default 2), each on one thread: on a 2-core AMD EPYC guest with AVX-512 an `ft` model
@@ -82,11 +90,16 @@ one() {
     local seed=$1 t=$2 kind=$3
     local data=$out/sim-$preset-$seed$suffix m=$out/$kind-s$seed$suffix-t$t
     if [ ! -f "$m.checkup" ]; then
+        # An `ft` model fine-tunes the `pt` model of the same seeds where OUT holds one: the
+        # same model bit for bit, in the time of the fine-tuning alone.
+        local from=()
+        [ "$kind" = ft ] && [ -f "$out/pt-s$seed$suffix-t$t.checkup" ] &&
+            from=(--pretrained "$out/pt-s$seed$suffix-t$t.checkup")
         # shellcheck disable=SC2046
         "$checkup" train --quiet --data "$data" --out "$m.tmp.checkup" --preset paper \
             --set model.window=20 --set model.hidden=128 --set train.lr=1e-3 \
             --set train.kl_weight=0.01 --set train.max_windows_per_epoch=3000 --set train.threads=1 \
-            --set train.seed="$t" $(kind_sets "$kind") $EXTRA >"$m.train.log" 2>&1
+            --set train.seed="$t" $(kind_sets "$kind") $EXTRA "${from[@]}" >"$m.train.log" 2>&1
         mv "$m.tmp.checkup.losses.csv" "$m.checkup.losses.csv"
         mv "$m.tmp.checkup" "$m.checkup"
     fi

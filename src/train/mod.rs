@@ -14,6 +14,12 @@
 //! * **Determinism.** The window order, the subset drawn under `max_windows_per_epoch` and the
 //!   reparameterisation noise all come from ChaCha8 streams keyed by `(seed, epoch)`, and the
 //!   engine's row split is fixed by the thread count: same seed, data and threads, same bytes.
+//! * **Rehearsal.** A [`Rehearsal`] mixes windows of other runs into each stateless epoch: the
+//!   fine-tuning phase's rehearsal of the pretrain runs (`train.finetune_rehearsal`, checkup's own;
+//!   the paper fine-tunes on the labelled normal runs alone). The epoch keeps its size: `share`
+//!   of its windows come from the rehearsal runs, drawn afresh each epoch, the rest from the runs
+//!   being trained on. Rehearsal runs never enter the hold-out, so early stopping still judges
+//!   the labelled normal runs alone.
 //! * **Stopping.** The [`Sink`] hears every epoch start, batch and epoch end; when it answers
 //!   `Break`, training ends there with the best weights so far and `stopped = Some(reason)`.
 
@@ -44,6 +50,10 @@ const SALT_HOLDOUT: u64 = 0x0068_6f6c_646f_7574;
 const SALT_HOLDOUT_WINDOWS: u64 = 0x5eed;
 /// The reparameterisation noise of each epoch.
 const SALT_NOISE: u64 = 0xe95;
+/// Which rehearsal windows each epoch draws (`"rehearse"` in ASCII).
+const SALT_REHEARSAL: u64 = 0x7265_6865_6172_7365;
+/// The order of an epoch that mixes rehearsal windows in.
+const SALT_REHEARSAL_ORDER: u64 = 0x726d_6978;
 
 crate::string_enum!(
     /// Which data the model is trained on (paper section 5, "training strategy").
@@ -78,6 +88,15 @@ pub struct TrainOptions {
     pub threads: usize,
 }
 
+/// Runs rehearsed during training (stateless only; see the module docs): `share` of each epoch's
+/// windows are drawn from `runs` (each scaled, `[T, F]`, the trained runs' channels).
+#[derive(Debug, Clone, Copy)]
+pub struct Rehearsal<'a> {
+    pub runs: &'a [&'a [f32]],
+    /// In [0, 1); 0 rehearses nothing.
+    pub share: f64,
+}
+
 /// Invalid training input.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum TrainError {
@@ -87,6 +106,12 @@ pub enum TrainError {
     Shape { run: usize, found: usize, features: usize },
     #[error("training diverged at epoch {epoch}: the loss is not finite (try a lower train.lr)")]
     Diverged { epoch: usize },
+    #[error("rehearsal run {run} has {found} values, not a multiple of {features} channels")]
+    RehearsalShape { run: usize, found: usize, features: usize },
+    #[error("rehearsal share {share}: expected [0, 1)")]
+    RehearsalShare { share: f64 },
+    #[error("rehearsal needs stateless training (windows); stateful training trains on whole runs")]
+    RehearsalStateful,
 }
 
 /// What [`train`] returns.
@@ -127,9 +152,16 @@ fn normals(rng: &mut ChaCha8Rng, out: &mut Vec<f32>, n: usize) {
 
 /// Trains `model` on `runs` (each scaled, `[T, F]`), starting from its current weights (fresh,
 /// or pre-trained for fine-tuning), with a fresh optimiser.
-pub fn train(
+pub fn train(model: GruVae, runs: &[&[f32]], opts: &TrainOptions, sink: &dyn Sink) -> Result<TrainOutcome, TrainError> {
+    train_rehearsing(model, runs, None, opts, sink)
+}
+
+/// [`train`], rehearsing `rehearsal`'s runs in every epoch when it is given with a share above
+/// 0 (stateless only). Without one, or with share 0, it is [`train`], bit for bit.
+pub fn train_rehearsing(
     mut model: GruVae,
     runs: &[&[f32]],
+    rehearsal: Option<Rehearsal<'_>>,
     opts: &TrainOptions,
     sink: &dyn Sink,
 ) -> Result<TrainOutcome, TrainError> {
@@ -139,6 +171,24 @@ pub fn train(
             return Err(TrainError::Shape { run: i, found: r.len(), features: f });
         }
     }
+    let rehearsal = match rehearsal {
+        Some(r) if !(0.0..1.0).contains(&r.share) => return Err(TrainError::RehearsalShare { share: r.share }),
+        Some(r) if r.share > 0.0 => {
+            if opts.mode == Mode::Stateful {
+                return Err(TrainError::RehearsalStateful);
+            }
+            if let Some((i, x)) = r.runs.iter().enumerate().find(|(_, x)| x.len() % f != 0) {
+                return Err(TrainError::RehearsalShape { run: i, found: x.len(), features: f });
+            }
+            let lens: Vec<usize> = r.runs.iter().map(|x| x.len() / f).collect();
+            Some(Rehearsed {
+                runs: r.runs,
+                share: r.share,
+                windows: windows::stateless_windows(&lens, opts.window, opts.hop),
+            })
+        }
+        _ => None,
+    };
     let lens: Vec<usize> = runs.iter().map(|r| r.len() / f).collect();
     let usable: Vec<usize> = (0..runs.len()).filter(|&i| lens[i] >= opts.window).collect();
     if usable.is_empty() {
@@ -149,7 +199,7 @@ pub fn train(
     let hold: Vec<usize> = hold_pos.iter().map(|&i| usable[i]).collect();
     let mut eng = Engine::new(opts.threads);
     let mut adam = Adam::new(model.n_params(), opts.lr);
-    let mut ctx = Ctx { runs, lens: &lens, f, opts, batch_buf: Vec::new(), eps: Vec::new() };
+    let mut ctx = Ctx { runs, lens: &lens, f, opts, rehearsal, batch_buf: Vec::new(), eps: Vec::new() };
     // The hold-out windows are fixed once (stateless).
     let hold_windows: Vec<WindowRef> = {
         let sub: Vec<usize> = hold.iter().map(|&r| lens[r]).collect();
@@ -265,11 +315,19 @@ impl EpochStats {
     }
 }
 
+/// A [`Rehearsal`] with every stateless window of its runs.
+struct Rehearsed<'a> {
+    runs: &'a [&'a [f32]],
+    share: f64,
+    windows: Vec<WindowRef>,
+}
+
 struct Ctx<'a> {
     runs: &'a [&'a [f32]],
     lens: &'a [usize],
     f: usize,
     opts: &'a TrainOptions,
+    rehearsal: Option<Rehearsed<'a>>,
     batch_buf: Vec<f32>,
     eps: Vec<f32>,
 }
@@ -288,8 +346,20 @@ impl Ctx<'_> {
         let o = self.opts;
         let sub: Vec<usize> = fit.iter().map(|&r| self.lens[r]).collect();
         let all = windows::stateless_windows(&sub, o.window, o.hop);
-        let order = windows::epoch_order(&all, o.seed, epoch as u64, o.max_windows_per_epoch);
-        let fit_runs: Vec<&[f32]> = fit.iter().map(|&r| self.runs[r]).collect();
+        let mut order = windows::epoch_order(&all, o.seed, epoch as u64, o.max_windows_per_epoch);
+        let mut fit_runs: Vec<&[f32]> = fit.iter().map(|&r| self.runs[r]).collect();
+        if let Some(r) = &self.rehearsal {
+            // The epoch keeps its size: `share` of it become windows of the rehearsal runs,
+            // which follow the trained runs in `fit_runs`.
+            let n = order.len();
+            let extra = ((r.share * n as f64).round() as usize).min(r.windows.len()).min(n);
+            order.truncate(n - extra);
+            let base = fit_runs.len() as u32;
+            let drawn = windows::epoch_order(&r.windows, o.seed ^ SALT_REHEARSAL, epoch as u64, Some(extra));
+            order.extend(drawn.iter().map(|w| WindowRef { run: base + w.run, start: w.start }));
+            fit_runs.extend_from_slice(r.runs);
+            order.shuffle(&mut windows::epoch_rng(o.seed ^ SALT_REHEARSAL_ORDER, epoch as u64));
+        }
         let mut rng = windows::epoch_rng(o.seed ^ SALT_NOISE, epoch as u64);
         let n_batches = order.len().div_ceil(o.batch);
         let l = model.config.latent;
@@ -527,7 +597,15 @@ mod tests {
         assert_eq!(out.history.len(), out.best_epoch + o.patience);
         // The restored weights reproduce the best epoch's hold-out loss.
         let mut eng = Engine::new(2);
-        let mut ctx = Ctx { runs: &runs, lens: &[120; 4], f: 2, opts: &o, batch_buf: Vec::new(), eps: Vec::new() };
+        let mut ctx = Ctx {
+            runs: &runs,
+            lens: &[120; 4],
+            f: 2,
+            opts: &o,
+            rehearsal: None,
+            batch_buf: Vec::new(),
+            eps: Vec::new(),
+        };
         let hw = windows::stateless_windows(&[120], 8, 1)
             .into_iter()
             .map(|w| WindowRef { run: out.holdout_runs[0] as u32, ..w })
@@ -557,6 +635,68 @@ mod tests {
         }
         let out = train(model(), &runs, &opts(Mode::Stateless), &PruneAt2).unwrap();
         assert_eq!((out.stopped, out.history.len()), (Some(Stop::Pruned), 2));
+    }
+
+    #[test]
+    fn rehearsal_teaches_the_rehearsed_runs_and_share_zero_is_plain_training() {
+        let d = data();
+        let runs: Vec<&[f32]> = d.iter().map(|r| r.as_slice()).collect();
+        // Rehearsal runs of another shape: a faster, larger wave and its square.
+        let other: Vec<Vec<f32>> = (0..3)
+            .map(|r| {
+                (0..120)
+                    .flat_map(|t| {
+                        let x = t as f32 * 0.9 + r as f32;
+                        [1.5 * x.cos(), x.cos() * x.cos() - 0.5]
+                    })
+                    .collect()
+            })
+            .collect();
+        let other_runs: Vec<&[f32]> = other.iter().map(|r| r.as_slice()).collect();
+        let o = TrainOptions { max_epochs: 20, patience: 20, ..opts(Mode::Stateless) };
+        let plain = train(model(), &runs, &o, &()).unwrap();
+        let none = Rehearsal { runs: &other_runs, share: 0.0 };
+        let zero = train_rehearsing(model(), &runs, Some(none), &o, &()).unwrap();
+        assert_eq!(plain.model.params, zero.model.params, "share 0 is plain training, bit for bit");
+        let half = Rehearsal { runs: &other_runs, share: 0.5 };
+        let a = train_rehearsing(model(), &runs, Some(half), &o, &()).unwrap();
+        let b = train_rehearsing(model(), &runs, Some(half), &o, &()).unwrap();
+        assert_eq!(a.model.params, b.model.params, "same seed, same bytes");
+        assert_eq!(a.holdout_runs, plain.holdout_runs, "the hold-out is the trained runs' alone");
+        assert_eq!(a.history[0].windows, plain.history[0].windows, "the epoch keeps its size");
+        // The rehearsed model reconstructs the rehearsal runs far better than the plain one.
+        let mut eng = Engine::new(2);
+        let mut ctx = Ctx {
+            runs: &other_runs,
+            lens: &[120; 3],
+            f: 2,
+            opts: &o,
+            rehearsal: None,
+            batch_buf: Vec::new(),
+            eps: Vec::new(),
+        };
+        let wins = windows::stateless_windows(&[120; 3], 8, 1);
+        let (with, without) =
+            (ctx.stateless_loss(&a.model, &mut eng, &wins), ctx.stateless_loss(&plain.model, &mut eng, &wins));
+        assert!(with < 0.5 * without, "rehearsed {with} vs plain {without}");
+    }
+
+    #[test]
+    fn rehearsal_errors() {
+        let d = data();
+        let runs: Vec<&[f32]> = d.iter().map(|r| r.as_slice()).collect();
+        let odd = vec![0f32; 2 * 20 + 1];
+        let bad: Vec<&[f32]> = vec![&odd];
+        let r = |runs, share| Some(Rehearsal { runs, share });
+        let o = opts(Mode::Stateless);
+        let e = train_rehearsing(model(), &runs, r(&runs, 0.3), &opts(Mode::Stateful), &()).unwrap_err();
+        assert_eq!(e, TrainError::RehearsalStateful);
+        for share in [1.0, -0.1, f64::NAN] {
+            let e = train_rehearsing(model(), &runs, r(&runs, share), &o, &()).unwrap_err();
+            assert!(matches!(e, TrainError::RehearsalShare { .. }), "{share}: {e}");
+        }
+        let e = train_rehearsing(model(), &runs, r(&bad, 0.3), &o, &()).unwrap_err();
+        assert_eq!(e, TrainError::RehearsalShape { run: 0, found: 41, features: 2 });
     }
 
     #[test]
