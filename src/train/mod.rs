@@ -547,6 +547,11 @@ mod tests {
             .collect()
     }
 
+    /// A training context over `runs` (two features each, of lengths `lens`), for measuring losses.
+    fn test_ctx<'a>(runs: &'a [&'a [f32]], lens: &'a [usize], opts: &'a TrainOptions) -> Ctx<'a> {
+        Ctx { runs, lens, f: 2, opts, rehearsal: None, batch_buf: Vec::new(), eps: Vec::new() }
+    }
+
     fn model() -> GruVae {
         GruVae::new(GruVaeConfig { features: 2, hidden: 16, latent: 2, layers: 1 }, 1).unwrap()
     }
@@ -597,15 +602,7 @@ mod tests {
         assert_eq!(out.history.len(), out.best_epoch + o.patience);
         // The restored weights reproduce the best epoch's hold-out loss.
         let mut eng = Engine::new(2);
-        let mut ctx = Ctx {
-            runs: &runs,
-            lens: &[120; 4],
-            f: 2,
-            opts: &o,
-            rehearsal: None,
-            batch_buf: Vec::new(),
-            eps: Vec::new(),
-        };
+        let mut ctx = test_ctx(&runs, &[120; 4], &o);
         let hw = windows::stateless_windows(&[120], 8, 1)
             .into_iter()
             .map(|w| WindowRef { run: out.holdout_runs[0] as u32, ..w })
@@ -666,15 +663,7 @@ mod tests {
         assert_eq!(a.history[0].windows, plain.history[0].windows, "the epoch keeps its size");
         // The rehearsed model reconstructs the rehearsal runs far better than the plain one.
         let mut eng = Engine::new(2);
-        let mut ctx = Ctx {
-            runs: &other_runs,
-            lens: &[120; 3],
-            f: 2,
-            opts: &o,
-            rehearsal: None,
-            batch_buf: Vec::new(),
-            eps: Vec::new(),
-        };
+        let mut ctx = test_ctx(&other_runs, &[120; 3], &o);
         let wins = windows::stateless_windows(&[120; 3], 8, 1);
         let (with, without) =
             (ctx.stateless_loss(&a.model, &mut eng, &wins), ctx.stateless_loss(&plain.model, &mut eng, &wins));
