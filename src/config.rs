@@ -493,9 +493,13 @@ settings! {
         finetune_max_epochs: usize = 0; check within(0, MAX_EPOCHS),
         /// Share of each fine-tuning epoch's windows drawn from the pretrain runs (strategy "ft",
         /// stateless), in [0, 1): fine-tuning rehearses what pre-training saw, so the model does
-        /// not forget the robots and conditions the labelled normal runs lack. 0 = none, as in
-        /// the paper (checkup's own; README, "Rehearsing the pretrain runs").
-        finetune_rehearsal: f64 = 0.0; check float_rule(|v| (0.0..1.0).contains(&v), "in [0, 1)"),
+        /// not forget the robots and conditions the labelled normal runs lack. 0 = none, as in the
+        /// paper (`--preset paper`). Stateful fine-tuning, which trains on whole runs, and a data
+        /// set without a pretrain split fine-tune on the labelled runs alone. 0.25 had the best
+        /// validation AUROC of `stl_ps_ft` on the simulator, the only development data with a
+        /// pretrain split (checkup's own; README, "Rehearsing the pretrain runs while
+        /// fine-tuning").
+        finetune_rehearsal: f64 = 0.25; check float_rule(|v| (0.0..1.0).contains(&v), "in [0, 1)"),
         /// Weight of the KL divergence in the loss, >= 0.
         kl_weight: f64 = 0.1; check non_negative(); tune "kl_weight",
         /// Maximum number of epochs, 1..=100000 (paper: 50).
@@ -759,7 +763,7 @@ impl Config {
     }
 
     /// Checks every range and the cross-key rules (`model.hop <= model.window` in stateless
-    /// mode, no `train.finetune_rehearsal` in stateful mode): the one place they are checked.
+    /// mode): the one place they are checked.
     pub fn check(self) -> Result<Checked, ConfigError> {
         self.check_with(&Origins::new())
     }
@@ -771,14 +775,6 @@ impl Config {
                 let full = k.full();
                 return Err(ConfigError::Invalid { origin: origin(&full), key: full, requirement, got });
             }
-        }
-        if self.model.mode == Mode::Stateful && self.train.finetune_rehearsal > 0.0 {
-            return Err(ConfigError::Invalid {
-                origin: origin("train.finetune_rehearsal"),
-                key: "train.finetune_rehearsal".into(),
-                requirement: "0 in stateful mode, which trains on whole runs, not windows".into(),
-                got: self.train.finetune_rehearsal.to_string(),
-            });
         }
         if self.model.mode == Mode::Stateless && self.model.hop > self.model.window {
             return Err(ConfigError::Invalid {

@@ -658,8 +658,8 @@ impl Detector {
         for (_, s) in todo {
             need(ds, *s, &format!("train.strategy = \"{}\"", config.train.strategy))?;
         }
-        if config.train.strategy == Strategy::Ft && config.train.finetune_rehearsal > 0.0 {
-            need(ds, Split::Pretrain, "train.finetune_rehearsal > 0")?;
+        if rehearses(config.model.mode, &config.train) && !ds.has_split(Split::Pretrain) {
+            note("no pretrain split: fine-tuning rehearses nothing (train.finetune_rehearsal)".to_string());
         }
         if let Some(min) = config.read_options().min_len {
             ds.check_min_len(min)?;
@@ -868,8 +868,9 @@ fn train_member(
         if let ControlFlow::Break(stop) = sink.event(&Event::Phase { phase: *phase, runs: runs.len() }) {
             return Ok((model, history, Some(stop)));
         }
-        // The fine-tuning phase rehearses the pretrain runs where `train.finetune_rehearsal` asks.
-        let rehearsed: Vec<&[f32]> = if *phase == Phase::Finetune && section.finetune_rehearsal > 0.0 {
+        // The stateless fine-tuning phase rehearses the pretrain runs where
+        // `train.finetune_rehearsal` asks and the data set has them.
+        let rehearsed: Vec<&[f32]> = if *phase == Phase::Finetune && rehearses(topts.mode, section) {
             ds.indices(Split::Pretrain).into_iter().map(|i| scaled[i].as_slice()).collect()
         } else {
             Vec::new()
@@ -889,6 +890,12 @@ fn train_member(
         }
     }
     Ok((model, history, None))
+}
+
+/// Whether fine-tuning rehearses the pretrain runs (`train.finetune_rehearsal`): stateless
+/// fine-tuning alone, as stateful training takes whole runs, not windows.
+fn rehearses(mode: Mode, train: &TrainSection) -> bool {
+    train.strategy == Strategy::Ft && mode == Mode::Stateless && train.finetune_rehearsal > 0.0
 }
 
 /// The training options of one phase: `topts`, with `train.finetune_lr` and

@@ -88,6 +88,7 @@ fn a_pt_model_fine_tunes_on_a_data_set_without_a_pretrain_split() {
     let o = checkup_s(&args);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(stderr(&o).contains("pre-trained on another data set"), "{}", stderr(&o));
+    assert!(stderr(&o).contains("fine-tuning rehearses nothing"), "{}", stderr(&o));
     let (p, f) = (Bundle::load(&pt).unwrap(), Bundle::load(&ft).unwrap());
     assert_eq!(f.header.scaler, p.header.scaler, "the pre-training's units are kept");
     assert_eq!(f.header.phases[0], p.header.phases[0]);
@@ -129,37 +130,37 @@ fn the_finetuning_keys_change_the_finetuning_phase_alone() {
 
 #[test]
 fn finetuning_rehearses_the_pretrain_runs_where_asked() {
-    // `train.finetune_rehearsal` mixes pretrain windows into each fine-tuning epoch: a pt model
-    // fine-tunes with it (it is not among the keys that must agree), the pre-training is the
-    // same, and the fine-tuned weights differ from plain fine-tuning's. A data set without a
-    // pretrain split, and stateful training, are refused with exit 2 naming the key.
+    // `train.finetune_rehearsal` mixes pretrain windows into each stateless fine-tuning epoch
+    // (0.25 by default, 0 under `--preset paper`): a pt model fine-tunes with it (it is not among
+    // the keys that must agree), the pre-training is the same, and the fine-tuned weights differ
+    // from plain fine-tuning's. Stateful fine-tuning trains on whole labelled runs alone.
     let d = tempfile::tempdir().unwrap();
     let data = write_dataset(&d.path().join("data"), true);
-    let (pt, plain, rehearsed) =
-        (d.path().join("pt.checkup"), d.path().join("plain.checkup"), d.path().join("rehearsed.checkup"));
+    let path = |name: &str| d.path().join(name);
+    let (pt, plain, rehearsed, default) =
+        (path("pt.checkup"), path("plain.checkup"), path("rehearsed.checkup"), path("default.checkup"));
     train(&data, &pt, &["--set", "train.strategy=pt"]);
     let ptp = pt.display().to_string();
     let ft = ["--set", "train.strategy=ft", "--pretrained", &ptp];
-    train(&data, &plain, &ft);
+    train(&data, &plain, &[&ft[..], &["--set", "train.finetune_rehearsal=0"]].concat());
     train(&data, &rehearsed, &[&ft[..], &["--set", "train.finetune_rehearsal=0.5"]].concat());
-    let (p, a, b) = (Bundle::load(&pt).unwrap(), Bundle::load(&plain).unwrap(), Bundle::load(&rehearsed).unwrap());
+    train(&data, &default, &ft);
+    let load = |p: &std::path::Path| Bundle::load(p).unwrap();
+    let (p, a, b, c) = (load(&pt), load(&plain), load(&rehearsed), load(&default));
     assert_eq!(b.header.phases[0], p.header.phases[0]);
     assert_ne!(a.model.params, b.model.params, "rehearsal changes the fine-tuning");
+    assert_ne!(a.model.params, c.model.params, "the default rehearses");
+    assert_ne!(b.model.params, c.model.params, "0.25 is not 0.5");
     assert_eq!(b.header.config.train.finetune_rehearsal, 0.5);
-    let robot = write_dataset(&d.path().join("robot"), false);
-    let out = d.path().join("out.checkup");
-    let refused = |data: &std::path::Path, extra: &[&str]| {
-        let mut args = strings(&["train", "--data", data.to_str().unwrap(), "--out", out.to_str().unwrap(), "-q"]);
-        args.extend(tiny_sets());
-        args.extend(strings(&["--set", "train.strategy=ft", "--set", "train.finetune_rehearsal=0.5"]));
-        args.extend(strings(extra));
-        let o = checkup_s(&args);
-        assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
-        stderr(&o)
+    assert_eq!(c.header.config.train.finetune_rehearsal, 0.25);
+    let paper = checkup::config::Config::from_layers(Some("paper"), None, &[] as &[&str]).unwrap();
+    assert_eq!(paper.train.finetune_rehearsal, 0.0, "the paper fine-tunes on the labelled runs alone");
+    // Stateful: the share leaves the model as it is, bit for bit.
+    let stateful = |out: &std::path::Path, share: &str| {
+        let share = format!("train.finetune_rehearsal={share}");
+        train(&data, out, &["--set", "model.mode=stateful", "--set", "train.strategy=ft", "--set", &share]);
+        load(out)
     };
-    let e = refused(&robot, &["--pretrained", &ptp]);
-    assert!(e.contains("train.finetune_rehearsal") && e.contains("pretrain"), "{e}");
-    let e = refused(&data, &["--set", "model.mode=stateful"]);
-    assert!(e.contains("train.finetune_rehearsal") && e.contains("stateful"), "{e}");
-    assert!(!out.exists());
+    let (s0, s5) = (stateful(&path("s0.checkup"), "0"), stateful(&path("s5.checkup"), "0.5"));
+    assert_eq!(s0.model.params, s5.model.params);
 }

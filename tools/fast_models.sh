@@ -26,7 +26,7 @@
 #   MODELS="pt" tools/fast_models.sh /tmp/a "0 1" "0 1 2" --set train.max_windows_per_epoch=20000
 #   mkdir /tmp/b && ln -s /tmp/a/sim-paper-* /tmp/a/pt-*.checkup /tmp/b/
 #   MODELS="ft" tools/fast_models.sh /tmp/b "0 1" "0 1 2" --set train.max_windows_per_epoch=20000 \
-#       --set train.finetune_rehearsal=0.5
+#       --set train.finetune_rehearsal=0.25
 #
 # Extra `--set`s apply to every model (after the fast settings, so they override them). A rerun
 # skips the models already in OUT (delete a model's .checkup to retrain it). Two jobs at a time
